@@ -9,61 +9,89 @@ with square blocks of size m. lineax has no solver for this structure, so jaxrod
 The factorisation is the *structured orthogonal factorisation* of S. J. Wright (1992): block cyclic
 reduction in which each elimination of an interior node is done by a QR factorisation of the two
 blocks that touch it. It is backward stable (unlike condensation / single shooting, which blows up
-for stiff foundations), costs O(N m^3) work, and has depth O(log N), so it vectorises well under
-`jit` and `vmap`. The factorisation is computed once and reused for many right-hand sides (Newton
-steps, the affine-invariant line search, and the implicit-function-theorem tangents); `solve` is
-linear in its right-hand side so JAX transposes it for reverse-mode autodiff.
+for stiff foundations), costs O(N m^3) work and has depth O(log N).
+
+Implementation notes. The N intervals are padded with identity equations (`X_{i+1} = X_i`) to a
+power of two P. So that XLA compiles one small loop body rather than log2(P) copies of it (which
+made compilation take tens of seconds), every level works on arrays of the same shape, P/2 pairs,
+inside a `lax.scan`; pairs beyond the live ones are identity equations and harmless. The QR
+factorisations are unrolled Householder reflections over the whole batch of blocks at once (XLA
+on CPU would otherwise call LAPACK once per tiny block). The factorisation is computed once and
+reused for many right-hand sides (Newton steps, the line search, the implicit-function-theorem
+tangents); `solve` is linear in its right-hand side so JAX transposes it for reverse mode.
 """
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 from ._custom_types import Array, Float
-
-
-class _Level(eqx.Module):
-    qt: Float[Array, "pairs 2m 2m"]
-    r: Float[Array, "pairs m m"]
-    ga: Float[Array, "pairs m m"]
-    gc: Float[Array, "pairs m m"]
 
 
 class BlockFactorisation(eqx.Module):
     """Factorisation of a block-bidiagonal system with (possibly coupled) boundary rows.
 
-    Produced by [`factorise`][jaxrod.factorise]; pass it to [`solve`][jaxrod.solve] for each
-    right-hand side. `num_intervals` is the original N (before padding to a power of two).
+    Produced by [`jaxrod.factorise`][]; pass it to [`jaxrod.solve`][] for each right-hand side.
+    Also carries `log_abs_det` and `sign_det` of the whole system (the sign up to a factor that
+    depends only on N and m: sign changes along a parameter path at a fixed mesh are meaningful).
     """
 
-    levels: tuple[_Level, ...]
-    final_r: Float[Array, "2m 2m"]
-    final_qt: Float[Array, "2m 2m"]
-    num_intervals: int = eqx.field(static=True)
+    qt: Float[Array, "levels pairs 2m 2m"]
+    r_inv: Float[Array, "levels pairs m m"]
+    ga: Float[Array, "levels pairs m m"]
+    gc: Float[Array, "levels pairs m m"]
+    final: Float[Array, "2m 2m"]
     log_abs_det: Float[Array, ""]
     sign_det: Float[Array, ""]
-
-
-def _pad(a, b, num_padded):
-    n, m = a.shape[0], a.shape[1]
-    extra = num_padded - n
-    if extra == 0:
-        return a, b
-    eye = jnp.broadcast_to(jnp.eye(m, dtype=a.dtype), (extra, m, m))
-    return jnp.concatenate([a, -eye]), jnp.concatenate([b, eye])
+    num_intervals: int = eqx.field(static=True)
 
 
 def _next_pow2(n: int) -> int:
-    p = 1
+    p = 2
     while p < n:
         p *= 2
     return p
 
 
-def _slogdet_triangular(r):
-    d = jnp.diagonal(r, axis1=-2, axis2=-1)
-    return jnp.sum(jnp.log(jnp.abs(d))), jnp.prod(jnp.sign(d))
+def _householder(a):
+    """QR of a stack of small tall matrices by unrolled Householder reflections.
+
+    Returns `(qt, r, parity)` with `qt @ a = r` (`qt` orthogonal, `r` upper triangular in its top
+    square block) and `parity` the number of reflections modulo 2 (`det(qt) = (-1)^parity`).
+    """
+    rows, cols = a.shape[-2], a.shape[-1]
+    qt = jnp.broadcast_to(jnp.eye(rows, dtype=a.dtype), a.shape[:-2] + (rows, rows))
+    parity = jnp.zeros(a.shape[:-2], a.dtype)
+    idx = jnp.arange(rows)
+    for j in range(min(cols, rows - 1)):
+        x = jnp.where(idx >= j, a[..., :, j], 0.0)
+        norm = jnp.sqrt(jnp.sum(x**2, axis=-1))
+        alpha = -jnp.where(a[..., j, j] >= 0, 1.0, -1.0) * norm
+        v = x - jnp.where(idx == j, alpha[..., None], 0.0)
+        vv = jnp.sum(v**2, axis=-1)
+        nontrivial = vv > 0
+        beta = jnp.where(nontrivial, 2.0 / jnp.where(nontrivial, vv, 1.0), 0.0)
+        w = (beta[..., None] * v)[..., :, None]
+        a = a - w * jnp.einsum("...i,...ij->...j", v, a)[..., None, :]
+        qt = qt - w * jnp.einsum("...i,...ij->...j", v, qt)[..., None, :]
+        parity = parity + nontrivial
+    return qt, a, parity % 2
+
+
+def _upper_inverse(r):
+    """Inverse of a stack of small upper-triangular matrices, by unrolled back substitution."""
+    m = r.shape[-1]
+    eye = jnp.eye(m, dtype=r.dtype)
+    inv = jnp.zeros_like(r)
+    for i in reversed(range(m)):
+        row = eye[i] - jnp.einsum("...k,...kj->...j", r[..., i, i + 1 :], inv[..., i + 1 :, :])
+        inv = inv.at[..., i, :].set(row / r[..., i, i][..., None])
+    return inv
+
+
+def _identity_rows(count, m, dtype):
+    eye = jnp.broadcast_to(jnp.eye(m, dtype=dtype), (count, m, m))
+    return -eye, eye
 
 
 def factorise(
@@ -79,50 +107,52 @@ def factorise(
     - `a`, `b`: the interval blocks, shape `(N, m, m)`.
     - `ca`, `cb`: the boundary blocks, shape `(m, m)`.
 
-    **Returns:** a [`BlockFactorisation`][jaxrod.BlockFactorisation], which also carries
-    `log_abs_det` and `sign_det` of the full system (the sign up to a factor that depends only on
-    N and m, so sign changes along a parameter path at fixed mesh size are meaningful).
+    **Returns:** a [`jaxrod.BlockFactorisation`][].
     """
-    num = a.shape[0]
-    m = a.shape[1]
-    a, b = _pad(a, b, _next_pow2(num))
-    levels = []
-    logdet = jnp.zeros((), a.dtype)
-    sign = jnp.ones((), a.dtype)
-    while a.shape[0] > 1:
-        a1, b1 = a[0::2], b[0::2]
-        a2, b2 = a[1::2], b[1::2]
-        stacked = jnp.concatenate([b1, a2], axis=1)  # (pairs, 2m, m)
-        q, rfull = jnp.linalg.qr(stacked, mode="complete")
-        qt = jnp.swapaxes(q, -1, -2)
-        zeros = jnp.zeros_like(a1)
-        left = qt @ jnp.concatenate([a1, zeros], axis=1)
-        right = qt @ jnp.concatenate([zeros, b2], axis=1)
+    num, m = a.shape[0], a.shape[1]
+    p = _next_pow2(num)
+    half = p // 2
+    num_levels = p.bit_length() - 1
+    pad_a, pad_b = _identity_rows(p - num, m, a.dtype)
+    a = jnp.concatenate([a, pad_a])
+    b = jnp.concatenate([b, pad_b])
+    fill_a, fill_b = _identity_rows(half, m, a.dtype)
+
+    def level(carry, index):
+        a, b, logdet, sign = carry
+        a1, b1, a2, b2 = a[0::2], b[0::2], a[1::2], b[1::2]
+        qt, rfull, parity = _householder(jnp.concatenate([b1, a2], axis=1))
+        left = qt[:, :, :m] @ a1
+        right = qt[:, :, m:] @ b2
         rtop = rfull[:, :m, :]
-        levels.append(_Level(qt=qt, r=rtop, ga=left[:, :m], gc=right[:, :m]))
-        ld, sd = _slogdet_triangular(rtop)
-        qs, _ = jnp.linalg.slogdet(q)
-        logdet = logdet + jnp.sum(ld)
-        sign = sign * jnp.prod(sd) * jnp.prod(qs)
-        a, b = left[:, m:], right[:, m:]
+        live = jnp.arange(half) < jnp.right_shift(p, index + 1)
+        diag = jnp.diagonal(rtop, axis1=-2, axis2=-1)
+        logdet = logdet + jnp.sum(jnp.where(live[:, None], jnp.log(jnp.abs(diag)), 0.0))
+        signs = jnp.prod(jnp.sign(diag), axis=-1) * (1 - 2 * parity)
+        sign = sign * jnp.prod(jnp.where(live, signs, 1.0))
+        a = jnp.concatenate([left[:, m:], fill_a])
+        b = jnp.concatenate([right[:, m:], fill_b])
+        out = (qt, _upper_inverse(rtop), left[:, :m], right[:, :m])
+        return (a, b, logdet, sign), out
+
+    init = (a, b, jnp.zeros((), a.dtype), jnp.ones((), a.dtype))
+    (a, b, logdet, sign), (qt, r_inv, ga, gc) = jax.lax.scan(
+        level, init, jnp.arange(num_levels)
+    )
     final = jnp.concatenate(
         [jnp.concatenate([a[0], b[0]], axis=1), jnp.concatenate([ca, cb], axis=1)], axis=0
     )
-    qf, rf = jnp.linalg.qr(final)
-    ld, sd = _slogdet_triangular(rf)
-    qs, _ = jnp.linalg.slogdet(qf)
+    sd, ld = jnp.linalg.slogdet(final)
     return BlockFactorisation(
-        levels=tuple(levels),
-        final_r=rf,
-        final_qt=qf.T,
-        num_intervals=num,
+        qt=qt,
+        r_inv=r_inv,
+        ga=ga,
+        gc=gc,
+        final=final,
         log_abs_det=logdet + ld,
-        sign_det=sign * sd * qs,
+        sign_det=sign * sd,
+        num_intervals=num,
     )
-
-
-def _solve_upper(r, b):
-    return jsl.solve_triangular(r, b, lower=False)
 
 
 def solve(
@@ -133,27 +163,28 @@ def solve(
     Linear in `(r, r_bc)`, so it can be transposed by `jax.linear_transpose` (the adjoint solve
     used for reverse-mode implicit differentiation).
     """
-    num = fact.num_intervals
-    m = r.shape[1]
-    npad = _next_pow2(num)
-    if npad > num:
-        r = jnp.concatenate([r, jnp.zeros((npad - num, m), r.dtype)])
-    tops = []
-    for level in fact.levels:
-        stacked = jnp.concatenate([r[0::2], r[1::2]], axis=1)  # (pairs, 2m)
-        t = jnp.einsum("pij,pj->pi", level.qt, stacked)
-        tops.append(t[:, :m])
-        r = t[:, m:]
-    rhs = jnp.concatenate([r[0], r_bc])
-    y = _solve_upper(fact.final_r, fact.final_qt @ rhs)
-    x_first, x_last = y[:m], y[m:]
-    # Back substitution: nodes at the ends of the fully reduced interval are known; each level
-    # recovers the midpoints between known nodes.
-    known = jnp.stack([x_first, x_last])  # nodes 0 and npad
-    for level, t in zip(reversed(fact.levels), reversed(tops)):
-        xa, xc = known[:-1], known[1:]
-        rhs_b = t - jnp.einsum("pij,pj->pi", level.ga, xa) - jnp.einsum("pij,pj->pi", level.gc, xc)
-        xb = jax.vmap(_solve_upper)(level.r, rhs_b)
-        merged = jnp.stack([xa, xb], axis=1).reshape(-1, m)
-        known = jnp.concatenate([merged, known[-1:]])
+    num, m = fact.num_intervals, r.shape[1]
+    p = _next_pow2(num)
+    half = p // 2
+    r = jnp.concatenate([r, jnp.zeros((p - num, m), r.dtype)])
+
+    def forward(r, qt):
+        stacked = jnp.concatenate([r[0::2], r[1::2]], axis=1)
+        t = jnp.einsum("pij,pj->pi", qt, stacked)
+        return jnp.concatenate([t[:, m:], jnp.zeros((half, m), r.dtype)]), t[:, :m]
+
+    r, tops = jax.lax.scan(forward, r, fact.qt)
+    y = jnp.linalg.solve(fact.final, jnp.concatenate([r[0], r_bc]))
+    known = jnp.zeros((p + 1, m), r.dtype).at[0].set(y[:m]).at[1].set(y[m:])
+
+    def backward(known, level):
+        t, ga, gc, r_inv = level
+        xa, xc = known[:half], known[1 : half + 1]
+        rhs = t - jnp.einsum("pij,pj->pi", ga, xa) - jnp.einsum("pij,pj->pi", gc, xc)
+        xb = jnp.einsum("pij,pj->pi", r_inv, rhs)
+        merged = jnp.stack([xa, xb], axis=1).reshape(p, m)
+        # The last live node of this level moves to the end of the merged sequence.
+        return jnp.concatenate([merged, known[half : half + 1]]), None
+
+    known, _ = jax.lax.scan(backward, known, (tops, fact.ga, fact.gc, fact.r_inv), reverse=True)
     return known[: num + 1]

@@ -36,10 +36,10 @@ class BlockFactorisation(eqx.Module):
     depends only on N and m: sign changes along a parameter path at a fixed mesh are meaningful).
     """
 
-    qt: Float[Array, "levels pairs 2m 2m"]
-    r_inv: Float[Array, "levels pairs m m"]
-    ga: Float[Array, "levels pairs m m"]
-    gc: Float[Array, "levels pairs m m"]
+    qt: Float[Array, "levels pairs 2m 2m"] | None
+    r_inv: Float[Array, "levels pairs m m"] | None
+    ga: Float[Array, "levels pairs m m"] | None
+    gc: Float[Array, "levels pairs m m"] | None
     final: Float[Array, "2m 2m"]
     log_abs_det: Float[Array, ""]
     sign_det: Float[Array, ""]
@@ -74,7 +74,7 @@ def _householder(a):
         w = (beta[..., None] * v)[..., :, None]
         a = a - w * jnp.einsum("...i,...ij->...j", v, a)[..., None, :]
         qt = qt - w * jnp.einsum("...i,...ij->...j", v, qt)[..., None, :]
-        parity = parity + nontrivial
+        parity = parity + nontrivial.astype(a.dtype)
     return qt, a, parity % 2
 
 
@@ -99,6 +99,8 @@ def factorise(
     b: Float[Array, "N m m"],
     ca: Float[Array, "m m"],
     cb: Float[Array, "m m"],
+    *,
+    determinant_only: bool = False,
 ) -> BlockFactorisation:
     """Factorise `A_i X_i + B_i X_{i+1} = r_i`, `C_a X_0 + C_b X_N = r_bc` in O(N m^3).
 
@@ -106,6 +108,8 @@ def factorise(
 
     - `a`, `b`: the interval blocks, shape `(N, m, m)`.
     - `ca`, `cb`: the boundary blocks, shape `(m, m)`.
+    - `determinant_only`: keep only `log_abs_det` and `sign_det` (much less memory when scanning
+      determinants over a batch); the result cannot be used with `solve`.
 
     **Returns:** a [`jaxrod.BlockFactorisation`][].
     """
@@ -132,13 +136,14 @@ def factorise(
         sign = sign * jnp.prod(jnp.where(live, signs, 1.0))
         a = jnp.concatenate([left[:, m:], fill_a])
         b = jnp.concatenate([right[:, m:], fill_b])
+        if determinant_only:
+            return (a, b, logdet, sign), None
         out = (qt, _upper_inverse(rtop), left[:, :m], right[:, :m])
         return (a, b, logdet, sign), out
 
     init = (a, b, jnp.zeros((), a.dtype), jnp.ones((), a.dtype))
-    (a, b, logdet, sign), (qt, r_inv, ga, gc) = jax.lax.scan(
-        level, init, jnp.arange(num_levels)
-    )
+    (a, b, logdet, sign), stored = jax.lax.scan(level, init, jnp.arange(num_levels))
+    qt, r_inv, ga, gc = (None,) * 4 if determinant_only else stored
     final = jnp.concatenate(
         [jnp.concatenate([a[0], b[0]], axis=1), jnp.concatenate([ca, cb], axis=1)], axis=0
     )

@@ -56,6 +56,7 @@ def jacobian_blocks(solver, model, args, mesh, x, n):
     return a, b, ca, cb
 
 
-def factorise_at(solver, model, args, mesh, x, n):
+def factorise_at(solver, model, args, mesh, x, n, *, determinant_only=False):
     """Factorised Jacobian at `x`."""
-    return factorise(*jacobian_blocks(solver, model, args, mesh, x, n))
+    blocks = jacobian_blocks(solver, model, args, mesh, x, n)
+    return factorise(*blocks, determinant_only=determinant_only)

@@ -66,7 +66,10 @@ def _finite_message(name, where):
 
 
 def _check(x, name, where, bad, bad_message):
-    """One `equinox.branched_error_if` per argument: not finite, or `bad(x)`."""
+    """One `equinox.branched_error_if` per argument: not finite, or `bad(x)`.
+
+    Called inside the jitted functions, so that it costs no compilation of its own.
+    """
     nonfinite = ~jnp.isfinite(x)
     return eqx.branched_error_if(
         x,
@@ -285,6 +288,7 @@ def _broadcast_map(fn, *args):
 
 @eqx.filter_jit
 def _infinite_critical_growth(k):
+    k = _check_k(k, "infinite_critical_growth", allow_zero=True)
     return 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
 
 
@@ -301,18 +305,20 @@ def infinite_critical_growth(k: ScalarLike | ArrayLike) -> RealArray:
 
     **Returns:** `gamma_inf`, with the shape of `k`.
     """
-    k = _check_k(k, "infinite_critical_growth", allow_zero=True)
-    return _infinite_critical_growth(k)
+    return _infinite_critical_growth(_as_float(k))
 
 
 @eqx.filter_jit
 def _dispersion_relation(gamma, k, length):
+    where = "dispersion_relation"
+    gamma = _check_finite(gamma, "gamma", where)
+    k = _check_k(k, where, allow_zero=True)
+    length = _check_length(length, where)
     a = (gamma - 1) / 2
     b = jnp.sqrt(k * gamma)
     l2 = length**2
-    return 0.5 * l2 * (a - b) * (a + b) * (
-        _sinc_sqrt(0.5 * l2 * (a + b)) ** 2 - _sinc_sqrt(0.5 * l2 * (a - b)) ** 2
-    )
+    sinc_difference = _sinc_sqrt(0.5 * l2 * (a + b)) ** 2 - _sinc_sqrt(0.5 * l2 * (a - b)) ** 2
+    return 0.5 * l2 * (a - b) * (a + b) * sinc_difference
 
 
 def dispersion_relation(
@@ -337,15 +343,15 @@ def dispersion_relation(
 
     **Returns:** `D`, with the broadcast shape.
     """
-    where = "dispersion_relation"
-    gamma = _check_finite(_as_float(gamma), "gamma", where)
-    k = _check_k(k, where, allow_zero=True)
-    length = _check_length(length, where)
-    return _dispersion_relation(gamma, k, length)
+    return _dispersion_relation(_as_float(gamma), _as_float(k), _as_float(length))
 
 
 @eqx.filter_jit
 def _critical_growths(k, length, num_modes, num_scan):
+    # One message prefix for critical_growth and critical_growths, so that they share compiles.
+    where = "critical_growth"
+    k = _check_k(k, where, allow_zero=False)
+    length = _check_length(length, where)
     return _broadcast_map(lambda k_, l_: _roots_ift(k_, l_, num_modes, num_scan)[0], k, length)
 
 
@@ -374,9 +380,7 @@ def critical_growths(
     where = "critical_growths"
     _check_static(num_modes, "num_modes", where, 1)
     _check_static(num_scan, "num_scan", where, 16)
-    k = _check_k(k, where, allow_zero=False)
-    length = _check_length(length, where)
-    return _critical_growths(k, length, num_modes, num_scan)
+    return _critical_growths(_as_float(k), _as_float(length), num_modes, num_scan)
 
 
 def critical_growth(
@@ -399,7 +403,8 @@ def critical_growth(
     that window (plus a small margin) is scanned with `num_scan` points per factor per mode
     (spacing `pi / (2 num_scan)`; the scan stops at the first chunk that holds enough sign
     changes). The first sign changes are refined by bisection and a bracketed Newton polish to
-    machine precision (about `1e-15` relative).
+    machine precision (about `1e-15` relative). (Were no root found, which the bracketing
+    argument rules out for valid inputs, the result would be NaN.)
 
     Close roots (`k = 0.15, L0 = 20`: 2.26211 and 2.26620) belong to different factors and are
     separated however close they are. Two roots of the *same* factor closer than the scan
@@ -429,9 +434,7 @@ def critical_growth(
     where = "critical_growth"
     _check_static(mode_index, "mode_index", where, 0)
     _check_static(num_scan, "num_scan", where, 16)
-    k = _check_k(k, where, allow_zero=False)
-    length = _check_length(length, where)
-    return _critical_growths(k, length, mode_index + 1, num_scan)[..., -1]
+    return _critical_growths(_as_float(k), _as_float(length), mode_index + 1, num_scan)[..., -1]
 
 
 class BucklingMode(eqx.Module):
@@ -442,9 +445,12 @@ class BucklingMode(eqx.Module):
         symmetric:      y1 = A cos(w+ x) + B cos(w- x)
         antisymmetric:  y1 = A sin(w+ x) + B sin(w- x) / w-
 
-    (the same function as the thesis' form (2.24), which is ill-conditioned for antisymmetric
-    modes because the denominator of (2.25) nearly vanishes there), normalised so that
-    `max |y1| = 1` on `[0, L0]` and `y1''(0) > 0`.
+    normalised so that `max |y1| = 1` on `[0, L0]` and `y1''(0) > 0`. This is the same function
+    as the thesis' form (2.24) with the constants (2.25) (whose signs are right: they satisfy
+    all four end conditions at a root), but better conditioned: (2.24) pins the coefficients
+    of `cos(w± S0)` to `±1`, so (2.25) blows up where its denominator
+    `w- sin(L0 w+) - w+ sin(L0 w-)` vanishes (it is `3e-4` at the first root for `k = 0.15`,
+    `L0 = 20`).
 
     The other components of the linearised solution (2.16)-(2.18) follow from `y1` (with
     `E = 1`): `theta1 = y1'`, `m1 = y1''/gamma`, `n_y1 = (1/gamma - 1) y1' - y1'''/gamma`,
@@ -467,28 +473,33 @@ class BucklingMode(eqx.Module):
         self, s0: ScalarLike | ArrayLike
     ) -> tuple[RealArray, RealArray, RealArray, RealArray]:
         """`(y1, y1', y1'', y1''')` at `s0` (any shape), in closed form."""
-        x = _as_float(s0) - 0.5 * self.length
-        wp, wm = self.w_plus, self.w_minus
-        c_a, c_b = self.coefficients[0], self.coefficients[1]
-        cp, sp = jnp.cos(wp * x), jnp.sin(wp * x)
-        cm, sm = jnp.cos(wm * x), jnp.sin(wm * x)
-        sym = (
-            c_a * cp + c_b * cm,
-            -c_a * wp * sp - c_b * wm * sm,
-            -c_a * wp**2 * cp - c_b * wm**2 * cm,
-            c_a * wp**3 * sp + c_b * wm**3 * sm,
-        )
-        anti = (
-            c_a * sp + c_b * sm / wm,
-            c_a * wp * cp + c_b * cm,
-            -c_a * wp**2 * sp - c_b * wm * sm,
-            -c_a * wp**3 * cp - c_b * wm**2 * cm,
-        )
-        return tuple(jnp.where(self.antisymmetric, q, p) for p, q in zip(sym, anti))
+        return _mode_derivatives(self, jnp.asarray(s0, dtype=float))
 
     def __call__(self, s0: ScalarLike | ArrayLike) -> RealArray:
         """`y1(s0)` (any shape)."""
         return self.derivatives(s0)[0]
+
+
+@eqx.filter_jit
+def _mode_derivatives(mode, s0):
+    x = s0 - 0.5 * mode.length
+    wp, wm = mode.w_plus, mode.w_minus
+    c_a, c_b = mode.coefficients[0], mode.coefficients[1]
+    cp, sp = jnp.cos(wp * x), jnp.sin(wp * x)
+    cm, sm = jnp.cos(wm * x), jnp.sin(wm * x)
+    sym = (
+        c_a * cp + c_b * cm,
+        -c_a * wp * sp - c_b * wm * sm,
+        -c_a * wp**2 * cp - c_b * wm**2 * cm,
+        c_a * wp**3 * sp + c_b * wm**3 * sm,
+    )
+    anti = (
+        c_a * sp + c_b * sm / wm,
+        c_a * wp * cp + c_b * cm,
+        -c_a * wp**2 * sp - c_b * wm * sm,
+        -c_a * wp**3 * cp - c_b * wm**2 * cm,
+    )
+    return tuple(jnp.where(mode.antisymmetric, q, p) for p, q in zip(sym, anti))
 
 
 def _unit_coefficients(wp, wm, half, antisymmetric):
@@ -561,11 +572,20 @@ def _mode(k, length, gamma, antisymmetric, num_samples):
 
 @eqx.filter_jit
 def _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples):
+    where = "buckling_mode"
+    k = _check_k(k, where, allow_zero=False)
+    length = _check_length(length, where)
     if gamma is None:
         gammas, parity = _roots_ift(k, length, mode_index + 1, num_scan)
         gamma = gammas[mode_index]
         antisymmetric = parity[mode_index] > 0.5
     else:
+        gamma_inf = 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
+        message = (
+            "`gamma` must exceed gamma_inf = 1 + 2k + 2 sqrt(k + k^2) (2.28), where the "
+            "critical growths of a finite rod lie; got gamma <= gamma_inf."
+        )
+        gamma = _check(gamma, "gamma", where, lambda g: g <= gamma_inf, message)
         stop = lax.stop_gradient
         antisymmetric = _nearest_parity(stop(gamma), stop(k), stop(length))
     return _mode(k, length, gamma, antisymmetric, num_samples)
@@ -612,13 +632,4 @@ def buckling_mode(
         raise ValueError(
             f"{where}: `k`, `length` and `gamma` must be scalars; use jax.vmap for several rods."
         )
-    k = _check_k(k, where, allow_zero=False)
-    length = _check_length(length, where)
-    if gamma is not None:
-        gamma_inf = 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
-        message = (
-            "`gamma` must exceed gamma_inf = 1 + 2k + 2 sqrt(k + k^2) (2.28), where the "
-            "critical growths of a finite rod lie; got gamma <= gamma_inf."
-        )
-        gamma = _check(gamma, "gamma", where, lambda g: g <= gamma_inf, message)
     return _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples)

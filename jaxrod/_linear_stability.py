@@ -9,7 +9,7 @@ from ._bvp import solve_bvp
 from ._collocation import LobattoIIIA
 from ._discretise import factorise_at
 from ._problem import AbstractBVP
-from ._rod import NX, X, Y, AbstractPlanarRod, ExtensibleRod
+from ._rod import NX, X, Y, AbstractPlanarRod, ExtensibleRod, is_homogeneous
 from ._solution import RESULTS, Guess, Solution
 from ._solver_base import AbstractBVPSolver
 
@@ -120,21 +120,33 @@ class CriticalGrowth(eqx.Module):
 
 
 def _default_range(rod):
+    """A scan window from the local infinite-rod thresholds (2.28) over the rod."""
     s0 = jnp.linspace(0.0, 1.0, 257) * rod.length
     k = jax.vmap(lambda s: rod.foundation_stiffness(s, rod.length))(s0)
     e = jax.vmap(lambda s: rod.stiffness(s, rod.length))(s0)
     rel = jax.vmap(lambda s: rod.growth_profile(s, rod.length))(s0)
-    kk = jnp.max(k / e)
-    g_inf = 1 + 2 * kk + 2 * jnp.sqrt(kk + kk**2)
-    hi = (2 * g_inf - 1 + 8 * jnp.pi**2 / rod.length**2) / jnp.min(rel)
-    return jnp.asarray(1.0 + 1e-9), hi
+    g_inf = lambda kk: 1 + 2 * kk + 2 * jnp.sqrt(kk + kk**2)
+    lo = g_inf(jnp.min(k / e)) / jnp.max(rel)
+    hi = g_inf(jnp.max(k / e)) / jnp.min(rel) + 12 * jnp.pi**2 / rod.length**2 + 0.1
+    return lo, hi
+
+
+def _flat_values(rod, mesh, solver):
+    if is_homogeneous(rod):
+        s0 = mesh * rod.length
+        e = rod.stiffness(0.0, rod.length)
+        gamma = rod.local_growth(0.0)
+        values = jnp.zeros((mesh.shape[0], 6)).at[:, X].set(s0)
+        return values.at[:, NX].set(e * (1 / gamma - 1)), jnp.asarray(True)
+    flat = flat_state(rod, mesh, solver=solver, throw=False)
+    return flat.values, flat.converged
 
 
 def _sign_det(rod, gamma, mesh, solver):
     r = rod.with_growth(gamma)
-    flat = flat_state(r, mesh, solver=solver, throw=False)
-    fact = factorise_at(solver, r, None, mesh, flat.values, 6)
-    return fact.sign_det, flat.converged
+    values, ok = _flat_values(r, mesh, solver)
+    fact = factorise_at(solver, r, None, mesh, values, 6, determinant_only=True)
+    return fact.sign_det, ok
 
 
 @eqx.filter_jit
@@ -143,7 +155,8 @@ def numerical_critical_growth(
     *,
     num_intervals: int = 200,
     growth_range=None,
-    num_scan: int = 2000,
+    num_scan: int = 512,
+    scan_intervals: int = 64,
     solver: AbstractBVPSolver = LobattoIIIA(),
     throw: bool = True,
 ) -> CriticalGrowth:
@@ -151,16 +164,21 @@ def numerical_critical_growth(
 
     Works for any heterogeneity in `k`, `E` and `gamma`. Three stages:
 
-    1. scan `gamma0` over `growth_range` (default: from 1 to a bound from the infinite-rod value
-       (2.28) at the largest `k/E`) for the first sign change of the determinant of the
-       discretised Jacobian at the flat state (the discrete problem is singular there);
-    2. bisect that bracket and take the near-null vector (inverse iteration) as the mode guess;
+    1. scan `gamma0` over `growth_range` for the first sign change of the determinant of the
+       discretised Jacobian at the flat state (the discrete problem is singular there), then
+       rescan that bracket twice at the same resolution. The default window runs from the
+       smallest to past the largest local infinite-rod threshold (2.28) over the rod (for a
+       homogeneous rod `gamma_inf` is a strict lower bound of `gamma*`);
+    2. take the near-null vector of the Jacobian in the bracket (inverse iteration) as the
+       mode guess;
     3. solve [`jaxrod.CriticalGrowthProblem`][] (flat state + linearised problem + normalisation,
        `gamma0` unknown) as a BVP. The result is differentiable with respect to all rod
        parameters by the implicit function theorem.
 
-    The scan needs `num_scan` fine enough to separate the first two critical growths (at
-    `k = 0.15, L0 = 20` they are 0.004 apart; the default spacing is about 1e-3).
+    The scan runs on a coarser mesh of `scan_intervals` (its eigenvalues are within O(h^4) of
+    the fine ones, far less than the spacing of critical growths) and needs `num_scan` fine enough to separate the first two critical growths (at
+    `k = 0.15, L0 = 20` they are 0.004 apart; the default spacing there is about 8e-4). If no
+    sign change is found, widen `growth_range`.
     """
     if not isinstance(rod, ExtensibleRod):
         raise ValueError(
@@ -172,38 +190,44 @@ def numerical_critical_growth(
     lo, hi = _default_range(rod) if growth_range is None else map(jnp.asarray, growth_range)
     lo, hi = jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)
     stopped = jax.lax.stop_gradient(rod)
-    grid = lo + (hi - lo) * jnp.linspace(0.0, 1.0, num_scan)
-    signs, ok = jax.vmap(lambda g: _sign_det(stopped, g, mesh, solver))(grid)
-    changed = (signs != signs[0]) & ok
-    found = jnp.any(changed)
-    j = jnp.argmax(changed)
-    a, b = grid[jnp.maximum(j - 1, 0)], grid[j]
-    sa = signs[jnp.maximum(j - 1, 0)]
+    scan_mesh = _uniform(scan_intervals)
+    batched = jax.vmap(lambda g: _sign_det(stopped, g, scan_mesh, solver))
 
-    def bisect(_, ab):
-        a, b = ab
-        c = 0.5 * (a + b)
-        sc, _ = _sign_det(stopped, c, mesh, solver)
-        return jnp.where(sc == sa, c, a), jnp.where(sc == sa, b, c)
+    # Round 0 scans the whole window; each later round rescans the bracket of the first sign
+    # change with the same number of points (one compiled batch, reused in the loop).
+    def scan_round(_, carry):
+        a, b, found = carry
+        grid = a + (b - a) * jnp.linspace(0.0, 1.0, num_scan)
+        signs, ok = batched(grid)
+        changed = (signs != signs[0]) & ok
+        hit = jnp.any(changed)
+        j = jnp.maximum(jnp.argmax(changed), 1)
+        keep = found & hit
+        return jnp.where(keep, grid[j - 1], a), jnp.where(keep, grid[j], b), keep
 
-    a, b = jax.lax.fori_loop(0, 40, bisect, (a, b))
+    a, b, found = jax.lax.fori_loop(0, 3, scan_round, (lo, hi, jnp.asarray(True)))
     gmid = 0.5 * (a + b)
     r = stopped.with_growth(gmid)
-    flat = flat_state(r, mesh, solver=solver, throw=False)
-    fact = factorise_at(solver, r, None, mesh, flat.values, 6)
+    scan_values, _ = _flat_values(r, scan_mesh, solver)
+    fact = factorise_at(solver, r, None, scan_mesh, scan_values, 6)
     # Near a singular Jacobian, J^{-1} applied to a generic right-hand side is dominated by the
-    # null vector: one step of inverse iteration gives the mode guess.
-    rhs = jax.random.normal(jax.random.key(0), (num_intervals, 6))
+    # null vector: one step of inverse iteration gives the mode guess (on the scan mesh, then
+    # interpolated to the solve mesh).
+    rhs = jax.random.normal(jax.random.key(0), (scan_intervals, 6))
     v = solve(fact, rhs, jnp.zeros(6))
+    v = jax.vmap(lambda col: jnp.interp(mesh, scan_mesh, col), in_axes=1, out_axes=1)(v)
+    flat_values, _ = _flat_values(r, mesh, solver)
     v = v / jnp.sqrt(jnp.trapezoid(v[:, Y] ** 2, mesh))
     sign = jnp.sign(v[jnp.argmax(jnp.abs(v[:, Y])), Y])
     v = v * sign
     w = jnp.cumsum(0.5 * (v[1:, Y] ** 2 + v[:-1, Y] ** 2) * jnp.diff(mesh))
     w = jnp.concatenate([jnp.zeros(1), w])
-    guess = Guess(mesh, jnp.concatenate([flat.values, v, w[:, None]], axis=1), jnp.stack([gmid]))
+    guess = Guess(mesh, jnp.concatenate([flat_values, v, w[:, None]], axis=1), jnp.stack([gmid]))
     sol = solve_bvp(CriticalGrowthProblem(rod), solver, guess, throw=False)
     gstar = sol.parameters[0]
-    within = (gstar >= a - 1e-6 * (1 + jnp.abs(a))) & (gstar <= b + 1e-6 * (1 + jnp.abs(b)))
+    # The bracket comes from the coarser scan mesh, whose eigenvalues differ by O(h^4).
+    tol = 1e-4 * (1 + jnp.abs(a))
+    within = (gstar >= a - tol) & (gstar <= b + tol)
     result = RESULTS.where(sol.converged & within & found, RESULTS.successful, RESULTS.singular)
     result = RESULTS.where(sol.converged, result, sol.result)
     mode = Solution(

@@ -286,7 +286,7 @@ def test_bad_inputs():
     with pytest.raises(eqx.EquinoxRuntimeError, match=r"`k` must be a finite number"):
         critical_growth(jnp.nan, 20.0)
     with pytest.raises(eqx.EquinoxRuntimeError, match=r"`length` must be a finite number"):
-        critical_growths(0.1, jnp.inf, 2)
+        critical_growths(0.1, jnp.inf, 3)
     bad = jnp.ones((4, 5)).at[2, 3].set(-1.0)
     with pytest.raises(Exception, match=r"`k` must be > 0"):  # inside a user's jit and vmap
         grid_critical_growth(0.1 * bad, 20 * jnp.ones((4, 5)))

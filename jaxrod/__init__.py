@@ -10,18 +10,63 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from ._adaptive import solve_bvp_adaptive as solve_bvp_adaptive  # noqa: E402
 from ._block_banded import (  # noqa: E402
     BlockFactorisation as BlockFactorisation,
     factorise as factorise,
     solve as solve,
 )
+from ._buckle import (  # noqa: E402
+    BuckledBranch as BuckledBranch,
+    amplitude_problem as amplitude_problem,
+    solve_buckled as solve_buckled,
+    solve_for_growth as solve_for_growth,
+)
 from ._bvp import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_bvp  # noqa: E402
 from ._collocation import LobattoIIIA as LobattoIIIA  # noqa: E402
+from ._dispersion import (  # noqa: E402
+    BucklingMode as BucklingMode,
+    buckling_mode as buckling_mode,
+    critical_growth as critical_growth,
+    critical_growths as critical_growths,
+    dispersion_relation as dispersion_relation,
+    infinite_critical_growth as infinite_critical_growth,
+)
+from ._linear_stability import (  # noqa: E402
+    CriticalGrowth as CriticalGrowth,
+    CriticalGrowthProblem as CriticalGrowthProblem,
+    flat_state as flat_state,
+    numerical_critical_growth as numerical_critical_growth,
+)
+from ._measures import (  # noqa: E402
+    RodEnergies as RodEnergies,
+    axial_stress as axial_stress,
+    energies as energies,
+    max_abs_component as max_abs_component,
+    max_deflection as max_deflection,
+    net_axial_stress as net_axial_stress,
+    shape as shape,
+)
 from ._problem import (  # noqa: E402
     BVP as BVP,
     AbstractBVP as AbstractBVP,
     FreeParameter as FreeParameter,
     InteriorSplit as InteriorSplit,
+)
+from ._profiles import (  # noqa: E402
+    AbstractProfile as AbstractProfile,
+    Constant as Constant,
+    Cosine as Cosine,
+    Function as Function,
+    Interpolated as Interpolated,
+    Multiplicative as Multiplicative,
+    as_profile as as_profile,
+)
+from ._rod import (  # noqa: E402
+    STATE_NAMES as STATE_NAMES,
+    AbstractPlanarRod as AbstractPlanarRod,
+    ExtensibleRod as ExtensibleRod,
+    InextensibleRod as InextensibleRod,
 )
 from ._shooting import MultipleShooting as MultipleShooting  # noqa: E402
 from ._solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402

@@ -3,8 +3,8 @@
 import jax
 import jax.numpy as jnp
 
-from ._solver_base import AbstractBVPSolver
 from ._solution import hermite_evaluate
+from ._solver_base import AbstractBVPSolver
 
 # Interior Lobatto points of the 5-point rule on [0, 1] (the midpoint, where the collocation
 # conditions hold exactly, is left out).

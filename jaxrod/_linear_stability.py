@@ -9,7 +9,7 @@ from ._bvp import solve_bvp
 from ._collocation import LobattoIIIA
 from ._discretise import factorise_at
 from ._problem import AbstractBVP
-from ._rod import NX, X, Y, AbstractPlanarRod, ExtensibleRod, is_homogeneous
+from ._rod import NX, AbstractPlanarRod, ExtensibleRod, X, Y, is_homogeneous
 from ._solution import RESULTS, Guess, Solution
 from ._solver_base import AbstractBVPSolver
 
@@ -176,9 +176,10 @@ def numerical_critical_growth(
        parameters by the implicit function theorem.
 
     The scan runs on a coarser mesh of `scan_intervals` (its eigenvalues are within O(h^4) of
-    the fine ones, far less than the spacing of critical growths) and needs `num_scan` fine enough to separate the first two critical growths (at
-    `k = 0.15, L0 = 20` they are 0.004 apart; the default spacing there is about 8e-4). If no
-    sign change is found, widen `growth_range`.
+    the fine ones, far less than the spacing of critical growths) and needs `num_scan` fine
+    enough to separate the first two critical growths (at `k = 0.15, L0 = 20` they are 0.004
+    apart; the default spacing there is about 8e-4). If no sign change is found, widen
+    `growth_range`.
     """
     if not isinstance(rod, ExtensibleRod):
         raise ValueError(

@@ -4,9 +4,11 @@ import abc
 from collections.abc import Callable
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from ._custom_types import Args, ParameterVector, Scalar, StateVector
+from ._solution import Solution
 
 
 class AbstractBVP(eqx.Module):
@@ -134,3 +136,33 @@ class InteriorSplit(AbstractBVP):
 
     def check(self, args):
         return eqx.tree_at(lambda s: s.model, self, self.model.check(args))
+
+    def split_mesh(self, mesh):
+        """The points of the original `[0, 1]` that a mesh of the split problem stands for."""
+        uc = self.split
+        return jnp.concatenate([uc * mesh, (uc + (1 - uc) * mesh)[1:]])
+
+    def split_values(self, fn, mesh):
+        """Node values of the split problem from a function `u -> z(u)` on the original domain."""
+        uc = self.split
+        left = jax.vmap(fn)(uc * mesh)
+        right = jax.vmap(fn)(uc + (1 - uc) * mesh)
+        return jnp.concatenate([left, right], axis=1)
+
+    def unsplit(self, sol, args=None):
+        """Map a [`jaxrod.Solution`][] of the split problem back to the original `[0, 1]`."""
+        n = sol.values.shape[1] // 2
+        mesh = self.split_mesh(sol.mesh)
+        values = jnp.concatenate([sol.values[:, :n], sol.values[1:, n:]])
+        q = sol.parameters
+        derivs = jax.vmap(lambda u, z: self.model.vector_field(u, z, q, args))(mesh, values)
+        return Solution(
+            mesh=mesh,
+            values=values,
+            derivatives=derivs,
+            parameters=q,
+            result=sol.result,
+            num_steps=sol.num_steps,
+            residual_norm=sol.residual_norm,
+            defect=jnp.concatenate([sol.defect, sol.defect]),
+        )

@@ -2,6 +2,7 @@
 
 import diffrax
 import equinox as eqx
+import jax.numpy as jnp
 
 from ._solver_base import AbstractBVPSolver
 
@@ -44,5 +45,8 @@ class MultipleShooting(AbstractBVPSolver):
             adjoint=diffrax.ForwardMode(),
             max_steps=self.ode_max_steps,
             saveat=diffrax.SaveAt(t1=True),
+            throw=False,
         )
-        return z1 - sol.ys[-1]
+        # A failed integration must not raise inside the Newton iteration (it may be a trial
+        # step of the line search); an infinite residual makes the step be rejected instead.
+        return jnp.where(diffrax.is_successful(sol.result), z1 - sol.ys[-1], jnp.inf)

@@ -384,12 +384,6 @@ def test_nonfinite_inputs_reported():
     assert solve_bratu(COLLOCATION, guess=nan_guess).result == jaxrod.RESULTS.nonfinite
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=eqx.EquinoxRuntimeError,
-    reason="MultipleShooting calls diffeqsolve with its default throw=True, so a failed ODE "
-    "integration raises even under throw=False (jaxrod/_shooting.py)",
-)
 def test_shooting_failure_reported_without_raising():
     for lam in [5.0, np.nan]:
         sol = jax.block_until_ready(solve_bratu(SHOOTING, lam=lam))
@@ -446,6 +440,5 @@ def test_interpolant_and_defect_orders(bratu_ladder):
     defect_order = fitted_order(LADDER, defects)
     print(f"defects {defects}, order {defect_order:.3f}")
     assert 2.7 <= defect_order <= 3.3
-    # The estimate is an estimate: the same size as the interpolant's actual derivative error,
-    # and an upper bound on the nodal error.
+    # On this problem the (relative, derivative-based) estimate bounds the interpolant's error.
     assert np.all(defects > errors)

@@ -111,7 +111,7 @@ class Interpolated(AbstractProfile):
         m = self.values.shape[0]
         t = jnp.clip(s0 / length, 0.0, 1.0) * (m - 1)
         i = jnp.clip(jnp.floor(t).astype(int), 0, m - 2)
-        w = t - i
+        w = t - i.astype(t.dtype)
         return (1 - w) * self.values[i] + w * self.values[i + 1]
 
 

@@ -1,0 +1,146 @@
+"""The `jaxrod` command line."""
+
+import argparse
+import json
+import math
+import os
+import sys
+
+
+def _positive(name):
+    def parse(text):
+        value = float(text)
+        if not value > 0 or not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text}")
+        return value
+
+    return parse
+
+
+def _nonnegative(name):
+    def parse(text):
+        value = float(text)
+        if not value >= 0 or not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0 and finite, got {text}")
+        return value
+
+    return parse
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="jaxrod", description="Differentiable simulation of growing elastic rods."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    buckle = sub.add_parser(
+        "buckle",
+        help="critical growth and buckled shape of the Chapter 2 rod on a Winkler foundation",
+        description=(
+            "Linear stability (gamma_inf (2.28), gamma* from (2.26)) of the extensible rod on a "
+            "Winkler foundation, and with --gamma the buckled solution at that growth. Defaults "
+            "are the thesis's Fig. 2.1(b): k = 0.15, L0 = 20."
+        ),
+    )
+    buckle.add_argument("--k", type=_nonnegative("--k"), default=0.15,
+                        help="foundation stiffness k (default 0.15)")
+    buckle.add_argument("--L0", type=_positive("--L0"), default=20.0,
+                        help="rod slenderness L0 (default 20)")
+    buckle.add_argument("--gamma", type=_positive("--gamma"), default=None,
+                        help="growth at which to compute the buckled shape")
+    buckle.add_argument("--direction", type=int, choices=(1, -1), default=1,
+                        help="sign of the deflection at the mode's peak (default +1)")
+    buckle.add_argument("--intervals", type=int, default=200,
+                        help="mesh intervals (default 200)")
+    buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
+    buckle.add_argument("--json", action="store_true", help="print one JSON object")
+    return parser
+
+
+def _buckle(ns):
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxrod
+
+    if ns.k == 0:
+        raise SystemExit("jaxrod buckle: error: --k must be > 0 (k = 0 has no foundation).")
+    if ns.intervals < 8:
+        raise SystemExit("jaxrod buckle: error: --intervals must be at least 8.")
+    k, length = ns.k, ns.L0
+    report = {
+        "k": k,
+        "L0": length,
+        "gamma_inf": float(jaxrod.infinite_critical_growth(k)),
+        "gamma_crit": float(jaxrod.critical_growth(k, length)),
+    }
+    mode = jaxrod.buckling_mode(k, length)
+    sol = None
+    if ns.gamma is not None:
+        rod = jaxrod.ExtensibleRod(length=length, foundation_stiffness=k, growth=ns.gamma)
+        if not ns.json:
+            print("solving the buckled state (the first solve compiles; ~1 min)...",
+                  file=sys.stderr)
+        if ns.gamma <= report["gamma_crit"]:
+            raise SystemExit(
+                f"jaxrod buckle: error: --gamma {ns.gamma} is not above the critical growth "
+                f"gamma* = {report['gamma_crit']:.6f}; the flat rod is the solution there."
+            )
+        try:
+            sol = jaxrod.solve_buckled(rod, direction=ns.direction, num_intervals=ns.intervals)
+        except (RuntimeError, ValueError) as err:
+            raise SystemExit(f"jaxrod buckle: error: {err.args[0]}") from None
+        e = jaxrod.energies(rod, sol)
+        report.update(
+            gamma=ns.gamma,
+            max_abs_y=float(jaxrod.max_deflection(sol)),
+            converged=bool(sol.converged),
+            energy_bend=float(e.bending),
+            energy_stretch=float(e.stretching),
+            energy_foundation=float(e.foundation),
+            n3_bar=float(jaxrod.net_axial_stress(rod, sol)),
+            newton_steps=int(sol.num_steps),
+            max_defect=float(sol.max_defect),
+        )
+    if ns.out is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        os.makedirs(ns.out, exist_ok=True)
+        fig, ax = plt.subplots(figsize=(7, 3))
+        s0 = np.linspace(0.0, length, 400)
+        ax.plot(s0, np.asarray(mode(jnp.asarray(s0))), "--", label=r"mode $y_1(S_0)$ (2.24)")
+        if sol is not None:
+            x, y = (np.asarray(v) for v in jaxrod.shape(sol))
+            ax.plot(x, y, label=rf"buckled shape at $\gamma$ = {ns.gamma:g}")
+        ax.set_xlabel(r"$x$ (mode: $S_0$)")
+        ax.set_ylabel(r"$y$")
+        ax.set_title(rf"$k$ = {k:g}, $L_0$ = {length:g}, $\gamma^*$ = {report['gamma_crit']:.5f}")
+        ax.legend(loc="best", fontsize=8)
+        ax.set_aspect("equal" if sol is not None else "auto")
+        fig.tight_layout()
+        fig.savefig(os.path.join(ns.out, "buckle.png"), dpi=120)
+        plt.close(fig)
+        with open(os.path.join(ns.out, "buckle.json"), "w") as fh:
+            json.dump(report, fh, indent=2)
+    if ns.json:
+        print(json.dumps(report))
+    else:
+        for key, value in report.items():
+            print(f"{key:>18}: {value}")
+        if ns.out is not None:
+            print(f"wrote {os.path.join(ns.out, 'buckle.png')} and buckle.json")
+    return 0
+
+
+def main(argv=None):
+    """Entry point of the `jaxrod` command."""
+    ns = _parser().parse_args(argv)
+    if ns.command == "buckle":
+        return _buckle(ns)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,472 @@
+"""Benchmark: jaxrod's `solve_bvp` against `scipy.integrate.solve_bvp` on the buckled rod.
+
+The problem is the Chapter 2 extensible rod (L0 = 20, k = 0.15, gamma = 2.4), buckled on its
+primary branch, with state z = (x, y, theta, n_x, n_y, m) on u = S0 / L0 in [0, 1]. Both solvers
+get the same initial guess -- the converged state at gamma = 2.35 (a 16% smaller deflection) on a
+uniform mesh of N = 200 intervals -- and solve the rod at gamma = 2.4.
+
+Accuracy. Each solver's error is measured against a reference solved by jaxrod on a refined
+uniform mesh (3200 intervals; 1600 with --quick; the two differ by 7e-11 in max|y|, so the
+3200-interval reference is good to ~5e-12 by Richardson), as the error in the amplitude max|y| (the
+headline `jaxrod_error` / `scipy_error`) and, for information, in the whole y(u) profile
+(sup-norm over 20001 points of each solver's cubic Hermite interpolant). Both solvers use the same
+discretisation (4th-order Lobatto IIIA collocation), so scipy reaches jaxrod's accuracy on the
+same 201 nodes once its tolerance (which also sets its Newton stopping test) is tight enough.
+scipy's `tol` is calibrated in this run: it is the loosest of a list of tolerances whose max|y|
+error is not worse than jaxrod's (1% slack for round-off), in two set-ups:
+
+- "same mesh" (the headline `speedup_vs_scipy`): scipy on the same 201 nodes with mesh refinement
+  off (`max_nodes = 201`; scipy then reports status 1, "wanted more nodes", and returns the Newton
+  solution on the given mesh). Same discretisation, same measured accuracy.
+- "adaptive": scipy free to refine its mesh (`max_nodes = 100000`), as it is usually used; the
+  loosest tolerance not worse than jaxrod ends up much more accurate than jaxrod.
+
+scipy gets the analytic Jacobians `fun_jac` and `bc_jac` (vectorised numpy), its fastest
+configuration; the same-mesh time with finite-difference Jacobians is reported as well.
+
+Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.block_until_ready`,
+median over repeats; scipy median over repeats. Batched throughput: `jax.jit(jax.vmap(...))` over a
+batch of foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the vmapped function),
+all from the same guess; solves/s = batch / median warm time.
+
+Run: `python benchmarks/bvp_vs_scipy.py [--quick] [--profile]`. `--profile` adds a breakdown of
+one jaxrod Newton step (residual, Jacobian blocks, block factorisation, block solve) at N = 200,
+m = 6, serial and vmapped. The last line of output is one JSON object.
+"""
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy
+from scipy.integrate import solve_bvp as scipy_solve_bvp
+
+import jaxrod
+from jaxrod import _block_banded, _discretise
+
+LENGTH = 20.0
+STIFFNESS = 0.15
+GROWTH = 2.4
+GUESS_GROWTH = 2.35
+INTERVALS = 200
+TARGET_SPEEDUP = 20.0
+TARGET_THROUGHPUT = 2000.0
+# "Not worse than jaxrod" allows this relative slack (round-off in the error of either solver).
+SLACK = 1.01
+BATCH_BUDGET_S = 30.0
+SCIPY_TOLS = (1e-3, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 1e-8, 1e-10)
+DENSE = np.linspace(0.0, 1.0, 20001)
+
+
+# --------------------------------------------------------------------------------------------
+# The rod ODE in numpy for scipy (the same equations as jaxrod/_rod.py, E = 1, no imperfection).
+
+
+def make_scipy_problem(length, k, gamma):
+    def fun(u, z):
+        x, y, th, nx, ny, m = z
+        c, s = np.cos(th), np.sin(th)
+        ag = (1.0 + nx * c + ny * s) * gamma
+        return length * np.stack(
+            [ag * c, ag * s, gamma * m, k * (x - length * u), k * y, ag * (nx * s - ny * c)]
+        )
+
+    def fun_jac(u, z):
+        x, y, th, nx, ny, m = z
+        c, s = np.cos(th), np.sin(th)
+        n3 = nx * c + ny * s
+        a = 1.0 + n3
+        w = nx * s - ny * c  # = -d n3 / d theta
+        g = gamma
+        jac = np.zeros((6, 6, u.shape[0]))
+        jac[0, 2] = g * (-w * c - a * s)
+        jac[0, 3] = g * c * c
+        jac[0, 4] = g * s * c
+        jac[1, 2] = g * (-w * s + a * c)
+        jac[1, 3] = g * c * s
+        jac[1, 4] = g * s * s
+        jac[2, 5] = g
+        jac[3, 0] = k
+        jac[4, 1] = k
+        jac[5, 2] = g * (a * n3 - w * w)
+        jac[5, 3] = g * (c * w + a * s)
+        jac[5, 4] = g * (s * w - a * c)
+        return length * jac
+
+    def bc(za, zb):
+        return np.array([za[0], za[1], za[2], zb[0] - length, zb[1], zb[2]])
+
+    bc_a = np.zeros((6, 6))
+    bc_b = np.zeros((6, 6))
+    bc_a[0, 0] = bc_a[1, 1] = bc_a[2, 2] = 1.0
+    bc_b[3, 0] = bc_b[4, 1] = bc_b[5, 2] = 1.0
+
+    def bc_jac(za, zb):
+        return bc_a, bc_b
+
+    return fun, fun_jac, bc, bc_jac
+
+
+# --------------------------------------------------------------------------------------------
+# Measures shared by both solvers.
+
+
+def hermite_max_abs(x, y, yp):
+    """max |p(u)| of the piecewise cubic Hermite interpolant of (x, y, yp), exactly per interval."""
+    x, y, yp = (np.asarray(v, float) for v in (x, y, yp))
+    h = np.diff(x)
+    y0, y1, d0, d1 = y[:-1], y[1:], yp[:-1] * h, yp[1:] * h
+    # p'(t) = qa t^2 + qb t + qc on t in [0, 1].
+    qa = 6 * y0 + 3 * d0 - 6 * y1 + 3 * d1
+    qb = -6 * y0 - 4 * d0 + 6 * y1 - 2 * d1
+    qc = d0
+    best = np.max(np.abs(y))
+    disc = qb * qb - 4 * qa * qc
+    real = disc >= 0
+    root = np.sqrt(np.where(real, disc, 0.0))
+    for sign in (1.0, -1.0):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quad = (-qb + sign * root) / (2 * qa)
+            lin = -qc / qb
+        t = np.where(np.abs(qa) > 1e-300, quad, lin)
+        t = np.where(real & np.isfinite(t) & (t > 0) & (t < 1), t, 0.0)
+        p = (
+            (1 + 2 * t) * (1 - t) ** 2 * y0
+            + t * (1 - t) ** 2 * d0
+            + t**2 * (3 - 2 * t) * y1
+            + t**2 * (t - 1) * d1
+        )
+        best = max(best, float(np.max(np.abs(p))))
+    return best
+
+
+def jaxrod_measures(sol):
+    """(max|y|, y on the dense grid) of a jaxrod Solution."""
+    amp = hermite_max_abs(sol.mesh, sol.values[:, 1], sol.derivatives[:, 1])
+    prof = np.asarray(sol.evaluate(jnp.asarray(DENSE)))[:, 1]
+    return amp, prof
+
+
+def scipy_measures(res):
+    amp = hermite_max_abs(res.x, res.y[1], res.yp[1])
+    return amp, res.sol(DENSE)[1]
+
+
+# --------------------------------------------------------------------------------------------
+# Timing helpers.
+
+
+def time_jax(fn, *args, repeats):
+    jax.block_until_ready(fn(*args))  # warm (compiled already, but be sure)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def time_py(fn, repeats):
+    times = []
+    out = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times, out
+
+
+def load():
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def profile_jaxrod(rod, solver, guess, batch, repeats):
+    """Time the pieces of one jaxrod Newton step at N = INTERVALS, m = 6, serial and vmapped."""
+    mesh, x = guess.mesh, guess.values
+    n = x.shape[1]
+
+    def mk(k):
+        return jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
+
+    def residual(k):
+        return _discretise.residual(solver, mk(k), None, mesh, x, n)
+
+    def blocks(k):
+        return _discretise.jacobian_blocks(solver, mk(k), None, mesh, x, n)
+
+    def step(k):
+        model = mk(k)
+        r, rb = _discretise.residual(solver, model, None, mesh, x, n)
+        fact = _discretise.factorise_at(solver, model, None, mesh, x, n)
+        return _block_banded.solve(fact, -r, -rb)
+
+    out = {}
+    rows = []
+    for label, vm in (("serial", False), (f"vmap B={batch}", True)):
+        wrap = (lambda f: jax.jit(jax.vmap(f))) if vm else jax.jit
+        karg = jnp.linspace(0.14, 0.16, batch) if vm else jnp.asarray(STIFFNESS)
+        residual_f, blocks_f, step_f = wrap(residual), wrap(blocks), wrap(step)
+        fact_f = wrap(lambda a, b, ca, cb: _block_banded.factorise(a, b, ca, cb))
+        solve_f = wrap(_block_banded.solve)
+        blk = blocks_f(karg)
+        fact = fact_f(*blk)
+        r, rb = residual_f(karg)
+        per = batch if vm else 1
+        entry = {}
+        for name, fn, args in (
+            ("residual", residual_f, (karg,)),
+            ("jacobian_blocks", blocks_f, (karg,)),
+            ("factorise", fact_f, blk),
+            ("solve", solve_f, (fact, r, rb)),
+            ("newton_step", step_f, (karg,)),
+        ):
+            t, _ = time_jax(fn, *args, repeats=repeats)
+            entry[name] = 1e3 * t / per
+        out["vmap" if vm else "serial"] = entry
+        rows.append((label, entry))
+    full = eqx.filter_jit(lambda g: jaxrod.solve_bvp(rod, solver, g, throw=False))
+    sol = full(guess)
+    t, _ = time_jax(full, guess, repeats=repeats)
+    out["serial"]["solve_bvp"] = 1e3 * t
+    out["serial"]["newton_steps"] = int(sol.num_steps)
+    print(f"\njaxrod profile at N = {INTERVALS}, m = 6 (ms per problem; vmapped = total / batch):")
+    names = ("residual", "jacobian_blocks", "factorise", "solve", "newton_step")
+    print(f"  {'':14s}" + "".join(f"{nm:>17s}" for nm in names))
+    for label, entry in rows:
+        print(f"  {label:14s}" + "".join(f"{entry[nm]:17.3f}" for nm in names))
+    print(
+        f"  serial solve_bvp: {out['serial']['solve_bvp']:.2f} ms in "
+        f"{out['serial']['newton_steps']} Newton steps (each step also runs >= 1 line-search "
+        "residual + solve)"
+    )
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small batch, few repeats")
+    parser.add_argument("--profile", action="store_true", help="also time the Newton-step parts")
+    parser.add_argument("--batch", type=int, default=None, help="batch size (default 256/16)")
+    cli = parser.parse_args()
+    quick = cli.quick
+    batch = cli.batch or (16 if quick else 256)
+    jax_repeats = 10 if quick else 20
+    scipy_repeats = 3 if quick else 7
+    batch_repeats = 3 if quick else 5
+    ref_intervals = 1600 if quick else 3200
+
+    wall0 = time.perf_counter()
+    load_start = load()
+    device = jax.devices()[0]
+    print(
+        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
+        f"numpy {np.__version__}, python {platform.python_version()}; device "
+        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
+    )
+    solver = jaxrod.LobattoIIIA()
+    rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS, growth=GROWTH)
+
+    # 1. The buckled state and the refined reference.
+    t0 = time.perf_counter()
+    buckled = jaxrod.solve_buckled(rod)
+    print(f"solve_buckled: {time.perf_counter() - t0:.1f} s (includes compilation)")
+    t0 = time.perf_counter()
+    ref_mesh = jnp.linspace(0.0, 1.0, ref_intervals + 1)
+    ref = jaxrod.solve_bvp(
+        rod, solver, jaxrod.Guess(ref_mesh, buckled.evaluate(ref_mesh)), throw=False
+    )
+    if not bool(ref.converged):
+        raise RuntimeError(f"reference solve on {ref_intervals} intervals did not converge")
+    ref_amp, ref_prof = jaxrod_measures(ref)
+    print(
+        f"reference, {ref_intervals} intervals: max|y| = {ref_amp:.15f}, max defect "
+        f"{float(ref.max_defect):.1e} ({time.perf_counter() - t0:.1f} s incl. compilation)"
+    )
+
+    # 2. The shared initial guess: the converged state at gamma = 2.35 on N = 200 intervals.
+    mesh = jnp.linspace(0.0, 1.0, INTERVALS + 1)
+    t0 = time.perf_counter()
+    pre = jaxrod.solve_bvp(
+        rod.with_growth(GUESS_GROWTH), solver, jaxrod.Guess(mesh, buckled.evaluate(mesh)),
+        throw=False,
+    )
+    if not bool(pre.converged):
+        raise RuntimeError("the gamma = 2.35 solve for the initial guess did not converge")
+    guess = jaxrod.Guess(mesh, pre.values)
+    guess_amp = hermite_max_abs(pre.mesh, pre.values[:, 1], pre.derivatives[:, 1])
+    print(
+        f"initial guess: converged state at gamma = {GUESS_GROWTH} on {INTERVALS} intervals, "
+        f"max|y| = {guess_amp:.4f} (target {ref_amp:.4f}); {time.perf_counter() - t0:.1f} s "
+        "incl. compilation"
+    )
+
+    # 3. jaxrod, warm single solve.
+    def jax_solve(model, g):
+        return jaxrod.solve_bvp(model, solver, g, throw=False)
+
+    sol = jax_solve(rod, guess)
+    if not bool(sol.converged):
+        raise RuntimeError("jaxrod did not converge on the benchmark problem")
+    jax_t, _ = time_jax(jax_solve, rod, guess, repeats=jax_repeats)
+    jax_amp, jax_prof = jaxrod_measures(sol)
+    jax_err = abs(jax_amp - ref_amp)
+    jax_prof_err = float(np.max(np.abs(jax_prof - ref_prof)))
+    public_amp = float(jaxrod.max_deflection(sol))
+    if abs(public_amp - jax_amp) > 1e-12:
+        raise RuntimeError(f"max|y| measures disagree: {public_amp} vs {jax_amp}")
+
+    # 4. scipy, calibrated to jaxrod's accuracy, warm (numpy has nothing to compile).
+    fun, fun_jac, bc, bc_jac = make_scipy_problem(LENGTH, STIFFNESS, GROWTH)
+    x0 = np.asarray(mesh)
+    y0 = np.asarray(guess.values).T.copy()
+
+    def run_scipy(tol, max_nodes, analytic=True):
+        kw = dict(fun_jac=fun_jac, bc_jac=bc_jac) if analytic else {}
+        return scipy_solve_bvp(fun, bc, x0, y0, tol=tol, max_nodes=max_nodes, **kw)
+
+    setups = {"same mesh": INTERVALS + 1, "adaptive": 100000}
+    chosen = {}
+    calib_rows = []
+    for name, max_nodes in setups.items():
+        for tol in SCIPY_TOLS:
+            res = run_scipy(tol, max_nodes)
+            amp, prof = scipy_measures(res)
+            err = abs(amp - ref_amp)
+            ok_status = res.status == 0 or (name == "same mesh" and res.status == 1)
+            good = ok_status and err <= SLACK * jax_err
+            calib_rows.append((name, tol, res.status, res.x.shape[0], err, good))
+            if good:
+                chosen[name] = dict(tol=tol, res=res, err=err,
+                                    prof_err=float(np.max(np.abs(prof - ref_prof))))
+                break
+        if name not in chosen:
+            raise RuntimeError(f"scipy ({name}) did not reach jaxrod's accuracy at any tol")
+    print("\nscipy tol calibration (max|y| error; accepted = not worse than jaxrod's "
+          f"{jax_err:.3e} x {SLACK}):")
+    for name, tol, status, nodes, err, good in calib_rows:
+        print(f"  {name:9s} tol={tol:<7.0e} status={status} nodes={nodes:<6d} err={err:.3e}"
+              f"{'  <- chosen' if good else ''}")
+    for name, c in chosen.items():
+        tol, max_nodes = c["tol"], setups[name]
+        c["t"], _, _ = time_py(lambda: run_scipy(tol, max_nodes), scipy_repeats)
+    tol_sm = chosen["same mesh"]["tol"]
+    fd_t, _, fd_res = time_py(
+        lambda: run_scipy(tol_sm, INTERVALS + 1, analytic=False), scipy_repeats
+    )
+    fd_err = abs(scipy_measures(fd_res)[0] - ref_amp)
+
+    # 5. Batched throughput.
+    def batched(ks, values):
+        def one(k):
+            model = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
+            return jaxrod.solve_bvp(model, solver, jaxrod.Guess(mesh, values), throw=False)
+
+        return jax.vmap(one)(ks)
+
+    batched = jax.jit(batched)
+    ks = jnp.linspace(0.14, 0.16, batch)
+    t0 = time.perf_counter()
+    sols = jax.block_until_ready(batched(ks, guess.values))
+    batch_first = time.perf_counter() - t0
+    # Warm repeats: at least one, up to batch_repeats while they fit in BATCH_BUDGET_S.
+    batch_times = []
+    while len(batch_times) < batch_repeats and (
+        not batch_times or sum(batch_times) + batch_times[-1] <= BATCH_BUDGET_S
+    ):
+        t0 = time.perf_counter()
+        jax.block_until_ready(batched(ks, guess.values))
+        batch_times.append(time.perf_counter() - t0)
+    batch_t = statistics.median(batch_times)
+    conv = np.asarray(sols.converged)
+    steps = np.asarray(sols.num_steps)
+    amps = np.asarray(jax.vmap(jaxrod.max_deflection)(sols))
+    throughput = batch / batch_t
+
+    # 6. Report.
+    sm, ad = chosen["same mesh"], chosen["adaptive"]
+    speedup = sm["t"] / jax_t
+    speedup_ad = ad["t"] / jax_t
+    print(f"\nBuckled rod L0={LENGTH:g}, k={STIFFNESS:g}, gamma={GROWTH:g}; guess from gamma="
+          f"{GUESS_GROWTH:g}; N={INTERVALS} intervals, 6 unknowns per node")
+    print(f"reference: {ref_intervals} intervals, max|y| = {ref_amp:.12f}")
+    hdr = f"  {'solver':34s} {'warm ms':>9s} {'nodes':>6s} {'max|y| err':>11s} {'y(u) err':>10s}"
+    print(hdr)
+    print(f"  {'jaxrod LobattoIIIA':34s} {1e3 * jax_t:9.2f} {INTERVALS + 1:6d} {jax_err:11.3e} "
+          f"{jax_prof_err:10.3e}   ({int(sol.num_steps)} Newton steps)")
+    for name, c in chosen.items():
+        label = f"scipy {name}, tol={c['tol']:.0e}"
+        print(f"  {label:34s} {1e3 * c['t']:9.2f} {c['res'].x.shape[0]:6d} {c['err']:11.3e} "
+              f"{c['prof_err']:10.3e}   (status {c['res'].status}, {c['res'].niter} iterations)")
+    label = "scipy same mesh, FD jacobian"
+    print(f"  {label:34s} {1e3 * fd_t:9.2f} {fd_res.x.shape[0]:6d} {fd_err:11.3e}")
+    print(f"speedup vs scipy, same mesh (headline): {speedup:.2f}x   "
+          f"[target >= {TARGET_SPEEDUP:g}x: {'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}]")
+    print(f"speedup vs scipy, adaptive:             {speedup_ad:.2f}x")
+    print(f"batched: {batch} solves (k in [0.14, 0.16]) in {1e3 * batch_t:.1f} ms warm "
+          f"(median of {len(batch_times)}; first call {batch_first:.1f} s) -> "
+          f"{throughput:.1f} solves/s   [target >= "
+          f"{TARGET_THROUGHPUT:g}: {'met' if throughput >= TARGET_THROUGHPUT else 'NOT met'}]; "
+          f"converged {conv.mean():.0%}, Newton steps {steps.min()}-{steps.max()}, "
+          f"max|y| {amps.min():.4f}-{amps.max():.4f}")
+    print(f"serial jaxrod for comparison: {1 / jax_t:.1f} solves/s")
+
+    profile = None
+    if cli.profile:
+        profile = profile_jaxrod(rod, solver, guess, 16 if quick else 64, 5 if quick else 10)
+
+    load_end = load()
+    total = time.perf_counter() - wall0
+    print(f"total {total:.0f} s; load average at start {load_start}, at end {load_end}")
+    out = {
+        "speedup_vs_scipy": speedup,
+        "batched_solves_per_s": throughput,
+        "jaxrod_error": jax_err,
+        "scipy_error": sm["err"],
+        "jaxrod_ms": 1e3 * jax_t,
+        "scipy_ms": 1e3 * sm["t"],
+        "scipy_tol": sm["tol"],
+        "scipy_nodes": int(sm["res"].x.shape[0]),
+        "speedup_vs_scipy_adaptive": speedup_ad,
+        "scipy_adaptive_ms": 1e3 * ad["t"],
+        "scipy_adaptive_tol": ad["tol"],
+        "scipy_adaptive_nodes": int(ad["res"].x.shape[0]),
+        "scipy_adaptive_error": ad["err"],
+        "scipy_fd_jac_ms": 1e3 * fd_t,
+        "jaxrod_profile_error": jax_prof_err,
+        "scipy_profile_error": sm["prof_err"],
+        "reference_intervals": ref_intervals,
+        "jaxrod_newton_steps": int(sol.num_steps),
+        "batch": batch,
+        "batch_ms": 1e3 * batch_t,
+        "batch_repeats": len(batch_times),
+        "batch_converged_fraction": float(conv.mean()),
+        "intervals": INTERVALS,
+        "unknowns": 6,
+        "targets_met": bool(speedup >= TARGET_SPEEDUP and throughput >= TARGET_THROUGHPUT),
+        "device": f"{device.platform}:{device.device_kind}",
+        "cpus": os.cpu_count(),
+        "load_start": load_start,
+        "load_end": load_end,
+        "quick": quick,
+        "total_s": total,
+    }
+    if profile is not None:
+        out["profile_ms"] = profile
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,5 +1,6 @@
 """Mesh refinement to a requested tolerance (a Python loop around the jitted solve)."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,15 +24,10 @@ def _pad(mesh: np.ndarray, values: np.ndarray, bucket: int):
 
 
 def _trim(sol: Solution, nodes: int) -> Solution:
-    return Solution(
-        mesh=sol.mesh[:nodes],
-        values=sol.values[:nodes],
-        derivatives=sol.derivatives[:nodes],
-        parameters=sol.parameters,
-        result=sol.result,
-        num_steps=sol.num_steps,
-        residual_norm=sol.residual_norm,
-        defect=sol.defect[: nodes - 1],
+    return eqx.tree_at(
+        lambda s: (s.mesh, s.values, s.derivatives, s.defect),
+        sol,
+        (sol.mesh[:nodes], sol.values[:nodes], sol.derivatives[:nodes], sol.defect[: nodes - 1]),
     )
 
 
@@ -95,13 +91,4 @@ def solve_bvp_adaptive(
     )
     if throw:
         raise RuntimeError(message)
-    return Solution(
-        mesh=sol.mesh,
-        values=sol.values,
-        derivatives=sol.derivatives,
-        parameters=sol.parameters,
-        result=RESULTS.mesh_too_coarse,
-        num_steps=sol.num_steps,
-        residual_norm=sol.residual_norm,
-        defect=sol.defect,
-    )
+    return eqx.tree_at(lambda s: s.result, sol, RESULTS.mesh_too_coarse)

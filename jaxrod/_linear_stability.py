@@ -64,16 +64,7 @@ def flat_state(
     values = jnp.zeros((mesh.shape[0], 6)).at[:, X].set(red.values[:, 0])
     values = values.at[:, NX].set(red.values[:, 1])
     derivs = jax.vmap(lambda u, z: rod.vector_field(u, z, _EMPTY, None))(mesh, values)
-    return Solution(
-        mesh=mesh,
-        values=values,
-        derivatives=derivs,
-        parameters=_EMPTY,
-        result=red.result,
-        num_steps=red.num_steps,
-        residual_norm=red.residual_norm,
-        defect=red.defect,
-    )
+    return eqx.tree_at(lambda s: (s.values, s.derivatives), red, (values, derivs))
 
 
 class CriticalGrowthProblem(AbstractBVP):
@@ -231,26 +222,8 @@ def numerical_critical_growth(
     within = (gstar >= a - tol) & (gstar <= b + tol)
     result = RESULTS.where(sol.converged & within & found, RESULTS.successful, RESULTS.singular)
     result = RESULTS.where(sol.converged, result, sol.result)
-    mode = Solution(
-        mesh=mesh,
-        values=sol.values[:, 6:12],
-        derivatives=sol.derivatives[:, 6:12],
-        parameters=_EMPTY,
-        result=sol.result,
-        num_steps=sol.num_steps,
-        residual_norm=sol.residual_norm,
-        defect=sol.defect,
-    )
-    base = Solution(
-        mesh=mesh,
-        values=sol.values[:, :6],
-        derivatives=sol.derivatives[:, :6],
-        parameters=_EMPTY,
-        result=sol.result,
-        num_steps=sol.num_steps,
-        residual_norm=sol.residual_norm,
-        defect=sol.defect,
-    )
+    mode = sol.components(slice(6, 12))
+    base = sol.components(slice(0, 6))
     out = CriticalGrowth(
         growth=gstar, mode=mode, flat=base, bracket=jnp.stack([a, b]), result=result
     )

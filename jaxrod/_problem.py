@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 
 from ._custom_types import Args, ParameterVector, Scalar, StateVector
-from ._solution import Solution
 
 
 class AbstractBVP(eqx.Module):
@@ -156,13 +155,8 @@ class InteriorSplit(AbstractBVP):
         values = jnp.concatenate([sol.values[:, :n], sol.values[1:, n:]])
         q = sol.parameters
         derivs = jax.vmap(lambda u, z: self.model.vector_field(u, z, q, args))(mesh, values)
-        return Solution(
-            mesh=mesh,
-            values=values,
-            derivatives=derivs,
-            parameters=q,
-            result=sol.result,
-            num_steps=sol.num_steps,
-            residual_norm=sol.residual_norm,
-            defect=jnp.concatenate([sol.defect, sol.defect]),
+        return eqx.tree_at(
+            lambda s: (s.mesh, s.values, s.derivatives, s.defect),
+            sol,
+            (mesh, values, derivs, jnp.concatenate([sol.defect, sol.defect])),
         )

@@ -31,16 +31,27 @@ class AbstractPlanarRod(AbstractBVP):
 
     with `' = d/dS0`, `gamma(S0) = growth * growth_profile(S0)`, clamped ends
     `x(0) = y(0) = theta(0) = 0`, `x(L0) = L0`, `y(L0) = theta(L0) = 0`. The elastic stretch
-    `alpha` is where the extensible and inextensible rods differ (`stretch`).
+    `alpha` is where the extensible and inextensible rods differ (`stretch`); the fields and
+    constructor arguments are shared and documented on [`jaxrod.ExtensibleRod`][].
     """
 
-    length: eqx.AbstractVar[Float[Array, ""]]
-    growth: eqx.AbstractVar[Float[Array, ""]]
-    foundation_stiffness: eqx.AbstractVar[AbstractProfile]
-    stiffness: eqx.AbstractVar[AbstractProfile]
-    growth_profile: eqx.AbstractVar[AbstractProfile]
-    imperfection: eqx.AbstractVar[Float[Array, ""]]
-    imperfection_shape: eqx.AbstractVar[AbstractProfile]
+    length: Float[Array, ""]
+    growth: Float[Array, ""]
+    foundation_stiffness: AbstractProfile
+    stiffness: AbstractProfile
+    growth_profile: AbstractProfile
+    imperfection: Float[Array, ""]
+    imperfection_shape: AbstractProfile
+
+    def __init__(self, length=20.0, growth=1.0, foundation_stiffness=0.15, stiffness=1.0,
+                 growth_profile=1.0, imperfection=0.0, imperfection_shape=0.0):
+        self.length = _scalar(length)
+        self.growth = _scalar(growth)
+        self.foundation_stiffness = as_profile(foundation_stiffness)
+        self.stiffness = as_profile(stiffness)
+        self.growth_profile = as_profile(growth_profile)
+        self.imperfection = _scalar(imperfection)
+        self.imperfection_shape = as_profile(imperfection_shape)
 
     @abc.abstractmethod
     def stretch(self, n3: Scalar, stiffness: Scalar) -> Scalar:
@@ -118,17 +129,6 @@ class AbstractPlanarRod(AbstractBVP):
         return eqx.tree_at(lambda r: r.growth, self, _scalar(growth))
 
 
-def _rod_init(self, length, growth, foundation_stiffness, stiffness, growth_profile,
-              imperfection, imperfection_shape):
-    self.length = _scalar(length)
-    self.growth = _scalar(growth)
-    self.foundation_stiffness = as_profile(foundation_stiffness)
-    self.stiffness = as_profile(stiffness)
-    self.growth_profile = as_profile(growth_profile)
-    self.imperfection = _scalar(imperfection)
-    self.imperfection_shape = as_profile(imperfection_shape)
-
-
 class ExtensibleRod(AbstractPlanarRod):
     """The extensible rod of Chapter 2: `alpha = 1 + n3 / E(S0)` (2.12).
 
@@ -146,19 +146,6 @@ class ExtensibleRod(AbstractPlanarRod):
     Heterogeneity (2.39) is `jaxrod.Multiplicative(mu0, eps, jaxrod.Cosine())`.
     """
 
-    length: Float[Array, ""]
-    growth: Float[Array, ""]
-    foundation_stiffness: AbstractProfile
-    stiffness: AbstractProfile
-    growth_profile: AbstractProfile
-    imperfection: Float[Array, ""]
-    imperfection_shape: AbstractProfile
-
-    def __init__(self, length=20.0, growth=1.0, foundation_stiffness=0.15, stiffness=1.0,
-                 growth_profile=1.0, imperfection=0.0, imperfection_shape=0.0):
-        _rod_init(self, length, growth, foundation_stiffness, stiffness, growth_profile,
-                  imperfection, imperfection_shape)
-
     def stretch(self, n3, stiffness):
         return 1 + n3 / stiffness
 
@@ -166,19 +153,6 @@ class ExtensibleRod(AbstractPlanarRod):
 class InextensibleRod(AbstractPlanarRod):
     """The inextensible limit (Fig. 2.7): `alpha = 1`. The flat state does not exist for
     `gamma > 1`. Same arguments as [`jaxrod.ExtensibleRod`][]."""
-
-    length: Float[Array, ""]
-    growth: Float[Array, ""]
-    foundation_stiffness: AbstractProfile
-    stiffness: AbstractProfile
-    growth_profile: AbstractProfile
-    imperfection: Float[Array, ""]
-    imperfection_shape: AbstractProfile
-
-    def __init__(self, length=20.0, growth=1.0, foundation_stiffness=0.15, stiffness=1.0,
-                 growth_profile=1.0, imperfection=0.0, imperfection_shape=0.0):
-        _rod_init(self, length, growth, foundation_stiffness, stiffness, growth_profile,
-                  imperfection, imperfection_shape)
 
     def stretch(self, n3, stiffness):
         return jnp.ones_like(n3)

@@ -123,6 +123,15 @@ class Solution(eqx.Module):
         """The largest per-interval relative defect (the error estimate)."""
         return jnp.max(self.defect, axis=-1)
 
+    def components(self, columns: slice) -> "Solution":
+        """The solution restricted to some state components (e.g. one block of a stacked
+        problem), keeping mesh, result and statistics."""
+        return eqx.tree_at(
+            lambda s: (s.values, s.derivatives, s.parameters),
+            self,
+            (self.values[:, columns], self.derivatives[:, columns], self.parameters[:0]),
+        )
+
     def evaluate(self, u):
         """The state at `u` (scalar or array) from the cubic Hermite interpolant, O(h^4)."""
         return hermite_evaluate(self.mesh, self.values, self.derivatives, u)

@@ -222,10 +222,15 @@ def test_energies_and_stress_against_fine_quadrature(buckled):
 
 def test_adaptive_mesh_reaches_tolerance(buckled):
     rod, sol, _ = buckled
-    mesh = jnp.linspace(0.0, 1.0, 41)
-    adaptive = jaxrod.solve_bvp_adaptive(rod, jaxrod.Guess(mesh, sol.evaluate(mesh)), tol=1e-7)
-    assert float(adaptive.max_defect) <= 1e-7
-    assert abs(float(jaxrod.max_deflection(adaptive)) - float(jaxrod.max_deflection(sol))) < 1e-6
+    mesh = jnp.linspace(0.0, 1.0, 61)
+    adaptive = jaxrod.solve_bvp_adaptive(rod, jaxrod.Guess(mesh, sol.evaluate(mesh)), tol=1e-6)
+    assert float(adaptive.max_defect) <= 1e-6
+    assert adaptive.mesh.shape[0] > 61
+    _, ref = _scipy_rod(L0, K, GAMMA, sol, tol=1e-9)
+    assert abs(float(jaxrod.max_deflection(adaptive)) - ref) < 1e-5
+    with pytest.raises(RuntimeError, match="max_nodes"):
+        jaxrod.solve_bvp_adaptive(rod, jaxrod.Guess(mesh, sol.evaluate(mesh)), tol=1e-12,
+                                  max_nodes=100)
 
 
 # --------------------------------------------------------------------------------------------

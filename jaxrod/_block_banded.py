@@ -28,13 +28,7 @@ import jax.numpy as jnp
 from ._custom_types import Array, Float
 
 
-class BlockFactorisation(eqx.Module):
-    """Factorisation of a block-bidiagonal system with (possibly coupled) boundary rows.
-
-    Produced by [`jaxrod.factorise`][]; pass it to [`jaxrod.solve`][] for each right-hand side.
-    Also carries `log_abs_det` and `sign_det` of the whole system (the sign up to a factor that
-    depends only on N and m: sign changes along a parameter path at a fixed mesh are meaningful).
-    """
+class _CyclicReduction(eqx.Module):
 
     qt: Float[Array, "levels pairs 2m 2m"] | None
     r_inv: Float[Array, "levels pairs m m"] | None
@@ -94,15 +88,15 @@ def _identity_rows(count, m, dtype):
     return -eye, eye
 
 
-def factorise(
+def _cr_factorise(
     a: Float[Array, "N m m"],
     b: Float[Array, "N m m"],
     ca: Float[Array, "m m"],
     cb: Float[Array, "m m"],
     *,
     determinant_only: bool = False,
-) -> BlockFactorisation:
-    """Factorise `A_i X_i + B_i X_{i+1} = r_i`, `C_a X_0 + C_b X_N = r_bc` in O(N m^3).
+) -> "BlockFactorisation":
+    """Cyclic reduction of `A_i X_i + B_i X_{i+1} = r_i`, `C_a X_0 + C_b X_N = r_bc`.
 
     **Arguments:**
 
@@ -148,7 +142,7 @@ def factorise(
         [jnp.concatenate([a[0], b[0]], axis=1), jnp.concatenate([ca, cb], axis=1)], axis=0
     )
     sd, ld = jnp.linalg.slogdet(final)
-    return BlockFactorisation(
+    return _CyclicReduction(
         qt=qt,
         r_inv=r_inv,
         ga=ga,
@@ -160,8 +154,8 @@ def factorise(
     )
 
 
-def solve(
-    fact: BlockFactorisation, r: Float[Array, "N m"], r_bc: Float[Array, " m"]
+def _cr_solve(
+    fact: _CyclicReduction, r: Float[Array, "N m"], r_bc: Float[Array, " m"]
 ) -> Float[Array, "N+1 m"]:
     """Solve the factorised system for the node unknowns `X`, shape `(N + 1, m)`.
 
@@ -193,3 +187,135 @@ def solve(
 
     known, _ = jax.lax.scan(backward, known, (tops, fact.ga, fact.gc, fact.r_inv), reverse=True)
     return known[: num + 1]
+
+
+class _Chunks(eqx.Module):
+    qt: Float[Array, "chunks steps 2m 2m"] | None
+    r_inv: Float[Array, "chunks steps m m"] | None
+    g0: Float[Array, "chunks steps m m"] | None
+    g2: Float[Array, "chunks steps m m"] | None
+
+
+class BlockFactorisation(eqx.Module):
+    """Factorisation of a block-bidiagonal system with (possibly coupled) boundary rows.
+
+    Produced by [`jaxrod.factorise`][]; pass it to [`jaxrod.solve`][] for each right-hand side.
+    Also carries `log_abs_det` and `sign_det` of the whole system (the sign up to a factor that
+    depends only on N and m: sign changes along a parameter path at a fixed mesh are meaningful).
+    """
+
+    chunks: _Chunks
+    reduced: _CyclicReduction
+    log_abs_det: Float[Array, ""]
+    sign_det: Float[Array, ""]
+    num_intervals: int = eqx.field(static=True)
+    chunk_length: int = eqx.field(static=True)
+
+
+def _chunk_length(num: int) -> int:
+    length = 1
+    while length * length < num:
+        length *= 2
+    return max(length, 2)
+
+
+def factorise(
+    a: Float[Array, "N m m"],
+    b: Float[Array, "N m m"],
+    ca: Float[Array, "m m"],
+    cb: Float[Array, "m m"],
+    *,
+    determinant_only: bool = False,
+) -> BlockFactorisation:
+    """Factorise `A_i X_i + B_i X_{i+1} = r_i`, `C_a X_0 + C_b X_N = r_bc` in O(N m^3).
+
+    The intervals are cut into chunks of about sqrt(N); inside every chunk (all chunks at once)
+    the interior nodes are eliminated one after the other by QR of the two blocks touching each
+    node, leaving one equation per chunk between its end nodes; those are solved together with
+    the boundary rows by the cyclic reduction described in the module docstring. Both stages use
+    only orthogonal eliminations, so the whole is backward stable.
+
+    **Arguments:**
+
+    - `a`, `b`: the interval blocks, shape `(N, m, m)`.
+    - `ca`, `cb`: the boundary blocks, shape `(m, m)`.
+    - `determinant_only`: keep only `log_abs_det` and `sign_det` (much less memory when scanning
+      determinants over a batch); the result cannot be used with `solve`.
+
+    **Returns:** a [`jaxrod.BlockFactorisation`][].
+    """
+    num, m = a.shape[0], a.shape[1]
+    length = _chunk_length(num)
+    chunks = -(-num // length)
+    pad_a, pad_b = _identity_rows(chunks * length - num, m, a.dtype)
+    a = jnp.concatenate([a, pad_a]).reshape(chunks, length, m, m)
+    b = jnp.concatenate([b, pad_b]).reshape(chunks, length, m, m)
+
+    def step(carry, ab):
+        ac, bc, logdet, sign = carry
+        aj, bj = ab
+        qt, rfull, parity = _householder(jnp.concatenate([bc, aj], axis=1))
+        left = qt[:, :, :m] @ ac
+        right = qt[:, :, m:] @ bj
+        rtop = rfull[:, :m, :]
+        diag = jnp.diagonal(rtop, axis1=-2, axis2=-1)
+        logdet = logdet + jnp.sum(jnp.log(jnp.abs(diag)))
+        sign = sign * jnp.prod(jnp.sign(diag)) * jnp.prod(1 - 2 * parity)
+        carry = (left[:, m:], right[:, m:], logdet, sign)
+        if determinant_only:
+            return carry, None
+        return carry, (qt, _upper_inverse(rtop), left[:, :m], right[:, :m])
+
+    init = (a[:, 0], b[:, 0], jnp.zeros((), a.dtype), jnp.ones((), a.dtype))
+    rest = (jnp.swapaxes(a[:, 1:], 0, 1), jnp.swapaxes(b[:, 1:], 0, 1))
+    (ac, bc, logdet, sign), stored = jax.lax.scan(step, init, rest)
+    if determinant_only:
+        parts = _Chunks(None, None, None, None)
+    else:
+        parts = _Chunks(*(jnp.swapaxes(x, 0, 1) for x in stored))
+    reduced = _cr_factorise(ac, bc, ca, cb, determinant_only=determinant_only)
+    return BlockFactorisation(
+        chunks=parts,
+        reduced=reduced,
+        log_abs_det=logdet + reduced.log_abs_det,
+        sign_det=sign * reduced.sign_det,
+        num_intervals=num,
+        chunk_length=length,
+    )
+
+
+def solve(
+    fact: BlockFactorisation, r: Float[Array, "N m"], r_bc: Float[Array, " m"]
+) -> Float[Array, "N+1 m"]:
+    """Solve the factorised system for the node unknowns `X`, shape `(N + 1, m)`.
+
+    Linear in `(r, r_bc)`, so it can be transposed by `jax.linear_transpose` (the adjoint solve
+    used for reverse-mode implicit differentiation).
+    """
+    num, m, length = fact.num_intervals, r.shape[1], fact.chunk_length
+    chunks = -(-num // length)
+    r = jnp.concatenate([r, jnp.zeros((chunks * length - num, m), r.dtype)])
+    r = r.reshape(chunks, length, m)
+    parts = fact.chunks
+
+    def forward(rc, level):
+        rj, qt = level
+        t = jnp.einsum("cij,cj->ci", qt, jnp.concatenate([rc, rj], axis=1))
+        return t[:, m:], t[:, :m]
+
+    steps = (jnp.swapaxes(r[:, 1:], 0, 1), jnp.swapaxes(parts.qt, 0, 1))
+    rc, tops = jax.lax.scan(forward, r[:, 0], steps)
+    ends = _cr_solve(fact.reduced, rc, r_bc)  # (chunks + 1, m): the chunk end nodes
+    start = ends[:-1]
+
+    def backward(x_next, level):
+        t, r_inv, g0, g2 = level
+        rhs = t - jnp.einsum("cij,cj->ci", g0, start) - jnp.einsum("cij,cj->ci", g2, x_next)
+        x = jnp.einsum("cij,cj->ci", r_inv, rhs)
+        return x, x
+
+    levels = (tops,) + tuple(jnp.swapaxes(x, 0, 1) for x in (parts.r_inv, parts.g0, parts.g2))
+    _, interior = jax.lax.scan(backward, ends[1:], levels, reverse=True)
+    interior = jnp.swapaxes(interior, 0, 1)  # (chunks, length - 1, m)
+    nodes = jnp.concatenate([start[:, None], interior], axis=1).reshape(chunks * length, m)
+    return jnp.concatenate([nodes, ends[-1:]])[: num + 1]

@@ -119,9 +119,10 @@ def solve_bvp(
 
     **Returns:** a [`jaxrod.Solution`][].
 
-    The function is jitted; repeated calls with the same shapes do not recompile. It `vmap`s over
-    model parameters, `args` and guesses. Use [`jaxrod.solve_bvp_adaptive`][] to ask for a
-    tolerance instead of giving a mesh.
+    The function is jitted; repeated calls with arrays of the same shapes do not recompile (pass
+    varying numbers as JAX arrays: plain Python floats are static under `eqx.filter_jit`, so a new
+    value compiles again). It `vmap`s over model parameters, `args` and guesses. Use
+    [`jaxrod.solve_bvp_adaptive`][] to ask for a tolerance instead of giving a mesh.
     """
     del adjoint
     _check_guess(model, guess, args)

@@ -26,7 +26,9 @@ def damped_newton(solver, model, args, mesh, x0, n):
 
     The damping uses Deuflhard's affine-invariant natural monotonicity test: a trial step
     `x + lam dx` is accepted when the simplified Newton correction `J^{-1} F(x + lam dx)` (with
-    the factorisation at `x`) is smaller than `(1 - lam/2) |dx|`; otherwise `lam` is halved.
+    the factorisation at `x`) is smaller than `(1 - lam/2) |dx|`; otherwise `lam` is halved. The
+    iteration stops when a Newton step, or the simplified correction after a full step, is below
+    the tolerance `max |dx| / (atol + rtol |x|) <= 1`.
 
     Returns `(x, num_steps, status)`.
     """
@@ -46,27 +48,32 @@ def damped_newton(solver, model, args, mesh, x0, n):
         singular = ~jnp.all(jnp.isfinite(dx))
 
         def ls_cond(ls):
-            lam, accepted, _ = ls
+            lam, accepted, _, _ = ls
             return (~accepted) & (lam > 2.0**-_MAX_HALVINGS)
 
         def ls_body(ls):
-            lam, _, _ = ls
+            lam, _, _, _ = ls
             xt = x + lam * dx
             rt, rbt = residual(solver, model, args, mesh, xt, n)
             dxt = solve(fact, -rt, -rbt)
             ok = jnp.all(jnp.isfinite(dxt)) & (
                 _scaled_norm(dxt, x, rtol, atol) <= (1 - 0.5 * lam) * norm_dx + 1.0
             )
-            return jnp.where(ok, lam, 0.5 * lam), ok, xt
+            return jnp.where(ok, lam, 0.5 * lam), ok, xt, dxt
 
         # A step already below tolerance is taken in full without a line search.
         small = norm_dx <= 1.0
         lam0 = jnp.asarray(1.0, x.dtype)
-        lam, accepted, xt = lax.while_loop(
-            ls_cond, ls_body, (lam0, small | singular | ~finite_x, x + dx)
+        skip = small | singular | ~finite_x
+        lam, accepted, xt, dxt = lax.while_loop(
+            ls_cond, ls_body, (lam0, skip, x + dx, jnp.zeros_like(dx))
         )
+        # Deuflhard's termination: after a full step, a simplified Newton correction below
+        # tolerance means the iterate has converged; apply it and stop without refactorising.
+        done = (~skip) & accepted & (lam == 1.0) & (_scaled_norm(dxt, xt, rtol, atol) <= 1.0)
+        xt = jnp.where(done, xt + dxt, xt)
         x_new = jnp.where(singular | ~finite_x, x, xt)
-        status = jnp.where(small, CONVERGED, RUNNING)
+        status = jnp.where(small | done, CONVERGED, RUNNING)
         status = jnp.where(singular, SINGULAR, status)
         status = jnp.where(~finite_x, NONFINITE, status)
         return x_new, step + 1, status

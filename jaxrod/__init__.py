@@ -24,6 +24,11 @@ from ._buckle import (  # noqa: E402
 )
 from ._bvp import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_bvp  # noqa: E402
 from ._collocation import LobattoIIIA as LobattoIIIA  # noqa: E402
+from ._continuation import (  # noqa: E402
+    ArclengthProblem as ArclengthProblem,
+    Branch as Branch,
+    continue_branch as continue_branch,
+)
 from ._dispersion import (  # noqa: E402
     BucklingMode as BucklingMode,
     buckling_mode as buckling_mode,

@@ -313,3 +313,64 @@ def test_profiles_reject_bad_shapes():
         jaxrod.Interpolated(np.ones(1))
     with pytest.raises(ValueError, match="profile"):
         jaxrod.as_profile(np.ones((2, 2)))
+
+
+# --------------------------------------------------------------------------------------------
+# Heterogeneity in E and gamma, and the foundation imperfection
+
+
+def _scipy_flat(length, k, e_of, g_of):
+    """The flat state x' = gamma (1 + n_x / E), n_x' = k (x - S0) by scipy."""
+
+    def fun(s, z):
+        return np.vstack([g_of(s) * (1 + z[1] / e_of(s)), k * (z[0] - s)])
+
+    def bc(za, zb):
+        return np.array([za[0], zb[0] - length])
+
+    s = np.linspace(0.0, length, 101)
+    res = scipy.integrate.solve_bvp(fun, bc, s, np.vstack([s, 0 * s]), tol=1e-10,
+                                    max_nodes=100000)
+    assert res.success, res.message
+    return res.sol
+
+
+@pytest.mark.parametrize("which", ["stiffness", "growth_profile"])
+def test_flat_state_with_heterogeneity_matches_scipy(which):
+    xi = lambda s: 1 + 0.4 * np.cos(2 * np.pi * s / L0)
+    profile = jaxrod.Multiplicative(1.0, 0.4, jaxrod.Cosine())
+    gamma0 = 1.3
+    rod = jaxrod.ExtensibleRod(length=L0, foundation_stiffness=K, growth=gamma0,
+                               **{which: profile})
+    flat = jaxrod.flat_state(rod, jnp.linspace(0.0, 1.0, 401))
+    e_of = xi if which == "stiffness" else (lambda s: np.ones_like(s))
+    g_of = (lambda s: gamma0 * xi(s)) if which == "growth_profile" else (lambda s: gamma0 + 0 * s)
+    ref = _scipy_flat(L0, K, e_of, g_of)(np.asarray(flat.mesh) * L0)
+    np.testing.assert_allclose(flat.values[:, 0], ref[0], atol=1e-8)
+    np.testing.assert_allclose(flat.values[:, 3], ref[1], atol=1e-8)
+    # The heterogeneity makes the flat state non-uniform: x is no longer S0.
+    assert np.max(np.abs(np.asarray(flat.values[:, 0] - flat.mesh * L0))) > 1e-3
+
+
+def test_imperfection_gives_a_linear_response_below_critical_growth():
+    """Below gamma*, the additive imperfection (2.47) deflects the rod in proportion to eps."""
+    gamma = 2.0
+    mesh = jnp.linspace(0.0, 1.0, 201)
+    flat = jnp.zeros((201, 6)).at[:, 0].set(mesh * L0).at[:, 3].set(1 / gamma - 1)
+
+    @eqx.filter_jit
+    def deflection(eps):
+        rod = jaxrod.ExtensibleRod(length=L0, foundation_stiffness=K, growth=gamma,
+                                   imperfection=eps, imperfection_shape=jaxrod.Cosine(2.0))
+        sol = jaxrod.solve_bvp(rod, SOLVER, jaxrod.Guess(mesh, flat))
+        return sol.values[100, 1], jaxrod.max_deflection(sol)
+
+    y1, a1 = deflection(f64(1e-3))
+    y2, a2 = deflection(f64(2e-3))
+    y0, a0 = deflection(f64(0.0))
+    assert float(a0) < 1e-14
+    assert float(a1) > 1e-5
+    # Linear response, up to the O(eps^2) from the nonlinearity (odd in eps by symmetry: O(eps^3)).
+    assert abs(float(y2) / float(y1) - 2) < 1e-4
+    ym, _ = deflection(f64(-1e-3))
+    assert abs(float(ym) + float(y1)) < 1e-10

@@ -37,6 +37,31 @@ from ._dispersion import (  # noqa: E402
     dispersion_relation as dispersion_relation,
     infinite_critical_growth as infinite_critical_growth,
 )
+from ._growth1d import (  # noqa: E402
+    PROFILE_CLASSES as PROFILE_CLASSES,
+    AbstractGrowthLaw as AbstractGrowthLaw,
+    EverPresentFeedback as EverPresentFeedback,
+    ThresholdFeedback as ThresholdFeedback,
+    WntGrowth as WntGrowth,
+    classify_profile as classify_profile,
+    incremental_growth as incremental_growth,
+    profile_class_name as profile_class_name,
+    rigid_growth as rigid_growth,
+    rigid_growth_everpresent as rigid_growth_everpresent,
+    rigid_growth_threshold as rigid_growth_threshold,
+    wnt as wnt,
+)
+from ._homeostasis import (  # noqa: E402
+    HomeostasisSolution as HomeostasisSolution,
+    bimodality_condition as bimodality_condition,
+    bimodality_threshold as bimodality_threshold,
+    homeostasis_growth as homeostasis_growth,
+    homeostasis_rhs as homeostasis_rhs,
+    homeostasis_series as homeostasis_series,
+    is_bimodal as is_bimodal,
+    slough_rate as slough_rate,
+    solve_homeostasis as solve_homeostasis,
+)
 from ._linear_stability import (  # noqa: E402
     CriticalGrowth as CriticalGrowth,
     CriticalGrowthProblem as CriticalGrowthProblem,

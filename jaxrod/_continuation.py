@@ -9,6 +9,7 @@ import numpy as np
 
 from ._bvp import solve_bvp
 from ._collocation import LobattoIIIA
+from ._discretise import factorise_at
 from ._problem import AbstractBVP
 from ._solution import Guess, Solution
 from ._solver_base import AbstractBVPSolver
@@ -60,8 +61,19 @@ class ArclengthProblem(AbstractBVP):
 
 
 @eqx.filter_jit
-def _corrector(problem, solver, guess, args):
+def _corrector(problem, guess, solver, args):
     return solve_bvp(problem, solver, guess, args, throw=False)
+
+
+@eqx.filter_jit
+def _sign_det(problem, solver, sol, args):
+    """Sign of the determinant of the bordered (arclength) Jacobian at a corrected point: it
+    changes sign at branch points but not at folds (Keller's test function)."""
+    n = sol.values.shape[1]
+    params = jnp.broadcast_to(sol.parameters, (sol.values.shape[0],) + sol.parameters.shape)
+    x = jnp.concatenate([sol.values, params], axis=1)
+    fact = factorise_at(solver, problem, args, sol.mesh, x, n, determinant_only=True)
+    return fact.sign_det
 
 
 @eqx.filter_jit
@@ -82,7 +94,9 @@ class Branch(eqx.Module):
     **Attributes:** `parameter` (values of the continued parameter, shape `(K,)`), `amplitude`
     (the `measure` of each point), `values` (node values, `(K, N + 1, n)`), `mesh`, `folds`
     (parameter values of the located folds, where the parameter direction reverses), `fold_index`
-    (indices of the points just past each fold), `reason` (why the continuation stopped), and
+    (indices of the points just past each fold), `branch_points` (parameter values at the
+    midpoints of the steps over which the bordered Jacobian's determinant changed sign, i.e.
+    where another branch crosses), `branch_index`, `reason` (why the continuation stopped), and
     `solutions` (the [`jaxrod.Solution`][]s).
     """
 
@@ -92,6 +106,8 @@ class Branch(eqx.Module):
     mesh: np.ndarray
     folds: np.ndarray
     fold_index: np.ndarray
+    branch_points: np.ndarray
+    branch_index: np.ndarray
     solutions: list
     reason: str = eqx.field(static=True)
 
@@ -109,6 +125,11 @@ def _point(sol, n):
 
 
 def _corrector_step(model, where, solver, args, mesh, z, lam, q, dz, dlam, ds):
+    return _corrector(*_corrector_inputs(model, where, mesh, z, lam, q, dz, dlam, ds), solver,
+                      args)
+
+
+def _corrector_inputs(model, where, mesh, z, lam, q, dz, dlam, ds):
     w = np.zeros((mesh.shape[0], 1))
     guess = Guess(mesh, np.concatenate([z + ds * dz, w], axis=1),
                   jnp.concatenate([jnp.asarray([lam + ds * dlam]), q]))
@@ -116,7 +137,7 @@ def _corrector_step(model, where, solver, args, mesh, z, lam, q, dz, dlam, ds):
         model, where, jnp.asarray(mesh), jnp.asarray(z), jnp.asarray(lam), jnp.asarray(dz),
         jnp.asarray(dlam), jnp.asarray(ds),
     )
-    return _corrector(problem, solver, guess, args)
+    return problem, guess
 
 
 def _locate_fold(model, where, solver, args, mesh, sol, lam, dz, dlam, ds, tol, n):
@@ -169,8 +190,10 @@ def continue_branch(
     exceeds `max_measure`, after `max_points`, or when the step collapses below `min_step`
     (reported in `reason`, never silently). Folds (limit points) are detected as sign changes of
     the parameter component of the secant and located by re-tracing the turn with steps shrunk
-    until they are below `fold_tol` (in arclength). Every point already computed is returned,
-    whatever stops the run.
+    until they are below `fold_tol` (in arclength). Branch points are detected as sign changes
+    of the determinant of the bordered Jacobian (which does not change sign at a fold), and
+    reported rather than followed: the secant predictor keeps to the branch being traced. Every
+    point already computed is returned, whatever stops the run.
 
     **Arguments:** `start` is a converged solution of `model` at its current parameter value;
     `direction` (+1 or -1) the initial sense in the parameter; `measure(solution) -> float`.
@@ -192,9 +215,12 @@ def continue_branch(
     z = np.asarray(start.values)
     reason = f"reached max_points = {max_points}"
     ds = step
+    branch_points, branch_index = [], []
+    last_sign = None
     while len(params) < max_points:
-        sol = _corrector_step(model, where, solver, args, mesh, z, lam, start.parameters, dz,
-                              dlam, ds)
+        problem, guess = _corrector_inputs(model, where, mesh, z, lam, start.parameters, dz,
+                                           dlam, ds)
+        sol = _corrector(problem, guess, solver, args)
         if not bool(sol.converged):
             ds *= 0.5
             if ds < min_step:
@@ -206,7 +232,13 @@ def continue_branch(
         new_z, new_lam = np.asarray(sol.values[:, :n]), float(sol.parameters[0])
         sec_z, sec_lam = new_z - z, new_lam - lam
         scale = np.sqrt(_norm2(mesh, sec_z, sec_lam))
-        if np.sign(sec_lam) != np.sign(dlam) and sec_lam != 0:
+        sign = float(_sign_det(problem, solver, sol, args))
+        crossed = last_sign is not None and sign != last_sign
+        last_sign = sign
+        if crossed:
+            branch_points.append(0.5 * (lam + new_lam))
+            branch_index.append(len(params))
+        elif np.sign(sec_lam) != np.sign(dlam) and sec_lam != 0:
             folds.append(_locate_fold(model, where, solver, args, mesh, sols[-1], lam, dz, dlam,
                                       ds, fold_tol, n))
             fold_index.append(len(params))
@@ -234,6 +266,8 @@ def continue_branch(
         mesh=mesh,
         folds=np.asarray(folds),
         fold_index=np.asarray(fold_index, dtype=int),
+        branch_points=np.asarray(branch_points),
+        branch_index=np.asarray(branch_index, dtype=int),
         solutions=sols,
         reason=reason,
     )

@@ -26,9 +26,12 @@ solutions of the `p` equation behave like `s^(-rho/g(0))`) and has a power serie
 regular system from there to `s = 1` with diffrax. Perturbations of `p` introduced at `s0` decay
 like `(s / s0)^(-rho/g0)`, so the result is insensitive to `s0`.
 
-Non-smoothness: `g` has a kink (a jump in `dg/dn`) where `n` crosses `n*`. The adaptive
-integrator resolves it by step rejection, so the solution stays accurate to about the
-tolerances; the solution is still C^1 in `s` and in the parameters.
+Non-smoothness: `g` has a kink (a jump in `dg/dn`) where `n` crosses `n*`. An adaptive
+integrator can step through it by rejecting steps (the forward solution stays accurate), but
+reverse-mode gradients through the kink step then lose accuracy (~1e-5 relative). Since
+`n' = k (s - p) > 0` while `p < s`, `n` crosses `n*` at most once, so `solve_homeostasis`
+integrates in two smooth phases: up to the crossing, located by a diffrax `Event` root find, and
+from it to `s = 1` with the feedback off. The solution is C^1 in `s` and in the parameters.
 """
 
 import functools
@@ -37,6 +40,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 from ._custom_types import Array, ArrayLike, Bool, Float
 from ._growth1d import heaviside, wnt
@@ -138,7 +142,8 @@ def solve_homeostasis(
     """Solve the homeostasis system (4.53)-(4.57) on `s in [0, 1]`.
 
     Series start (`homeostasis_series`) at `s = s0`, then diffrax `Dopri8` with a PID step-size
-    controller (`rtol`, `atol`), saving on the grid `linspace(0, 1, num)`. Differentiable in all
+    controller (`rtol`, `atol`), saving on the grid `linspace(0, 1, num)`, split at the point
+    where `n` crosses `n*` (the kink of `g`, see the module docstring). Differentiable in all
     array arguments (reverse mode through diffrax's default checkpointed adjoint) and
     `vmap`-able; `num`, `s0`, tolerances and `max_steps` are static. Requires
     `s0 < 1/(num - 1)`.
@@ -169,26 +174,67 @@ def _inconsistent(t, y, args, **kwargs):
     return (y[2] >= 0.0) | (1.0 + y[0] <= 0.0)
 
 
+def _crossing(t, y, args, **kwargs):
+    """Continuous event: `n - n*` changes sign (the kink of the threshold law)."""
+    return y[0] - args[3]
+
+
+def _phase_rhs(s, y, args):
+    """(4.53)-(4.55) with the switch `H(n* - n)` frozen to `args[5]` (smooth within a phase)."""
+    k, rho, mu, n_star, sigma_w, switch = args
+    n, p, v = y[0], y[1], y[2]
+    q = s - p
+    g = wnt(s, sigma_w) + mu * (n - n_star) * switch
+    return jnp.stack([k * q, -rho * q / v, -g + v * k * q / (1.0 + n)])
+
+
 @functools.partial(jax.jit, static_argnames=("num", "s0", "rtol", "atol", "max_steps"))
 def _solve(k, rho, mu, n_star, n0, sigma_w, *, num, s0, rtol, atol, max_steps):
+    # The threshold switch H(n* - n) is piecewise constant in s: n' = k (s - p) > 0 while p < s,
+    # so n crosses n* at most once (upwards, feedback on -> off). Phase 1 integrates from the
+    # series start with the switch frozen at its value at s = 0 until n = n* (located by a root
+    # finder) or s = 1; phase 2 continues from the crossing with the feedback off. Each phase is
+    # smooth, so both the solution and its reverse-mode derivative keep the integrator's
+    # accuracy (integrating straight through the kink costs ~1e-5 relative in gradients).
     ts = jnp.linspace(0.0, 1.0, num)
     y0 = jnp.stack(homeostasis_series(s0, k, rho, mu, n_star, n0, sigma_w))
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(homeostasis_rhs),
-        diffrax.Dopri8(),
-        t0=s0,
+    h0 = heaviside(n_star - n0)
+    controller = diffrax.PIDController(rtol=rtol, atol=atol)
+    root_finder = optx.Newton(rtol=1e-14, atol=1e-14)
+    common = dict(
+        terms=diffrax.ODETerm(_phase_rhs),
+        solver=diffrax.Dopri8(),
         t1=1.0,
-        dt0=s0,
-        y0=y0,
-        args=(k, rho, mu, n_star, sigma_w),
-        saveat=diffrax.SaveAt(ts=ts[1:]),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=controller,
         max_steps=max_steps,
-        event=diffrax.Event(_inconsistent),
         throw=False,
     )
-    success = sol.result == diffrax.RESULTS.successful
-    ys = sol.ys
+    sol1 = diffrax.diffeqsolve(
+        t0=s0,
+        dt0=s0,
+        y0=y0,
+        args=(k, rho, mu, n_star, sigma_w, h0),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts[1:]), diffrax.SubSaveAt(t1=True)]),
+        event=diffrax.Event([_crossing, _inconsistent], root_finder=root_finder),
+        **common,
+    )
+    crossed = (sol1.event_mask[0] & (h0 > 0.0)) if sol1.event_mask is not None else False
+    ok1 = (sol1.result == diffrax.RESULTS.successful) | crossed
+    s_c = jnp.where(crossed, sol1.ts[1][-1], 1.0)
+    y_c = jnp.where(crossed, sol1.ys[1][-1], y0)
+    # Phase 2 (a zero-length solve at s = 1 when there is no crossing).
+    sol2 = diffrax.diffeqsolve(
+        t0=s_c,
+        dt0=None,
+        y0=y_c,
+        args=(k, rho, mu, n_star, sigma_w, jnp.zeros_like(h0)),
+        saveat=diffrax.SaveAt(ts=jnp.clip(ts[1:], s_c, 1.0)),
+        event=diffrax.Event(_inconsistent),
+        **common,
+    )
+    ok2 = (sol2.result == diffrax.RESULTS.successful) | jnp.logical_not(crossed)
+    ys = jnp.where((crossed & (ts[1:] > s_c))[:, None], sol2.ys, sol1.ys[0])
+    success = ok1 & ok2
     zero = jnp.zeros((1,))
     n = jnp.concatenate([n0[None], ys[:, 0]])
     p = jnp.concatenate([zero, ys[:, 1]])

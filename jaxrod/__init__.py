@@ -101,5 +101,6 @@ from ._rod import (  # noqa: E402
 from ._shooting import MultipleShooting as MultipleShooting  # noqa: E402
 from ._solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402
 from ._solver_base import AbstractBVPSolver as AbstractBVPSolver  # noqa: E402
+from ._stability import Stability as Stability, dynamic_stability as dynamic_stability  # noqa: E402
 
 __version__ = importlib.metadata.version("jaxrod")

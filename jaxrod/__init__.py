@@ -77,6 +77,7 @@ from ._measures import (  # noqa: E402
     net_axial_stress as net_axial_stress,
     shape as shape,
 )
+from ._pitchfork import Pitchfork as Pitchfork, pitchfork as pitchfork  # noqa: E402
 from ._problem import (  # noqa: E402
     BVP as BVP,
     AbstractBVP as AbstractBVP,

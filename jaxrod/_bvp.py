@@ -20,6 +20,10 @@ class ImplicitAdjoint(eqx.Module):
     `dX = -J^{-1} (dF/dtheta) dtheta`, computed with one block-banded factorisation of
     `J = dF/dX` at the solution. Reverse mode transposes that solve. The Newton iterations
     themselves are never differentiated.
+
+    First derivatives (forward or reverse mode, any number of parameters) are exact for the
+    discrete solution. Higher derivatives are not supported: the factorisation is treated as
+    a constant in the tangent solve, so a second derivative would miss the change of `J`.
     """
 
 

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from ._custom_types import Array, ArrayLike, Bool, Float
-from ._growth1d import heaviside, wnt
+from ._growth1d import _f, heaviside, wnt
 
 __all__ = [
     "HomeostasisSolution",
@@ -56,10 +56,6 @@ __all__ = [
     "slough_rate",
     "solve_homeostasis",
 ]
-
-
-def _f(x: ArrayLike) -> Float[Array, "..."]:
-    return jnp.asarray(x, dtype=jnp.float64)
 
 
 def homeostasis_growth(s, n, mu, n_star, sigma_w=0.16):

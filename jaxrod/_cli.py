@@ -51,6 +51,10 @@ def _parser():
                         help="sign of the deflection at the mode's peak (default +1)")
     buckle.add_argument("--intervals", type=int, default=200,
                         help="mesh intervals (default 200)")
+    buckle.add_argument("--branch", action="store_true",
+                        help="continue the primary branch from gamma* until max|y| = --amax")
+    buckle.add_argument("--amax", type=_positive("--amax"), default=3.0,
+                        help="amplitude bound for --branch (default 3)")
     buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
     buckle.add_argument("--json", action="store_true", help="print one JSON object")
     return parser
@@ -101,6 +105,7 @@ def _buckle(ns):
             newton_steps=int(sol.num_steps),
             max_defect=float(sol.max_defect),
         )
+    branch = _branch(ns, report) if ns.branch else None
     if ns.out is not None:
         import matplotlib
 
@@ -122,6 +127,25 @@ def _buckle(ns):
         fig.tight_layout()
         fig.savefig(os.path.join(ns.out, "buckle.png"), dpi=120)
         plt.close(fig)
+        if branch is not None:
+            g = np.array([p["gamma"] for p in branch])
+            a = np.array([p["max_abs_y"] for p in branch])
+            st = np.array([p["stable"] for p in branch])
+            fig, ax = plt.subplots(figsize=(6, 4))
+            for sgn in (1, -1):
+                ax.plot(g, sgn * a, color="0.7", lw=0.8)
+                ax.plot(g[st], sgn * a[st], "o", ms=3, color="C0",
+                        label="stable" if sgn == 1 else None)
+                ax.plot(g[~st], sgn * a[~st], "x", ms=4, color="C3",
+                        label="unstable" if sgn == 1 else None)
+            ax.axvline(report["gamma_crit"], ls=":", color="k", lw=0.8)
+            ax.set_xlabel(r"$\gamma$")
+            ax.set_ylabel(r"$\pm\max|y|$")
+            ax.set_title(rf"$k$ = {k:g}, $L_0$ = {length:g}: {report['pitchfork']} pitchfork")
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            fig.savefig(os.path.join(ns.out, "branch.png"), dpi=120)
+            plt.close(fig)
         with open(os.path.join(ns.out, "buckle.json"), "w") as fh:
             json.dump(report, fh, indent=2)
     if ns.json:
@@ -132,6 +156,49 @@ def _buckle(ns):
         if ns.out is not None:
             print(f"wrote {os.path.join(ns.out, 'buckle.png')} and buckle.json")
     return 0
+
+
+def _branch(ns, report):
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxrod
+
+    rod = jaxrod.ExtensibleRod(length=ns.L0, foundation_stiffness=ns.k)
+    log = (lambda *a: None) if ns.json else (lambda *a: print(*a, file=sys.stderr))
+    log("critical growth and pitchfork type (compiles; ~1 min)...")
+    critical = jaxrod.numerical_critical_growth(rod, num_intervals=ns.intervals)
+    pitch = jaxrod.pitchfork(rod, critical=critical)
+    mode = critical.mode
+    iy = int(np.argmax(np.abs(np.asarray(mode.values[:, 1]))))
+    amp = 0.05 * ns.direction
+    guess = jaxrod.Guess(mode.mesh, critical.flat.values + amp * mode.values / mode.values[iy, 1],
+                         jnp.stack([critical.growth]))
+    start = jaxrod.solve_for_growth(rod, jnp.asarray(amp), guess, at=pitch.at)
+    start_rod = rod.with_growth(start.parameters[0])
+    start = jaxrod.Guess(start.mesh, start.values)
+    start = jaxrod.solve_bvp(start_rod, jaxrod.LobattoIIIA(), start)
+    log("continuing the primary branch...")
+    branch = jaxrod.continue_branch(
+        start_rod, lambda r: r.growth, start, step=0.05, max_step=0.25, max_points=400,
+        bounds=(1.0, 10 * float(critical.growth)),
+        measure=lambda s: float(jaxrod.max_deflection(s)), max_measure=ns.amax,
+        direction=1.0 if float(pitch.gamma2) > 0 else -1.0,
+        progress=not ns.json,
+    )
+    points = []
+    for g, a, sol in zip(branch.parameter, branch.amplitude, branch.solutions):
+        stab = jaxrod.dynamic_stability(rod.with_growth(g), sol, num_intervals=80)
+        points.append({"gamma": float(g), "max_abs_y": float(a), "stable": bool(stab.stable)})
+    report.update(
+        pitchfork=pitch.kind,
+        gamma2=float(pitch.gamma2),
+        fold_gamma=float(branch.folds[0]) if len(branch.folds) else None,
+        branch_points=[float(b) for b in branch.branch_points],
+        branch_stop=branch.reason,
+        branch=points,
+    )
+    return points
 
 
 def main(argv=None):

@@ -1,5 +1,6 @@
 """Pseudo-arclength continuation of BVP solutions in a scalar parameter."""
 
+import sys
 from collections.abc import Callable
 
 import equinox as eqx
@@ -250,7 +251,7 @@ def continue_branch(
         sols.append(point)
         if progress:
             print(f"  point {len(params):4d}: parameter {lam:.8g}, measure {amps[-1]:.6g}, "
-                  f"step {ds:.3g}")
+                  f"step {ds:.3g}", file=sys.stderr)
         if int(sol.num_steps) <= 3:
             ds = min(1.5 * ds, max_step)
         if not bounds[0] <= lam <= bounds[1]:

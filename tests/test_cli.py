@@ -1,0 +1,44 @@
+"""The `jaxrod` command line."""
+
+import json
+
+import pytest
+
+from jaxrod._cli import main
+
+
+def test_bare_buckle_json(capsys):
+    assert main(["buckle", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert abs(report["gamma_crit"] - 2.2621055478696) < 1e-10
+    assert abs(report["gamma_inf"] - 2.1306623862918) < 1e-10
+
+
+@pytest.mark.parametrize("argv", [["--k", "-1"], ["--L0", "0"], ["--gamma", "nan"]])
+def test_bad_arguments_exit_with_message(argv, capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["buckle", *argv])
+    assert err.value.code == 2
+    assert "must be" in capsys.readouterr().err
+
+
+def test_gamma_below_critical_is_refused():
+    with pytest.raises(SystemExit, match="not above the critical growth"):
+        main(["buckle", "--gamma", "2.0", "--json"])
+
+
+@pytest.mark.slow
+def test_branch_subcritical_fold(tmp_path, capsys):
+    assert main(["buckle", "--k", "0.625", "--branch", "--amax", "1.2", "--json",
+                 "--out", str(tmp_path)]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["pitchfork"] == "subcritical" and report["gamma2"] < 0
+    # AUTO-07p on the thesis's model: first fold at gamma = 4.3133.
+    assert abs(report["fold_gamma"] - 4.3133) < 1e-3
+    gammas = [p["gamma"] for p in report["branch"]]
+    assert min(gammas) >= report["fold_gamma"] - 1e-6
+    # Before the fold the branch is unstable, after it stable (thesis section 2.4.1).
+    fold = gammas.index(min(gammas))
+    assert not report["branch"][max(fold - 1, 1)]["stable"]
+    assert report["branch"][-1]["max_abs_y"] > 1.2
+    assert (tmp_path / "branch.png").exists() and (tmp_path / "buckle.json").exists()

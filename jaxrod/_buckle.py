@@ -117,20 +117,14 @@ def solve_buckled(
             "rod is the primary solution there (use jaxrod continuation for subcritical "
             "branches)."
         )
-    mode = critical.mode
-    mesh = np.asarray(mode.mesh)
-    iy = int(np.argmax(np.abs(np.asarray(mode.values[:, Y]))))
-    iy = min(max(iy, 1), len(mesh) - 2)
-    at = float(mesh[iy])
-    peak = float(mode.values[iy, Y])
+    at = float(critical.mode.mesh[critical.peak()])
     length = float(rod.length)
     if max_amplitude is None:
         max_amplitude = length
     base = np.asarray(critical.flat.values)
-    dz = np.asarray(mode.values) / peak * direction  # unit deflection at the peak
 
     def first_guess(a):
-        return Guess(mesh, base + a * dz, jnp.asarray([gstar]))
+        return critical.guess(direction * a)
 
     growths, amps, sols = [], [], []
     step = 0.02 * max(1.0, length / 20)

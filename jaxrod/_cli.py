@@ -79,6 +79,15 @@ def _buckle(ns):
     }
     mode = jaxrod.buckling_mode(k, length)
     sol = None
+    critical = None
+    if ns.gamma is not None or ns.branch:
+        if not ns.json:
+            print("numerical critical growth (the first call compiles; ~30 s)...",
+                  file=sys.stderr)
+        critical = jaxrod.numerical_critical_growth(
+            jaxrod.ExtensibleRod(length=length, foundation_stiffness=k),
+            num_intervals=ns.intervals,
+        )
     if ns.gamma is not None:
         rod = jaxrod.ExtensibleRod(length=length, foundation_stiffness=k, growth=ns.gamma)
         if not ns.json:
@@ -90,7 +99,8 @@ def _buckle(ns):
                 f"gamma* = {report['gamma_crit']:.6f}; the flat rod is the solution there."
             )
         try:
-            sol = jaxrod.solve_buckled(rod, direction=ns.direction, num_intervals=ns.intervals)
+            sol = jaxrod.solve_buckled(rod, direction=ns.direction, critical=critical,
+                                       num_intervals=ns.intervals)
         except (RuntimeError, ValueError) as err:
             raise SystemExit(f"jaxrod buckle: error: {err.args[0]}") from None
         e = jaxrod.energies(rod, sol)
@@ -105,7 +115,7 @@ def _buckle(ns):
             newton_steps=int(sol.num_steps),
             max_defect=float(sol.max_defect),
         )
-    branch = _branch(ns, report) if ns.branch else None
+    branch = _branch(ns, report, critical) if ns.branch else None
     if ns.out is not None:
         import matplotlib
 
@@ -158,23 +168,17 @@ def _buckle(ns):
     return 0
 
 
-def _branch(ns, report):
+def _branch(ns, report, critical):
     import jax.numpy as jnp
-    import numpy as np
 
     import jaxrod
 
     rod = jaxrod.ExtensibleRod(length=ns.L0, foundation_stiffness=ns.k)
     log = (lambda *a: None) if ns.json else (lambda *a: print(*a, file=sys.stderr))
-    log("critical growth and pitchfork type (compiles; ~1 min)...")
-    critical = jaxrod.numerical_critical_growth(rod, num_intervals=ns.intervals)
+    log("pitchfork type and the start of the primary branch...")
     pitch = jaxrod.pitchfork(rod, critical=critical)
-    mode = critical.mode
-    iy = int(np.argmax(np.abs(np.asarray(mode.values[:, 1]))))
     amp = 0.05 * ns.direction
-    guess = jaxrod.Guess(mode.mesh, critical.flat.values + amp * mode.values / mode.values[iy, 1],
-                         jnp.stack([critical.growth]))
-    start = jaxrod.solve_for_growth(rod, jnp.asarray(amp), guess, at=pitch.at)
+    start = jaxrod.solve_for_growth(rod, jnp.asarray(amp), critical.guess(amp), at=pitch.at)
     start_rod = rod.with_growth(start.parameters[0])
     start = jaxrod.Guess(start.mesh, start.values)
     start = jaxrod.solve_bvp(start_rod, jaxrod.LobattoIIIA(), start)

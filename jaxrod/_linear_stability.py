@@ -3,6 +3,7 @@
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._block_banded import solve
 from ._bvp import solve_bvp
@@ -108,6 +109,18 @@ class CriticalGrowth(eqx.Module):
     flat: Solution
     bracket: jax.Array
     result: RESULTS
+
+    def peak(self) -> int:
+        """Index of the mesh node where the mode's deflection `|y|` is largest (host-side)."""
+        i = int(np.argmax(np.abs(np.asarray(self.mode.values[:, Y]))))
+        return min(max(i, 1), self.mode.mesh.shape[0] - 2)
+
+    def guess(self, amplitude) -> Guess:
+        """Flat state plus the mode scaled to deflection `amplitude` at its peak, with the
+        growth guess `[gamma*]`: the starting point of buckled-branch solves."""
+        i = self.peak()
+        unit = self.mode.values / self.mode.values[i, Y]
+        return Guess(self.flat.mesh, self.flat.values + amplitude * unit, jnp.stack([self.growth]))
 
 
 def _default_range(rod):

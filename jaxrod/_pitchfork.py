@@ -3,13 +3,11 @@
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._buckle import solve_for_growth
 from ._collocation import LobattoIIIA
 from ._linear_stability import CriticalGrowth, numerical_critical_growth
-from ._rod import AbstractPlanarRod, Y
-from ._solution import Guess
+from ._rod import AbstractPlanarRod
 from ._solver_base import AbstractBVPSolver
 
 
@@ -47,15 +45,10 @@ def pitchfork(
     """
     if critical is None:
         critical = numerical_critical_growth(rod, num_intervals=num_intervals, solver=solver)
-    mode = critical.mode
-    iy = int(np.argmax(np.abs(np.asarray(mode.values[:, Y]))))
-    at = jnp.asarray(mode.mesh[iy])
-    unit = mode.values / mode.values[iy, Y]
+    at = jnp.asarray(critical.mode.mesh[critical.peak()])
 
     def excess(a):
-        guess = Guess(critical.flat.mesh, critical.flat.values + a * unit,
-                      jnp.stack([critical.growth]))
-        sol = solve_for_growth(rod, jnp.asarray(a), guess, at=at, solver=solver)
+        sol = solve_for_growth(rod, jnp.asarray(a), critical.guess(a), at=at, solver=solver)
         return sol.parameters[0] - critical.growth
 
     g1, g2 = excess(amplitude), excess(2 * amplitude)

@@ -11,6 +11,12 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from ._adaptive import solve_bvp_adaptive as solve_bvp_adaptive  # noqa: E402
+from ._bifurcation import (  # noqa: E402
+    BifurcationDiagram as BifurcationDiagram,
+    bifurcation_diagram as bifurcation_diagram,
+    plot_bifurcation_diagram as plot_bifurcation_diagram,
+    switch_branch as switch_branch,
+)
 from ._block_banded import (  # noqa: E402
     BlockFactorisation as BlockFactorisation,
     factorise as factorise,
@@ -37,6 +43,17 @@ from ._dispersion import (  # noqa: E402
     dispersion_relation as dispersion_relation,
     infinite_critical_growth as infinite_critical_growth,
 )
+from ._geometry import self_intersection as self_intersection  # noqa: E402
+from ._grow1d import (  # noqa: E402
+    FRAMES as FRAMES,
+    LAW_KINDS as LAW_KINDS,
+    Grow1DResult as Grow1DResult,
+    Grow1DState as Grow1DState,
+    GrowingRod1D as GrowingRod1D,
+    Rod1DMechanics as Rod1DMechanics,
+    grow1d as grow1d,
+    make_growth_law as make_growth_law,
+)
 from ._growth1d import (  # noqa: E402
     PROFILE_CLASSES as PROFILE_CLASSES,
     AbstractGrowthLaw as AbstractGrowthLaw,
@@ -52,15 +69,29 @@ from ._growth1d import (  # noqa: E402
     wnt as wnt,
 )
 from ._homeostasis import (  # noqa: E402
+    HOMEOSTASIS_STATUS as HOMEOSTASIS_STATUS,
+    HomeostasisMap as HomeostasisMap,
     HomeostasisSolution as HomeostasisSolution,
     bimodality_condition as bimodality_condition,
     bimodality_threshold as bimodality_threshold,
+    growth_stretch as growth_stretch,
+    homeostasis_gamma0 as homeostasis_gamma0,
     homeostasis_growth as homeostasis_growth,
+    homeostasis_map as homeostasis_map,
     homeostasis_rhs as homeostasis_rhs,
     homeostasis_series as homeostasis_series,
     is_bimodal as is_bimodal,
+    material_label as material_label,
+    material_positions as material_positions,
     slough_rate as slough_rate,
+    sloughing_boundary as sloughing_boundary,
     solve_homeostasis as solve_homeostasis,
+)
+from ._homeostasis_plots import (  # noqa: E402
+    plot_homeostasis_contours as plot_homeostasis_contours,
+    plot_homeostasis_map as plot_homeostasis_map,
+    plot_homeostasis_profiles as plot_homeostasis_profiles,
+    plot_material_points as plot_material_points,
 )
 from ._linear_stability import (  # noqa: E402
     CriticalGrowth as CriticalGrowth,
@@ -76,6 +107,18 @@ from ._measures import (  # noqa: E402
     max_deflection as max_deflection,
     net_axial_stress as net_axial_stress,
     shape as shape,
+)
+from ._normal_form import (  # noqa: E402
+    NormalForm as NormalForm,
+    PhaseDiagram as PhaseDiagram,
+    critical_growth_shift as critical_growth_shift,
+    homogeneous_normal_form as homogeneous_normal_form,
+    imperfection_coefficient as imperfection_coefficient,
+    infinite_rod_gamma2 as infinite_rod_gamma2,
+    infinite_rod_transition as infinite_rod_transition,
+    normal_form as normal_form,
+    pitchfork_phase_diagram as pitchfork_phase_diagram,
+    plot_pitchfork_phase_diagram as plot_pitchfork_phase_diagram,
 )
 from ._pitchfork import Pitchfork as Pitchfork, pitchfork as pitchfork  # noqa: E402
 from ._problem import (  # noqa: E402
@@ -93,6 +136,13 @@ from ._profiles import (  # noqa: E402
     Multiplicative as Multiplicative,
     as_profile as as_profile,
 )
+from ._quasistatic import (  # noqa: E402
+    QS_RESULTS as QS_RESULTS,
+    AbstractQuasiStaticModel as AbstractQuasiStaticModel,
+    QuasiStaticSolution as QuasiStaticSolution,
+    StderrProgressMeter as StderrProgressMeter,
+    evolve as evolve,
+)
 from ._rod import (  # noqa: E402
     STATE_NAMES as STATE_NAMES,
     AbstractPlanarRod as AbstractPlanarRod,
@@ -100,8 +150,21 @@ from ._rod import (  # noqa: E402
     InextensibleRod as InextensibleRod,
 )
 from ._shooting import MultipleShooting as MultipleShooting  # noqa: E402
+from ._slough1d import (  # noqa: E402
+    SloughComparison as SloughComparison,
+    SloughingRod1D as SloughingRod1D,
+    compare_slough_homeostasis as compare_slough_homeostasis,
+    simulate_slough as simulate_slough,
+)
 from ._solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402
 from ._solver_base import AbstractBVPSolver as AbstractBVPSolver  # noqa: E402
 from ._stability import Stability as Stability, dynamic_stability as dynamic_stability  # noqa: E402
+from ._sweep1d import (  # noqa: E402
+    GrowthSweep as GrowthSweep,
+    default_k_values as default_k_values,
+    default_mu_values as default_mu_values,
+    growth_sweep as growth_sweep,
+    plot_growth_phase_diagram as plot_growth_phase_diagram,
+)
 
 __version__ = importlib.metadata.version("jaxrod")

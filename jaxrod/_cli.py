@@ -57,6 +57,10 @@ def _parser():
                         help="amplitude bound for --branch (default 3)")
     buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
     buckle.add_argument("--json", action="store_true", help="print one JSON object")
+    from . import _cli_grow1d, _cli_homeostasis
+
+    _cli_grow1d.add_parser(sub)
+    _cli_homeostasis.add_parser(sub)
     return parser
 
 
@@ -210,6 +214,14 @@ def main(argv=None):
     ns = _parser().parse_args(argv)
     if ns.command == "buckle":
         return _buckle(ns)
+    if ns.command == "grow1d":
+        from . import _cli_grow1d
+
+        return _cli_grow1d.run(ns)
+    if ns.command == "homeostasis":
+        from . import _cli_homeostasis
+
+        return _cli_homeostasis.run(ns)
     return 2
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from ._bvp import solve_bvp
 from ._collocation import LobattoIIIA
 from ._discretise import factorise_at
+from ._geometry import self_intersection
 from ._problem import AbstractBVP
 from ._solution import Guess, Solution
 from ._solver_base import AbstractBVPSolver
@@ -180,6 +181,7 @@ def continue_branch(
     direction: float = 1.0,
     fold_tol: float = 1e-4,
     solver: AbstractBVPSolver = LobattoIIIA(),
+    curve: Callable | None = None,
     progress: bool = False,
 ) -> Branch:
     """Trace a solution branch of `model` in the scalar parameter selected by `where`.
@@ -196,8 +198,14 @@ def continue_branch(
     reported rather than followed: the secant predictor keeps to the branch being traced. Every
     point already computed is returned, whatever stops the run.
 
+    With `curve(solution) -> (x, y)` (e.g. [`jaxrod.shape`][] for a rod) the run also stops,
+    before recording it, at the first point whose planar curve crosses itself
+    ([`jaxrod.self_intersection`][]): past that point the rod would pass through itself, which
+    the model without contact does not forbid.
+
     **Arguments:** `start` is a converged solution of `model` at its current parameter value;
-    `direction` (+1 or -1) the initial sense in the parameter; `measure(solution) -> float`.
+    `direction` (+1 or -1) the initial sense in the parameter; `measure(solution) -> float`;
+    `progress` prints one line per point to stderr.
     """
     if not step > 0 or not min_step > 0 or not max_step >= step:
         raise ValueError("need 0 < min_step, 0 < step <= max_step.")
@@ -233,6 +241,13 @@ def continue_branch(
         new_z, new_lam = np.asarray(sol.values[:, :n]), float(sol.parameters[0])
         sec_z, sec_lam = new_z - z, new_lam - lam
         scale = np.sqrt(_norm2(mesh, sec_z, sec_lam))
+        point = _point(sol, n)
+        if curve is not None:
+            crossed, pair = self_intersection(*(np.asarray(c) for c in curve(point)))
+            if crossed:
+                reason = (f"self-intersection: the curve crosses itself (segments {pair}) at "
+                          f"parameter {new_lam:.8g}; stopped at the last point without contact")
+                break
         sign = float(_sign_det(problem, solver, sol, args))
         crossed = last_sign is not None and sign != last_sign
         last_sign = sign
@@ -245,7 +260,6 @@ def continue_branch(
             fold_index.append(len(params))
         dz, dlam = sec_z / scale, sec_lam / scale
         z, lam = new_z, new_lam
-        point = _point(sol, n)
         params.append(lam)
         amps.append(measure(point))
         sols.append(point)

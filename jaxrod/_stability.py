@@ -28,6 +28,7 @@ def dynamic_stability(
     num_intervals: int = 100,
     num_eigenvalues: int = 6,
     tol: float = 1e-8,
+    extrapolate: bool = True,
 ) -> Stability:
     """Dynamic stability of an equilibrium `sol` of `rod` by the test of thesis Appendix A.4.
 
@@ -42,13 +43,36 @@ def dynamic_stability(
     `J v = sigma^2 M v`), with `df/dz` from `jax.jacfwd` of the rod's own vector field (so any
     heterogeneity is included), and solved densely as the eigenvalues `mu = 1/sigma^2` of
     `J^{-1} M` (infinite `sigma^2`, from the rows without inertia, become `mu = 0`). This is a
-    dense O((N n)^3) check for a single solution, not part of the solver's banded path; near a
-    bifurcation point the smallest `|sigma^2|` is within discretisation error of zero, so
-    classify points a little away from critical values (or refine `num_intervals`).
+    dense O((N n)^3) check for a single solution, not part of the solver's banded path.
+
+    Near a bifurcation the smallest `|sigma^2|` is small (it vanishes there) and the O(h^2)
+    error of the midpoint rule can flip its sign. With `extrapolate` (default) the eigenvalues
+    are computed on `num_intervals / 2` and `num_intervals` intervals and Richardson-
+    extrapolated, `(4 s(h) - s(2h)) / 3`, which is O(h^4) (the lowest eigenvalues are paired in
+    ascending order); classification is then reliable much closer to critical points.
     """
     n = sol.values.shape[1]
     if n != 6:
         raise ValueError(f"dynamic_stability expects a 6-component rod solution, got {n}.")
+    if extrapolate:
+        if num_intervals < 8 or num_intervals % 2:
+            raise ValueError("dynamic_stability with extrapolate=True needs an even "
+                             f"num_intervals >= 8, got {num_intervals}.")
+        fine = _eigenvalues(rod, sol, num_intervals)
+        coarse = _eigenvalues(rod, sol, num_intervals // 2)
+        size = min(fine.shape[0], coarse.shape[0], max(num_eigenvalues, 8))
+        values = np.sort((4 * fine[:size] - coarse[:size]) / 3)
+    else:
+        values = _eigenvalues(rod, sol, num_intervals)
+    unstable = int(np.sum(values < -tol))
+    return Stability(
+        stable=unstable == 0, unstable_modes=unstable, eigenvalues=values[:num_eigenvalues]
+    )
+
+
+def _eigenvalues(rod, sol, num_intervals):
+    """Ascending real eigenvalues `sigma^2` of the midpoint-rule discretisation."""
+    n = sol.values.shape[1]
     mesh = np.linspace(0.0, 1.0, num_intervals + 1)
     h = np.diff(mesh)
     um = 0.5 * (mesh[:-1] + mesh[1:])
@@ -80,8 +104,4 @@ def dynamic_stability(
     finite = np.abs(mu) > 1e-12 * max(1.0, np.max(np.abs(mu)))
     sigma2 = 1.0 / mu[finite]
     real = np.abs(sigma2.imag) <= 1e-6 * np.maximum(1.0, np.abs(sigma2.real))
-    values = np.sort(sigma2.real[real])
-    unstable = int(np.sum(values < -tol))
-    return Stability(
-        stable=unstable == 0, unstable_modes=unstable, eigenvalues=values[:num_eigenvalues]
-    )
+    return np.sort(sigma2.real[real])

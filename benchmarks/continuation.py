@@ -1,0 +1,416 @@
+"""Benchmark: jaxrod's branch continuation against scipy, and the batched pitchfork phase diagram.
+
+Fig. 2.1(b): the Chapter 2 extensible rod (MODEL.md section 1; k = 0.15, L0 = 20), state
+z = (x, y, theta, n_x, n_y, m) on u = S0 / L0 in [0, 1], clamped at both ends.
+
+1. jaxrod branch (`branch_seconds`). The primary buckled branch traced from gamma* up to
+   max|y| = 3: the critical growth and mode from `numerical_critical_growth` (200 intervals, its
+   default mesh; computed once, outside the timing), a start point at deflection 0.05 at the
+   mode's peak from `solve_for_growth` (then re-solved at its growth with `solve_bvp` to drop the
+   growth unknown, as `jaxrod buckle --branch` does), then `continue_branch` in the growth with
+   `step = 0.05`, `max_step = 0.5` (the fastest of the settings tried in development that stops
+   closest to max|y| = 3: max_step 0.25 needs 18 points, a first step of 0.1 or 0.2 overshoots to
+   max|y| = 3.1) and `max_measure = 3`. The branch stops at the first point past max|y| = 3. The
+   timed part is start point + continuation; warm means a first identical run (compilation) is
+   done and not timed; median over repeats. The measure (`max_deflection`, the exact maximum of
+   the Hermite interpolant) is passed `eqx.filter_jit`-ed: run eagerly it costs ~0.25 s per point
+   (op-by-op dispatch of its Newton refinement), more than the continuation itself, so that
+   variant is timed once too and reported as `branch_seconds_eager_measure`.
+
+2. scipy branch (`scipy_branch_seconds`). The same ODE written in numpy on S0 in [0, L0]
+   (vectorised over nodes, analytic `fun_jac` and `bc_jac`, scipy's fastest configuration),
+   natural-parameter continuation in gamma through exactly the growths of jaxrod's branch points
+   (the same number of steps; for k = 0.15 the branch is supercritical and monotone in gamma, so
+   natural-parameter stepping works), starting from jaxrod's start point (same nodes), each step
+   warm-started from the previous solution. Headline: `tol = 1e-6` with mesh refinement allowed
+   (scipy as usually used; more accurate than jaxrod's 200 intervals). Also reported: the same
+   tolerance on jaxrod's 201 nodes with refinement off (`max_nodes = 201`, same discretisation as
+   jaxrod: 4th-order Lobatto IIIA collocation). The final max|y| must agree with jaxrod's to 1e-3.
+   `speedup_vs_scipy_branch = scipy_branch_seconds / branch_seconds`.
+
+3. Phase diagram (`phase_diagram_seconds`). `pitchfork_phase_diagram` over a 60 x 60 grid
+   (k in [0.02, 1], L0 in [5, 40], 96 intervals, batch_size 600), warm: compiled first by a 2 x 2
+   call with the same batch_size (padded to the same shape).
+
+Run: `python benchmarks/continuation.py [--quick]` (`--quick`: 10 x 10 phase grid, branch to
+max|y| = 1, fewer repeats). The last line of output is one JSON object.
+"""
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy
+from scipy.integrate import solve_bvp as scipy_solve_bvp
+
+import jaxrod
+
+LENGTH = 20.0
+STIFFNESS = 0.15
+START_AMPLITUDE = 0.05
+INTERVALS = 200
+STEP = 0.05
+MAX_STEP = 0.5
+SCIPY_TOL = 1e-6
+AGREE_TOL = 1e-3
+SCIPY_MAX_NODES = 20000
+RESIDUAL_ACCEPT = 1e-3
+MIN_GAMMA_STEP = 1e-9
+TARGET_BRANCH_S = 2.0
+PHASE_K = (0.02, 1.0)
+PHASE_L = (5.0, 40.0)
+PHASE_INTERVALS = 96
+PHASE_BATCH = 600
+
+
+# --------------------------------------------------------------------------------------------
+# jaxrod side. Module-level functions: `where` is a static argument of the jitted corrector (a
+# new lambda per run would recompile), and the jitted measure is compiled once.
+
+
+def growth_of(rod):
+    return rod.growth
+
+
+_max_deflection = eqx.filter_jit(jaxrod.max_deflection)
+
+
+def measure(sol):
+    return float(_max_deflection(sol))
+
+
+def measure_eager(sol):
+    return float(jaxrod.max_deflection(sol))
+
+
+def jaxrod_branch(rod, critical, at, amax, measure_fn=measure):
+    """Start point at deflection START_AMPLITUDE, then the continued primary branch."""
+    solver = jaxrod.LobattoIIIA()
+    amp = jnp.asarray(START_AMPLITUDE)
+    start = jaxrod.solve_for_growth(rod, amp, critical.guess(amp), at=jnp.asarray(at),
+                                    solver=solver)
+    start_rod = rod.with_growth(start.parameters[0])
+    start = jaxrod.solve_bvp(start_rod, solver, jaxrod.Guess(start.mesh, start.values))
+    branch = jaxrod.continue_branch(
+        start_rod, growth_of, start, step=STEP, max_step=MAX_STEP, max_points=400,
+        bounds=(1.0, 10 * float(critical.growth)), measure=measure_fn, max_measure=amax,
+        solver=solver,
+    )
+    return start_rod, start, branch
+
+
+# --------------------------------------------------------------------------------------------
+# scipy side: the rod ODE in numpy on S0 in [0, L0] (d/dS0; jaxrod's vector field is L0 d/dS0),
+# E = 1, no imperfection.
+
+
+def make_scipy_problem(length, k, gamma):
+    def fun(s0, z):
+        x, y, th, nx, ny, m = z
+        c, s = np.cos(th), np.sin(th)
+        ag = (1.0 + nx * c + ny * s) * gamma
+        return np.stack([ag * c, ag * s, gamma * m, k * (x - s0), k * y, ag * (nx * s - ny * c)])
+
+    def fun_jac(s0, z):
+        x, y, th, nx, ny, m = z
+        c, s = np.cos(th), np.sin(th)
+        n3 = nx * c + ny * s
+        a = 1.0 + n3
+        w = nx * s - ny * c  # = -d n3 / d theta
+        g = gamma
+        jac = np.zeros((6, 6, s0.shape[0]))
+        jac[0, 2] = g * (-w * c - a * s)
+        jac[0, 3] = g * c * c
+        jac[0, 4] = g * s * c
+        jac[1, 2] = g * (-w * s + a * c)
+        jac[1, 3] = g * c * s
+        jac[1, 4] = g * s * s
+        jac[2, 5] = g
+        jac[3, 0] = k
+        jac[4, 1] = k
+        jac[5, 2] = g * (a * n3 - w * w)
+        jac[5, 3] = g * (c * w + a * s)
+        jac[5, 4] = g * (s * w - a * c)
+        return jac
+
+    def bc(za, zb):
+        return np.array([za[0], za[1], za[2], zb[0] - length, zb[1], zb[2]])
+
+    bc_a = np.zeros((6, 6))
+    bc_b = np.zeros((6, 6))
+    bc_a[0, 0] = bc_a[1, 1] = bc_a[2, 2] = 1.0
+    bc_b[3, 0] = bc_b[4, 1] = bc_b[5, 2] = 1.0
+
+    def bc_jac(za, zb):
+        return bc_a, bc_b
+
+    return fun, fun_jac, bc, bc_jac
+
+
+def hermite_max_abs(x, y, yp):
+    """max |p| of the piecewise cubic Hermite interpolant of (x, y, yp), exactly per interval
+    (the same quantity as `jaxrod.max_deflection`)."""
+    x, y, yp = (np.asarray(v, float) for v in (x, y, yp))
+    h = np.diff(x)
+    y0, y1, d0, d1 = y[:-1], y[1:], yp[:-1] * h, yp[1:] * h
+    qa = 6 * y0 + 3 * d0 - 6 * y1 + 3 * d1
+    qb = -6 * y0 - 4 * d0 + 6 * y1 - 2 * d1
+    qc = d0
+    best = float(np.max(np.abs(y)))
+    disc = qb * qb - 4 * qa * qc
+    real = disc >= 0
+    root = np.sqrt(np.where(real, disc, 0.0))
+    for sign in (1.0, -1.0):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quad = (-qb + sign * root) / (2 * qa)
+            lin = -qc / qb
+        t = np.where(np.abs(qa) > 1e-300, quad, lin)
+        t = np.where(real & np.isfinite(t) & (t > 0) & (t < 1), t, 0.0)
+        p = (
+            (1 + 2 * t) * (1 - t) ** 2 * y0
+            + t * (1 - t) ** 2 * d0
+            + t**2 * (3 - 2 * t) * y1
+            + t**2 * (t - 1) * d1
+        )
+        best = max(best, float(np.max(np.abs(p))))
+    return best
+
+
+def scipy_branch(s0, z0, gamma0, growths, max_nodes, same_mesh):
+    """Natural-parameter continuation through each gamma in `growths` (from (s0, z0) at
+    `gamma0`), each solve warm-started from the last accepted solution. A solve is accepted if
+    scipy converged (status 0; on the fixed mesh status 1, "wanted more nodes", is expected, and
+    the Newton solution must instead keep its residual estimate below RESIDUAL_ACCEPT) and the
+    amplitude max|y| grew (the branch is monotone; the flat state is the usual wrong answer);
+    otherwise the gamma step is halved and retried (and doubled again after each success at the
+    full trial step; steps are cut short to land on each target). Returns the accepted
+    solutions at the targets, the number of solves and the number rejected."""
+    x, z, g = s0, z0, gamma0
+    amp = float(np.max(np.abs(z0[1])))  # nodal max: a lower bound of the start's max|y|
+    results, solves, failed = [], 0, 0
+    dg_try = np.inf
+    for target in growths:
+        while g < target:
+            dg = min(target - g, dg_try)
+            fun, fun_jac, bc, bc_jac = make_scipy_problem(LENGTH, STIFFNESS, g + dg)
+            res = scipy_solve_bvp(fun, bc, x, z, fun_jac=fun_jac, bc_jac=bc_jac, tol=SCIPY_TOL,
+                                  max_nodes=max_nodes)
+            solves += 1
+            new_amp = hermite_max_abs(res.x, res.y[1], res.yp[1])
+            if same_mesh:
+                ok = res.status in (0, 1) and float(np.max(res.rms_residuals)) < RESIDUAL_ACCEPT
+            else:
+                ok = res.status == 0
+            if ok and new_amp > amp:
+                x, z, g, amp = res.x, res.y, g + dg, new_amp
+                if dg == dg_try:  # grow a step that was not cut short by the target
+                    dg_try = 2 * dg
+            else:
+                failed += 1
+                dg_try = dg / 2
+                if dg_try < MIN_GAMMA_STEP:
+                    raise RuntimeError(f"scipy continuation stalled at gamma = {g}")
+        results.append(res)
+    return results, solves, failed
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def timed(fn, repeats):
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times, out
+
+
+def load():
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="10 x 10 phase grid, branch to max|y| = 1, fewer repeats")
+    cli = parser.parse_args()
+    quick = cli.quick
+    amax = 1.0 if quick else 3.0
+    n_phase = 10 if quick else 60
+    jax_repeats = 3 if quick else 5
+    scipy_repeats = 1 if quick else 3
+
+    wall0 = time.perf_counter()
+    load_start = load()
+    device = jax.devices()[0]
+    print(
+        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
+        f"numpy {np.__version__}, python {platform.python_version()}; device "
+        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
+    )
+    rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS)
+
+    # 1. The critical growth and mode (not part of the branch timing).
+    t0 = time.perf_counter()
+    critical = jax.block_until_ready(
+        jaxrod.numerical_critical_growth(rod, num_intervals=INTERVALS)
+    )
+    crit_first = time.perf_counter() - t0
+    crit_t, _, critical = timed(
+        lambda: jaxrod.numerical_critical_growth(rod, num_intervals=INTERVALS), jax_repeats
+    )
+    gstar = float(critical.growth)
+    at = float(critical.mode.mesh[critical.peak()])
+    print(f"critical growth gamma* = {gstar:.10f} on {INTERVALS} intervals; mode peak at u = "
+          f"{at:.4f}; {crit_t:.3f} s warm (first call {crit_first:.1f} s)")
+
+    # 2. jaxrod branch: a first run compiles, then warm repeats.
+    t0 = time.perf_counter()
+    jaxrod_branch(rod, critical, at, amax)
+    branch_first = time.perf_counter() - t0
+    branch_t, branch_times, (start_rod, start, branch) = timed(
+        lambda: jaxrod_branch(rod, critical, at, amax), jax_repeats
+    )
+    measure_eager(start)  # warm the eager op caches
+    t0 = time.perf_counter()
+    eager = jaxrod_branch(rod, critical, at, amax, measure_eager)[2]
+    eager_t = time.perf_counter() - t0
+    points = int(branch.parameter.shape[0])
+    g_end, a_end = float(branch.parameter[-1]), float(branch.amplitude[-1])
+    d_gamma = np.diff(branch.parameter)
+    monotone = bool(np.all(d_gamma > 0) and np.all(np.diff(branch.amplitude) > 0))
+    reached = a_end >= amax and "max_measure" in branch.reason
+    if np.any(eager.parameter != branch.parameter):
+        raise RuntimeError("the eager-measure branch differs from the jitted-measure branch")
+    print(f"\njaxrod branch: k = {STIFFNESS:g}, L0 = {LENGTH:g}, {INTERVALS} intervals, "
+          f"step {STEP:g}, max_step {MAX_STEP:g}; start gamma = {float(start_rod.growth):.8f} "
+          f"(max|y| = {float(branch.amplitude[0]):.4f})")
+    print(f"  {points} points to gamma = {g_end:.8f}, max|y| = {a_end:.8f}; stop: {branch.reason}")
+    print(f"  monotone in gamma and max|y|: {monotone}; folds {list(branch.folds)}; "
+          f"bordered-det sign changes (other branches crossing, not followed) at gamma = "
+          f"{[round(float(b), 4) for b in branch.branch_points]}")
+    print(f"  gamma steps: {np.array2string(d_gamma, precision=3)}")
+    print(f"  warm {branch_t:.3f} s (median of {len(branch_times)}: "
+          f"{', '.join(f'{t:.3f}' for t in branch_times)}; first run {branch_first:.1f} s)   "
+          f"[target <= {TARGET_BRANCH_S:g} s: "
+          f"{'met' if branch_t <= TARGET_BRANCH_S else 'NOT met'}]")
+    print(f"  with the measure run eagerly (not jitted): {eager_t:.3f} s")
+
+    # 3. scipy natural-parameter continuation through the same growths.
+    s0 = np.asarray(start.mesh) * LENGTH
+    z0 = np.asarray(start.values).T.copy()
+    growths = branch.parameter[1:]
+    gamma0 = float(branch.parameter[0])
+    rows = {}
+    for name, max_nodes in (("adaptive", SCIPY_MAX_NODES), ("same mesh", s0.shape[0])):
+        run = lambda: scipy_branch(s0, z0, gamma0, growths, max_nodes, name == "same mesh")
+        t, times, (results, solves, failed) = timed(run, scipy_repeats)
+        final = results[-1]
+        amp = hermite_max_abs(final.x, final.y[1], final.yp[1])
+        rows[name] = dict(t=t, times=times, amp=amp, diff=abs(amp - a_end), solves=solves,
+                          failed=failed, nodes=[r.x.shape[0] for r in results],
+                          statuses=sorted({int(r.status) for r in results}),
+                          rms=max(float(np.max(r.rms_residuals)) for r in results))
+    print(f"\nscipy solve_bvp, natural-parameter continuation in gamma through jaxrod's "
+          f"{len(growths)} growths (step halved on failure), tol = {SCIPY_TOL:g}, analytic "
+          "Jacobians, from jaxrod's start point:")
+    for name, r in rows.items():
+        print(f"  {name:9s}: {r['t']:.3f} s (median of {len(r['times'])}), final max|y| = "
+              f"{r['amp']:.8f} (|diff| to jaxrod {r['diff']:.2e}); {r['solves']} solves "
+              f"({r['failed']} rejected), nodes at the targets {min(r['nodes'])}-"
+              f"{max(r['nodes'])}, statuses {r['statuses']}, max rms residual {r['rms']:.1e}")
+    sc = rows["adaptive"]
+    if sc["diff"] > AGREE_TOL:
+        raise RuntimeError(f"scipy's branch disagrees with jaxrod's: {sc}")
+    speedup = sc["t"] / branch_t
+    speedup_same = rows["same mesh"]["t"] / branch_t
+    print(f"speedup vs scipy branch (adaptive, headline): {speedup:.1f}x; same mesh: "
+          f"{speedup_same:.1f}x")
+
+    # 4. Phase diagram: compile on a 2 x 2 grid padded to the same batch, then the full grid.
+    ks = np.linspace(*PHASE_K, n_phase)
+    ls = np.linspace(*PHASE_L, n_phase)
+    t0 = time.perf_counter()
+    jaxrod.pitchfork_phase_diagram(ks[:2], ls[:2], num_intervals=PHASE_INTERVALS,
+                                   batch_size=PHASE_BATCH)
+    phase_first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    diagram = jaxrod.pitchfork_phase_diagram(ks, ls, num_intervals=PHASE_INTERVALS,
+                                             batch_size=PHASE_BATCH)
+    phase_t = time.perf_counter() - t0
+    conv = float(np.mean(diagram.converged))
+    sup = float(np.mean(diagram.supercritical & diagram.converged))
+    trans = diagram.transition()[-1]
+    trans_last = [float(v) for v in trans]
+    grid = f"{n_phase}x{n_phase}"
+    print(f"\npitchfork phase diagram {grid} (k in {PHASE_K}, L0 in {PHASE_L}, "
+          f"{PHASE_INTERVALS} intervals, batch {PHASE_BATCH}): {phase_t:.2f} s warm "
+          f"(compile on 2x2: {phase_first:.1f} s), {n_phase**2 / phase_t:.0f} points/s; "
+          f"converged {conv:.1%}, supercritical {sup:.1%}; transition k at L0 = {ls[-1]:g}: "
+          f"{[round(v, 4) for v in trans_last]} (infinite rod 0.38196)")
+
+    load_end = load()
+    total = time.perf_counter() - wall0
+    print(f"total {total:.0f} s; load average at start {load_start}, at end {load_end}")
+    out = {
+        "branch_seconds": branch_t,
+        "phase_diagram_seconds": phase_t,
+        "grid": grid,
+        "speedup_vs_scipy_branch": speedup,
+        "scipy_branch_seconds": sc["t"],
+        "scipy_same_mesh_branch_seconds": rows["same mesh"]["t"],
+        "speedup_vs_scipy_same_mesh_branch": speedup_same,
+        "scipy_tol": SCIPY_TOL,
+        "scipy_final_max_abs_y": sc["amp"],
+        "scipy_max_abs_y_diff": sc["diff"],
+        "scipy_max_nodes_used": max(sc["nodes"]),
+        "scipy_solves": sc["solves"],
+        "scipy_rejected_solves": sc["failed"],
+        "scipy_same_mesh_max_abs_y_diff": rows["same mesh"]["diff"],
+        "branch_points": points,
+        "branch_final_gamma": g_end,
+        "branch_final_max_abs_y": a_end,
+        "branch_start_gamma": float(start_rod.growth),
+        "branch_reached_amax": bool(reached),
+        "branch_monotone": monotone,
+        "branch_folds": [float(f) for f in branch.folds],
+        "branch_det_sign_changes_gamma": [float(b) for b in branch.branch_points],
+        "branch_stop": branch.reason,
+        "branch_first_run_seconds": branch_first,
+        "branch_seconds_eager_measure": eager_t,
+        "branch_target_met": bool(branch_t <= TARGET_BRANCH_S),
+        "critical_growth": gstar,
+        "critical_growth_seconds": crit_t,
+        "intervals": INTERVALS,
+        "step": STEP,
+        "max_step": MAX_STEP,
+        "amax": amax,
+        "phase_diagram_compile_seconds": phase_first,
+        "phase_intervals": PHASE_INTERVALS,
+        "phase_batch_size": PHASE_BATCH,
+        "phase_converged_fraction": conv,
+        "supercritical_fraction": sup,
+        "transition_k_at_max_length": trans_last[0] if len(trans_last) == 1 else trans_last,
+        "device": f"{device.platform}:{device.device_kind}",
+        "cpus": os.cpu_count(),
+        "load_start": load_start,
+        "load_end": load_end,
+        "quick": quick,
+        "total_s": total,
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -19,14 +19,20 @@ z = (x, y, theta, n_x, n_y, m) on u = S0 / L0 in [0, 1], clamped at both ends.
 
 2. scipy branch (`scipy_branch_seconds`). The same ODE written in numpy on S0 in [0, L0]
    (vectorised over nodes, analytic `fun_jac` and `bc_jac`, scipy's fastest configuration),
-   natural-parameter continuation in gamma through exactly the growths of jaxrod's branch points
-   (the same number of steps; for k = 0.15 the branch is supercritical and monotone in gamma, so
-   natural-parameter stepping works), starting from jaxrod's start point (same nodes), each step
-   warm-started from the previous solution. Headline: `tol = 1e-6` with mesh refinement allowed
-   (scipy as usually used; more accurate than jaxrod's 200 intervals). Also reported: the same
-   tolerance on jaxrod's 201 nodes with refinement off (`max_nodes = 201`, same discretisation as
-   jaxrod: 4th-order Lobatto IIIA collocation). The final max|y| must agree with jaxrod's to 1e-3.
-   `speedup_vs_scipy_branch = scipy_branch_seconds / branch_seconds`.
+   natural-parameter continuation in gamma through the growths of jaxrod's branch points (for
+   k = 0.15 the branch is supercritical and monotone in gamma, so natural-parameter stepping
+   works), starting from jaxrod's start point (same nodes), each solve warm-started from the last
+   accepted solution. jaxrod's steps alone are not enough: next to the pitchfork the branch is
+   nearly vertical in gamma and scipy's Newton, from the previous point, fails on jaxrod's first
+   step (dgamma = 6.7e-4; it lands on the flat state after refining to ~69000 nodes) and only
+   converges for dgamma <= ~4e-4. So the stepping halves the gamma step on a rejected solve
+   (scipy not converged, or max|y| not increasing) and doubles it after a success; the solves
+   and rejections are reported. Headline: `tol = 1e-6` with mesh refinement allowed (scipy as
+   usually used, up to 20000 nodes; more accurate than jaxrod's 200 intervals). Also reported:
+   the same tolerance on jaxrod's 201 nodes with refinement off (`max_nodes = 201`, the same
+   discretisation as jaxrod, 4th-order Lobatto IIIA collocation; scipy then returns status 1 and
+   a solve is accepted if its residual estimate is below 1e-3). The final max|y| must agree with
+   jaxrod's to 1e-3. `speedup_vs_scipy_branch = scipy_branch_seconds / branch_seconds`.
 
 3. Phase diagram (`phase_diagram_seconds`). `pitchfork_phase_diagram` over a 60 x 60 grid
    (k in [0.02, 1], L0 in [5, 40], 96 intervals, batch_size 600), warm: compiled first by a 2 x 2
@@ -189,9 +195,9 @@ def scipy_branch(s0, z0, gamma0, growths, max_nodes, same_mesh):
     scipy converged (status 0; on the fixed mesh status 1, "wanted more nodes", is expected, and
     the Newton solution must instead keep its residual estimate below RESIDUAL_ACCEPT) and the
     amplitude max|y| grew (the branch is monotone; the flat state is the usual wrong answer);
-    otherwise the gamma step is halved and retried (and doubled again after each success at the
-    full trial step; steps are cut short to land on each target). Returns the accepted
-    solutions at the targets, the number of solves and the number rejected."""
+    otherwise the gamma step is halved and retried (and doubled after each success; steps are
+    cut short to land on each target). Returns the accepted solutions at the targets, the number
+    of solves and the number rejected."""
     x, z, g = s0, z0, gamma0
     amp = float(np.max(np.abs(z0[1])))  # nodal max: a lower bound of the start's max|y|
     results, solves, failed = [], 0, 0
@@ -210,8 +216,10 @@ def scipy_branch(s0, z0, gamma0, growths, max_nodes, same_mesh):
                 ok = res.status == 0
             if ok and new_amp > amp:
                 x, z, g, amp = res.x, res.y, g + dg, new_amp
-                if dg == dg_try:  # grow a step that was not cut short by the target
-                    dg_try = 2 * dg
+                # Double the step actually taken (also when it was cut short to land on a
+                # target): keeping the larger trial step instead needs fewer solves but makes
+                # scipy refine far more (in development: 23 solves, 3114 nodes, 3x slower).
+                dg_try = 2 * dg
             else:
                 failed += 1
                 dg_try = dg / 2

@@ -79,9 +79,9 @@ class BifurcationDiagram(eqx.Module):
 
     critical_growth: float
     normal: NormalForm
+    branches: dict
+    stable: dict | None
     kind: str = eqx.field(static=True)
-    branches: dict = eqx.field(static=True)
-    stable: dict | None = eqx.field(static=True)
 
     @property
     def folds(self):
@@ -128,7 +128,8 @@ def bifurcation_diagram(
        when subcritical), until `max|y| >= max_amplitude`, the rod touches itself
        (`stop_on_self_contact`), the step collapses, or `max_points`; secondary branch points
        are reported on the branch, not followed, and folds located;
-    5. the dynamic stability test ([`jaxrod.dynamic_stability`][]) at every point.
+    5. the dynamic stability test ([`jaxrod.dynamic_stability`][]) at every point (for a rod
+       without imperfection the mirror branch, which has the same spectrum, reuses the marks).
 
     Long runs show progress on stderr with `progress=True`. Points already computed are kept
     whatever stops a branch (its `reason` says what).
@@ -155,6 +156,13 @@ def bifurcation_diagram(
         )
         log(f"branch {direction:+d}: {len(branch.parameter)} points; {branch.reason}")
         branches[direction] = branch
+        if stability and -direction in marks and float(rod.imperfection) == 0:
+            # y -> -y maps the rod onto itself (no imperfection), so the mirror branch has the
+            # same spectrum: reuse the marks.
+            n = min(len(marks[-direction]), len(branch.parameter))
+            if n == len(branch.parameter):
+                marks[direction] = marks[-direction][:n]
+                continue
         if stability:
             marks[direction] = np.asarray([
                 dynamic_stability(rod.with_growth(jnp.asarray(g)), s,

@@ -173,34 +173,23 @@ def _buckle(ns):
 
 
 def _branch(ns, report, critical):
-    import jax.numpy as jnp
-
     import jaxrod
 
     rod = jaxrod.ExtensibleRod(length=ns.L0, foundation_stiffness=ns.k)
     log = (lambda *a: None) if ns.json else (lambda *a: print(*a, file=sys.stderr))
-    log("pitchfork type and the start of the primary branch...")
-    pitch = jaxrod.pitchfork(rod, critical=critical)
-    amp = 0.05 * ns.direction
-    start = jaxrod.solve_for_growth(rod, jnp.asarray(amp), critical.guess(amp), at=pitch.at)
-    start_rod = rod.with_growth(start.parameters[0])
-    start = jaxrod.Guess(start.mesh, start.values)
-    start = jaxrod.solve_bvp(start_rod, jaxrod.LobattoIIIA(), start)
-    log("continuing the primary branch...")
-    branch = jaxrod.continue_branch(
-        start_rod, lambda r: r.growth, start, step=0.05, max_step=0.25, max_points=400,
-        bounds=(1.0, 10 * float(critical.growth)),
-        measure=lambda s: float(jaxrod.max_deflection(s)), max_measure=ns.amax,
-        direction=1.0 if float(pitch.gamma2) > 0 else -1.0,
+    log("normal form, branch switching and continuation of the primary branch...")
+    diagram = jaxrod.bifurcation_diagram(
+        rod, critical=critical, directions=(ns.direction,), max_amplitude=ns.amax,
         progress=not ns.json,
     )
-    points = []
-    for g, a, sol in zip(branch.parameter, branch.amplitude, branch.solutions):
-        stab = jaxrod.dynamic_stability(rod.with_growth(g), sol, num_intervals=80)
-        points.append({"gamma": float(g), "max_abs_y": float(a), "stable": bool(stab.stable)})
+    branch, stable = diagram.branches[ns.direction], diagram.stable[ns.direction]
+    points = [
+        {"gamma": float(g), "max_abs_y": float(a), "stable": bool(st)}
+        for g, a, st in zip(branch.parameter, branch.amplitude, stable)
+    ]
     report.update(
-        pitchfork=pitch.kind,
-        gamma2=float(pitch.gamma2),
+        pitchfork=diagram.kind,
+        gamma2=float(diagram.normal.gamma2),
         fold_gamma=float(branch.folds[0]) if len(branch.folds) else None,
         branch_points=[float(b) for b in branch.branch_points],
         branch_stop=branch.reason,

@@ -77,6 +77,7 @@ def net_axial_stress(rod: AbstractPlanarRod, sol: Solution):
     return jnp.abs(_simpson(rod, sol, n3) / rod.length)
 
 
+@eqx.filter_jit
 def max_abs_component(sol: Solution, index: int):
     """`max_u |z_index(u)|` of the Hermite interpolant, located to O(h^4).
 

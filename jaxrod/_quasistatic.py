@@ -257,7 +257,8 @@ def evolve(
       with `dtmin = 1e-8 (t1 - t0)` for adaptive solvers, `diffrax.ConstantStepSize()` for
       `Euler` (which then needs `dt0`).
     - `dt0`: initial (or constant) step; `None` lets diffrax choose (adaptive only).
-    - `rtol`, `atol`: tolerances of the default controller.
+    - `rtol`, `atol`: tolerances of the default controller (traced as arrays, so new values
+      reuse the compiled integration).
     - `max_steps`: the most ODE steps.
     - `bvp_solver`: the BVP discretisation (default [`jaxrod.LobattoIIIA`][]).
     - `warm_start`: how each BVP solve is started (see below).

@@ -127,3 +127,31 @@ def test_switch_branch_rejects_bad_direction(subcritical):
     rod, diagram = subcritical
     with pytest.raises(ValueError, match="direction"):
         jaxrod.switch_branch(rod, diagram.normal, direction=0)
+
+
+def test_supercritical_branch_is_stable_near_gamma_star(subcritical):
+    rod = rod_of(0.15)
+    critical = jaxrod.numerical_critical_growth(rod, num_intervals=160)
+    normal = jaxrod.normal_form(rod, critical=critical)
+    assert normal.kind() == "supercritical"
+    for direction in (1, -1):
+        sol, growth = jaxrod.switch_branch(rod, normal, direction=direction, amplitude=0.1)
+        assert growth > float(critical.growth)
+        assert jaxrod.dynamic_stability(rod.with_growth(f64(growth)), sol).stable
+    # ... while the flat state at that growth is unstable (one mode).
+    r = rod.with_growth(f64(growth))
+    assert jaxrod.dynamic_stability(r, jaxrod.flat_state(r)).unstable_modes == 1
+
+
+def test_continuation_that_cannot_proceed_keeps_its_points():
+    model = Arc(f64(0.5))
+    mesh = jnp.linspace(0.0, 1.0, 81)
+    start = jaxrod.solve_bvp(model, jaxrod.LobattoIIIA(), jaxrod.Guess(mesh, jnp.zeros((81, 2))))
+    # A corrector allowed no Newton iterations cannot converge: the step halves until it
+    # collapses, which is reported, and the start point is returned.
+    branch = jaxrod.continue_branch(model, _lam, start, step=0.1, min_step=0.02,
+                                    solver=jaxrod.LobattoIIIA(max_steps=0))
+    assert branch.reason.startswith("step size collapsed below min_step")
+    assert "failed to converge" in branch.reason
+    assert len(branch.parameter) == 1 and branch.parameter[0] == 0.5
+    assert branch.solutions[0] is start

@@ -73,8 +73,8 @@ class BifurcationDiagram(eqx.Module):
     (`"supercritical"`/`"subcritical"`), `branches` (a dict `{+1: Branch, -1: Branch}` of the
     traced [`jaxrod.Branch`][]es), `stable` (a dict of boolean arrays, one mark per branch point,
     from the dynamic test [`jaxrod.dynamic_stability`][]; `None` if not computed), `folds`
-    (growths of the folds on the `+1` branch), `branch_points` (secondary branch points found on
-    the `+1` branch).
+    (growths of the folds on the `+1` branch, or on the only branch traced), `branch_points`
+    (secondary branch points found on it: reported, not followed).
     """
 
     critical_growth: float
@@ -83,13 +83,16 @@ class BifurcationDiagram(eqx.Module):
     stable: dict | None
     kind: str = eqx.field(static=True)
 
+    def _first(self):
+        return self.branches[1] if 1 in self.branches else next(iter(self.branches.values()))
+
     @property
     def folds(self):
-        return self.branches[1].folds
+        return self._first().folds
 
     @property
     def branch_points(self):
-        return self.branches[1].branch_points
+        return self._first().branch_points
 
     def weakly_nonlinear(self, gamma):
         """The weakly nonlinear amplitude `C1(gamma)` ([`jaxrod.NormalForm.amplitude`][])."""

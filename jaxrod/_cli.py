@@ -119,7 +119,7 @@ def _buckle(ns):
             newton_steps=int(sol.num_steps),
             max_defect=float(sol.max_defect),
         )
-    branch = _branch(ns, report, critical) if ns.branch else None
+    diagram = _branch(ns, report, critical) if ns.branch else None
     if ns.out is not None:
         import matplotlib
 
@@ -141,22 +141,19 @@ def _buckle(ns):
         fig.tight_layout()
         fig.savefig(os.path.join(ns.out, "buckle.png"), dpi=120)
         plt.close(fig)
-        if branch is not None:
-            g = np.array([p["gamma"] for p in branch])
-            a = np.array([p["max_abs_y"] for p in branch])
-            st = np.array([p["stable"] for p in branch])
-            fig, ax = plt.subplots(figsize=(6, 4))
-            for sgn in (1, -1):
-                ax.plot(g, sgn * a, color="0.7", lw=0.8)
-                ax.plot(g[st], sgn * a[st], "o", ms=3, color="C0",
-                        label="stable" if sgn == 1 else None)
-                ax.plot(g[~st], sgn * a[~st], "x", ms=4, color="C3",
-                        label="unstable" if sgn == 1 else None)
-            ax.axvline(report["gamma_crit"], ls=":", color="k", lw=0.8)
-            ax.set_xlabel(r"$\gamma$")
-            ax.set_ylabel(r"$\pm\max|y|$")
+        if diagram is not None:
+            branch = diagram.branches[ns.direction]
+            fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+            jaxrod.plot_bifurcation_diagram(diagram, ax)
             ax.set_title(rf"$k$ = {k:g}, $L_0$ = {length:g}: {report['pitchfork']} pitchfork")
-            ax.legend(fontsize=8)
+            picks = np.unique(np.linspace(0, len(branch.solutions) - 1, 5).astype(int))
+            for j in picks:
+                x, y = (np.asarray(v) for v in jaxrod.shape(branch.solutions[j]))
+                ax2.plot(x, y, lw=1, label=rf"$\gamma$ = {branch.parameter[j]:.4f}")
+            ax2.set_aspect("equal")
+            ax2.set_xlabel("$x$")
+            ax2.set_ylabel("$y$")
+            ax2.legend(fontsize=7, loc="best")
             fig.tight_layout()
             fig.savefig(os.path.join(ns.out, "branch.png"), dpi=120)
             plt.close(fig)
@@ -195,7 +192,7 @@ def _branch(ns, report, critical):
         branch_stop=branch.reason,
         branch=points,
     )
-    return points
+    return diagram
 
 
 def main(argv=None):

@@ -2,29 +2,18 @@
 
 import argparse
 import json
-import math
 import os
 import sys
 
+from ._cli_args import number
+
 
 def _positive(name):
-    def parse(text):
-        value = float(text)
-        if not value > 0 or not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text}")
-        return value
-
-    return parse
+    return number(name, low=0, strict=True)
 
 
 def _nonnegative(name):
-    def parse(text):
-        value = float(text)
-        if not value >= 0 or not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0 and finite, got {text}")
-        return value
-
-    return parse
+    return number(name, low=0)
 
 
 def _parser():

@@ -7,30 +7,12 @@ collection and `run(ns)` executes it, returning the exit status.
 import argparse
 import contextlib
 import json
-import math
 import os
 import sys
 
+from ._cli_args import number as _number
+
 __all__ = ["add_parser", "run"]
-
-
-def _number(name, *, low=None, strict=False, high=None):
-    def parse(text):
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text}")
-        if low is not None and (value <= low if strict else value < low):
-            raise argparse.ArgumentTypeError(
-                f"{name} must be {'>' if strict else '>='} {low:g}, got {text}"
-            )
-        if high is not None and not value < high:
-            raise argparse.ArgumentTypeError(f"{name} must be < {high:g}, got {text}")
-        return value
-
-    return parse
 
 
 def _intervals(text):

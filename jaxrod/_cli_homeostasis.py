@@ -12,23 +12,13 @@ import json
 import math
 import os
 
+from ._cli_args import number
+
 __all__ = ["add_parser", "run"]
 
 
 def _number(name, *, lower=None, strict=True):
-    def parse(text):
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text}")
-        if lower is not None and (value <= lower if strict else value < lower):
-            op = ">" if strict else ">="
-            raise argparse.ArgumentTypeError(f"{name} must be {op} {lower:g}, got {text}")
-        return value
-
-    return parse
+    return number(name, low=lower, strict=strict)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

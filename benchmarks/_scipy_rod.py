@@ -58,3 +58,32 @@ def make_scipy_problem(length, k, gamma, *, scaled=False):
             return length * jac_s0(length * u, z)
 
     return fun, fun_jac, bc, bc_jac
+
+
+def hermite_max_abs(x, y, yp):
+    """max |p| of the piecewise cubic Hermite interpolant of (x, y, yp), exactly per interval
+    (the same quantity as `jaxrod.max_deflection`)."""
+    x, y, yp = (np.asarray(v, float) for v in (x, y, yp))
+    h = np.diff(x)
+    y0, y1, d0, d1 = y[:-1], y[1:], yp[:-1] * h, yp[1:] * h
+    qa = 6 * y0 + 3 * d0 - 6 * y1 + 3 * d1
+    qb = -6 * y0 - 4 * d0 + 6 * y1 - 2 * d1
+    qc = d0
+    best = float(np.max(np.abs(y)))
+    disc = qb * qb - 4 * qa * qc
+    real = disc >= 0
+    root = np.sqrt(np.where(real, disc, 0.0))
+    for sign in (1.0, -1.0):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quad = (-qb + sign * root) / (2 * qa)
+            lin = -qc / qb
+        t = np.where(np.abs(qa) > 1e-300, quad, lin)
+        t = np.where(real & np.isfinite(t) & (t > 0) & (t < 1), t, 0.0)
+        p = (
+            (1 + 2 * t) * (1 - t) ** 2 * y0
+            + t * (1 - t) ** 2 * d0
+            + t**2 * (3 - 2 * t) * y1
+            + t**2 * (t - 1) * d1
+        )
+        best = max(best, float(np.max(np.abs(p))))
+    return best

@@ -43,6 +43,12 @@ from ._dispersion import (  # noqa: E402
     dispersion_relation as dispersion_relation,
     infinite_critical_growth as infinite_critical_growth,
 )
+from ._foundations import (  # noqa: E402
+    AbstractFoundation as AbstractFoundation,
+    ElasticFoundation as ElasticFoundation,
+    RemodellingFoundation as RemodellingFoundation,
+    ViscoelasticFoundation as ViscoelasticFoundation,
+)
 from ._geometry import self_intersection as self_intersection  # noqa: E402
 from ._grow1d import (  # noqa: E402
     FRAMES as FRAMES,
@@ -107,6 +113,18 @@ from ._measures import (  # noqa: E402
     max_deflection as max_deflection,
     net_axial_stress as net_axial_stress,
     shape as shape,
+)
+from ._morpho import (  # noqa: E402
+    AbstractGrowth as AbstractGrowth,
+    GrowingRod2D as GrowingRod2D,
+    GrowResult as GrowResult,
+    MorphoMeasures as MorphoMeasures,
+    MorphoMechanics as MorphoMechanics,
+    MorphoState as MorphoState,
+    UniformGrowth as UniformGrowth,
+    grow as grow,
+    morpho_measures as morpho_measures,
+    morpho_series as morpho_series,
 )
 from ._normal_form import (  # noqa: E402
     NormalForm as NormalForm,

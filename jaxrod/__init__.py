@@ -99,6 +99,23 @@ from ._homeostasis_plots import (  # noqa: E402
     plot_homeostasis_profiles as plot_homeostasis_profiles,
     plot_material_points as plot_material_points,
 )
+from ._inverse import (  # noqa: E402
+    BranchCheck as BranchCheck,
+    BSplineProfile as BSplineProfile,
+    FitProblem as FitProblem,
+    FitResult as FitResult,
+    FourierProfile as FourierProfile,
+    Homotopy as Homotopy,
+    MultiStartResult as MultiStartResult,
+    ShapeTarget as ShapeTarget,
+    branch_jump as branch_jump,
+    buckled_start as buckled_start,
+    fit_multistart as fit_multistart,
+    fit_profile as fit_profile,
+    homotopy_solve as homotopy_solve,
+    resample_by_arclength as resample_by_arclength,
+    shape_rmse as shape_rmse,
+)
 from ._linear_stability import (  # noqa: E402
     CriticalGrowth as CriticalGrowth,
     CriticalGrowthProblem as CriticalGrowthProblem,

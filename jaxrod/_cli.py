@@ -46,10 +46,11 @@ def _parser():
                         help="amplitude bound for --branch (default 3)")
     buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
     buckle.add_argument("--json", action="store_true", help="print one JSON object")
-    from . import _cli_grow1d, _cli_homeostasis
+    from . import _cli_fit, _cli_grow1d, _cli_homeostasis
 
     _cli_grow1d.add_parser(sub)
     _cli_homeostasis.add_parser(sub)
+    _cli_fit.add_parser(sub)
     return parser
 
 
@@ -197,6 +198,10 @@ def main(argv=None):
         from . import _cli_homeostasis
 
         return _cli_homeostasis.run(ns)
+    if ns.command == "fit":
+        from . import _cli_fit
+
+        return _cli_fit.run(ns)
     return 2
 
 

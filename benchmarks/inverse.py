@@ -1,0 +1,114 @@
+"""Benchmark: gradient-based heterogeneity fitting (jaxrod._inverse).
+
+Problem: the Fig. 2.4(b) / A.6 rod (k0 = 0.04, L0 = 20, growth 1.9, 64 intervals), target shape
+from k = k0 (1 + 0.75 cos(2 pi S0/L0)) reached by a step homotopy from the homogeneous buckled
+rod; the fitted field is k(S0) as a 32-coefficient exp-positive cubic B-spline.
+
+- `grad_over_forward`: (loss + gradient by reverse mode, implicit adjoint) / (one forward solve
+  + loss), both jitted and warm, warm-started from the solution at a nearby parameter; median
+  of repeats. `jacobian_over_forward` is the same for the full forward-mode Jacobian of the
+  residual vector (what Levenberg-Marquardt uses: 32 columns).
+- `fit32_seconds`: Levenberg-Marquardt fit of the 32 coefficients from the homogeneous profile
+  to the noiseless target (30 iterations max, smoothness weight 1e-10: 32 local coefficients
+  are not all identifiable from the shape), warm (a first identical fit compiles; its time
+  is `fit32_seconds_cold`); the fit's `profile_rel_error` and `shape_rmse` are printed too.
+- `multistart_fits_per_s`: `fit_multistart` with 8 random starts, 10 LM iterations each, all
+  vmapped, warm: fits per second.
+
+The last line printed is one JSON object.
+"""
+
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxrod
+from jaxrod import _inverse as inv
+
+K0, L0, GROWTH, N = 0.04, 20.0, 1.9, 64
+
+
+def _median_time(fn, repeats=7):
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def main():
+    rod = jaxrod.ExtensibleRod(length=L0, growth=GROWTH, foundation_stiffness=K0)
+    start = inv.buckled_start(rod, N)
+    param = inv.BSplineProfile(32, scale=K0)
+    u = np.linspace(0.0, 1.0, param.num_nodes)
+    k_true = K0 * (1 + 0.75 * np.cos(2 * np.pi * u))
+    dummy = inv.FitProblem(rod, param, inv.ShapeTarget.from_solution(start, L0),
+                           "foundation_stiffness")
+    truth = inv.homotopy_solve(dummy.model(dummy.initial()),
+                               dummy.model(param.fit_values(k_true)), start, method="steps",
+                               steps=12)
+    prob = inv.FitProblem(rod, param, inv.ShapeTarget.from_solution(truth, L0),
+                          "foundation_stiffness", smoothness=1e-10)
+
+    theta = param.fit_values(k_true) + 0.01
+    sol = inv._solve(prob.model(theta), truth)
+    theta2 = theta + 1e-3
+    forward = lambda: inv._loss_only(prob, theta2, sol)[0]
+    grad = lambda: inv._value_and_grad(prob, theta2, sol)[1]
+    jac_fn = jax.jit(lambda th, s: inv._residual_and_jacobian(prob, th, s)[1])
+    jac = lambda: jac_fn(theta2, sol)
+    for f in (forward, grad, jac):
+        jax.block_until_ready(f())
+    t_fwd, t_grad, t_jac = _median_time(forward), _median_time(grad), _median_time(jac)
+    print(f"forward solve + loss (warm): {t_fwd * 1e3:.2f} ms")
+    print(f"loss + gradient (reverse):   {t_grad * 1e3:.2f} ms  ratio {t_grad / t_fwd:.2f}")
+    print(f"residual Jacobian (fwd, 32): {t_jac * 1e3:.2f} ms  ratio {t_jac / t_fwd:.2f}")
+
+    def fit():
+        return inv.fit_profile(prob, prob.initial(), start, max_iter=30)
+
+    t = time.perf_counter()
+    fit()
+    cold = time.perf_counter() - t
+    t = time.perf_counter()
+    res = fit()
+    warm = time.perf_counter() - t
+    k_fit = np.asarray(res.profile)
+    rel = float(np.linalg.norm(k_fit - k_true) / np.linalg.norm(k_true))
+    rmse = float(inv.shape_rmse(res.solution, truth))
+    print(f"fit of 32 coefficients: {warm:.2f} s warm ({cold:.2f} s cold), {res.iterations} "
+          f"iterations, profile_rel_error {rel:.3e}, shape_rmse {rmse:.3e}")
+
+    rng = np.random.default_rng(0)
+    b = 8
+    thetas = jnp.asarray(prob.initial()[None, :] + 0.1 * rng.standard_normal((b, 32)))
+    run = lambda: inv.fit_multistart(prob, thetas, start, rod, max_iter=10)
+    run()
+    t = time.perf_counter()
+    ms = run()
+    t_ms = time.perf_counter() - t
+    print(f"multistart: {b} fits x 10 iterations in {t_ms:.2f} s; best loss "
+          f"{float(ms.loss[ms.best]):.3e}; losses {np.asarray(ms.loss)}")
+    out = dict(
+        grad_over_forward=t_grad / t_fwd,
+        jacobian_over_forward=t_jac / t_fwd,
+        forward_ms=t_fwd * 1e3,
+        fit32_seconds=warm,
+        fit32_seconds_cold=cold,
+        fit32_profile_rel_error=rel,
+        fit32_shape_rmse=rmse,
+        fit32_iterations=int(res.iterations),
+        multistart_fits_per_s=b / t_ms,
+        num_intervals=N,
+        device=str(jax.devices()[0]),
+    )
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -132,16 +132,33 @@ from ._measures import (  # noqa: E402
     shape as shape,
 )
 from ._morpho import (  # noqa: E402
-    AbstractGrowth as AbstractGrowth,
     GrowingRod2D as GrowingRod2D,
     GrowResult as GrowResult,
-    MorphoMeasures as MorphoMeasures,
+    MorphogenesisError as MorphogenesisError,
     MorphoMechanics as MorphoMechanics,
     MorphoState as MorphoState,
-    UniformGrowth as UniformGrowth,
     grow as grow,
+    near_contact as near_contact,
+)
+from ._morpho_laws import (  # noqa: E402
+    AbstractGrowth as AbstractGrowth,
+    AbstractSloughing as AbstractSloughing,
+    AbstractStiffness as AbstractStiffness,
+    AgeSloughing as AgeSloughing,
+    ConstantStiffness as ConstantStiffness,
+    GaussianStiffness as GaussianStiffness,
+    NoSloughing as NoSloughing,
+    RodFields as RodFields,
+    TimedSloughing as TimedSloughing,
+    UniformGrowth as UniformGrowth,
+    WntSignalGrowth as WntSignalGrowth,
+)
+from ._morpho_measures import (  # noqa: E402
+    MorphoMeasures as MorphoMeasures,
     morpho_measures as morpho_measures,
     morpho_series as morpho_series,
+    shape_difference as shape_difference,
+    tracked_points as tracked_points,
 )
 from ._normal_form import (  # noqa: E402
     NormalForm as NormalForm,

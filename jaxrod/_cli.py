@@ -46,8 +46,9 @@ def _parser():
                         help="amplitude bound for --branch (default 3)")
     buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
     buckle.add_argument("--json", action="store_true", help="print one JSON object")
-    from . import _cli_fit, _cli_grow1d, _cli_homeostasis
+    from . import _cli_fit, _cli_grow, _cli_grow1d, _cli_homeostasis
 
+    _cli_grow.add_parser(sub)
     _cli_grow1d.add_parser(sub)
     _cli_homeostasis.add_parser(sub)
     _cli_fit.add_parser(sub)
@@ -190,6 +191,10 @@ def main(argv=None):
     ns = _parser().parse_args(argv)
     if ns.command == "buckle":
         return _buckle(ns)
+    if ns.command == "grow":
+        from . import _cli_grow
+
+        return _cli_grow.run(ns)
     if ns.command == "grow1d":
         from . import _cli_grow1d
 

@@ -1,23 +1,26 @@
 """The Chapter 3 growing inextensible rod: quasi-static morphogenesis (MODEL.md section 2).
 
-On `S0 in [0, 1]` the unknowns are `z = (x, y, theta, n_x, n_y, m)`:
+The reference domain is `S0 in [1 - L_mu, L_mu]` (`L_mu = 1`, the whole `[0, 1]`, without
+sloughing), mapped onto the BVP coordinate `u in [0, 1]` by `S0 = 1 - L_mu + (2 L_mu - 1) u`.
+The unknowns are `z = (x, y, theta, n_x, n_y, m)`:
 
     x' = gamma cos theta,   y' = gamma sin theta,   theta' = gamma (m / E_b + kappa_hat)
     n' = gamma T,           m' = gamma (n_x sin theta - n_y cos theta)            (3.3)-(3.10)
-    x(0) = y(0) = theta(0) = 0,   x(1) = 1,  y(1) = theta(1) = 0
+    x = y = theta = 0 at S0 = 1 - L_mu,   x = 1, y = theta = 0 at S0 = L_mu
 
-with the foundation tension `T = (sigma / Delta)(r - p)` of an [`jaxrod.AbstractFoundation`][]
-(the force on the rod is `-T`). The slow state (on the `2 N + 1` mesh nodes and interval
-midpoints, as in [`jaxrod.GrowingRod1D`][]) is the growth `gamma`, the foundation's state and
-the intrinsic curvature `kappa_hat`, with
+(primes: `d/dS0`) with the foundation tension `T = (sigma / Delta)(r - p)` of an
+[`jaxrod.AbstractFoundation`][] (the force on the rod is `-T`) and a bending stiffness profile
+`E_b(S0, s, l)` ([`jaxrod.AbstractStiffness`][]). The slow state ([`jaxrod.MorphoState`][], on
+the `2 N + 1` mesh nodes and interval midpoints of `[0, 1]`) evolves by
 
-    gamma_dot = growth law (default uniform, gamma_dot = 1),
+    gamma_dot = growth law ([`jaxrod.AbstractGrowth`][]; default uniform, gamma_dot = 1),
     kappa_hat_dot = chi (theta' / gamma - kappa_hat) = chi m / E_b                    (3.23)
+    A_dot = a - (gamma_dot / gamma) A                                                 (3.29)
+    L_mu_dot = -(mu_dot - int_outside gamma_dot) / (gamma(1 - L_mu) + gamma(L_mu))    (3.28)
 
-and the foundation's own rate. [`jaxrod.grow`][] integrates it with [`jaxrod.evolve`][].
+with the foundation's own rate and a sloughing law `mu_dot` ([`jaxrod.AbstractSloughing`][]).
+[`jaxrod.grow`][] integrates it with [`jaxrod.evolve`][].
 """
-
-import abc
 
 import diffrax
 import equinox as eqx
@@ -26,23 +29,28 @@ import jax.numpy as jnp
 
 from ._bvp import solve_bvp
 from ._collocation import LobattoIIIA
-from ._custom_types import Array, ArrayLike, Float, Scalar
+from ._custom_types import Array, ArrayLike, Bool, Float, Scalar
 from ._foundations import AbstractFoundation, ElasticFoundation
+from ._morpho_laws import (
+    AbstractGrowth,
+    AbstractSloughing,
+    AbstractStiffness,
+    ConstantStiffness,
+    NoSloughing,
+    RodFields,
+    UniformGrowth,
+)
 from ._problem import AbstractBVP
-from ._quasistatic import AbstractQuasiStaticModel, QuasiStaticSolution, evolve
-from ._solution import Guess, Solution
+from ._quasistatic import QS_RESULTS, AbstractQuasiStaticModel, QuasiStaticSolution, evolve
+from ._solution import Guess, Solution, hermite_evaluate
 
 __all__ = [
-    "AbstractGrowth",
     "GrowResult",
     "GrowingRod2D",
-    "MorphoMeasures",
     "MorphoMechanics",
     "MorphoState",
-    "UniformGrowth",
+    "MorphogenesisError",
     "grow",
-    "morpho_measures",
-    "morpho_series",
 ]
 
 X, Y, THETA, NX, NY, M = range(6)
@@ -59,69 +67,16 @@ def _concrete_float(x):
         return None
 
 
-class AbstractGrowth(eqx.Module):
-    """A growth law: `gamma_dot` at each state-grid point.
-
-    `rate(t, s0, gamma, z)` gets the time, the material point, the current growth and the
-    rod state `z = (x, y, theta, n_x, n_y, m)` there (vmapped over points).
-    `initial(t0, s0)` is `gamma` at the start time.
-    """
-
-    @abc.abstractmethod
-    def rate(self, t: Scalar, s0: Scalar, gamma: Scalar, z: Float[Array, " 6"]) -> Scalar:
-        """`gamma_dot` at one point."""
-
-    def initial(self, t0: Scalar, s0: Float[Array, " points"]) -> Float[Array, " points"]:
-        """`gamma(S0, t0)` (default: 1)."""
-        return jnp.ones_like(s0)
-
-    def jump_times(self) -> Float[Array, " jumps"] | None:
-        """Times where `rate` jumps (passed to the step-size controller); default none."""
-        return None
-
-
-class UniformGrowth(AbstractGrowth):
-    """Homogeneous growth `gamma_dot = rate` (default 1, the thesis's) until the time `stop`
-    (default `inf`) and `gamma_dot = 0` after it, so `gamma = 1 + rate min(t, stop)`.
-
-    The switch-off is a jump in time, reported by `jump_times` so that [`jaxrod.grow`][]
-    steps exactly onto it.
-    """
-
-    rate_value: Float[Array, ""]
-    stop: Float[Array, ""]
-
-    def __init__(self, rate: ArrayLike = 1.0, stop: ArrayLike = jnp.inf):
-        v = _concrete_float(rate)
-        if v is not None and not (v >= 0 and jnp.isfinite(v)):
-            raise ValueError(f"UniformGrowth: rate must be finite and >= 0, got {v}")
-        v = _concrete_float(stop)
-        if v is not None and not v >= 0:
-            raise ValueError(f"UniformGrowth: stop must be >= 0 (or inf), got {v}")
-        self.rate_value = _f(rate)
-        self.stop = _f(stop)
-
-    def rate(self, t, s0, gamma, z):
-        on = jnp.where(t < self.stop, 1.0, 0.0)
-        return on * self.rate_value * jnp.ones_like(gamma)
-
-    def jump_times(self):
-        stop = _concrete_float(self.stop)
-        if stop is not None and not jnp.isfinite(stop):
-            return None
-        return jnp.reshape(self.stop, (1,))
-
-    def initial(self, t0, s0):
-        return 1.0 + self.rate_value * jnp.minimum(t0, self.stop) * jnp.ones_like(s0)
-
-
 class MorphoState(eqx.Module):
     """Slow state on the state grid: `gamma (points,)`, `foundation (points, c)`,
-    `kappa (points,)` (the intrinsic curvature `kappa_hat`)."""
+    `kappa (points,)` (the intrinsic curvature `kappa_hat`), `age (points,)` (3.29) and the
+    sloughing boundary `boundary` (`L_mu`, a scalar; the domain is `[1 - L_mu, L_mu]`)."""
 
     gamma: Float[Array, " points"]
     foundation: Float[Array, "points c"]
     kappa: Float[Array, " points"]
+    age: Float[Array, " points"]
+    boundary: Float[Array, ""]
 
 
 def _interp_columns(u, grid, values):
@@ -130,25 +85,57 @@ def _interp_columns(u, grid, values):
     return jax.vmap(lambda col: jnp.interp(u, grid, col), in_axes=1)(values)
 
 
+def cumulative_integral(values: Float[Array, " points"]) -> Float[Array, " points"]:
+    """`C(S0) = int_0^S0 f` at the points of a state grid of `[0, 1]` (`2 N + 1` points: nodes
+    and midpoints), exact for a piecewise quadratic `f` (Simpson on each interval, the
+    quadratic's partial integral at the midpoint)."""
+    n = (values.shape[0] - 1) // 2
+    h = 1.0 / n
+    f0, fm, f1 = values[:-2:2], values[1:-1:2], values[2::2]
+    half = h / 24 * (5 * f0 + 8 * fm - f1)
+    full = h / 6 * (f0 + 4 * fm + f1)
+    nodes = jnp.concatenate([jnp.zeros((1,), values.dtype), jnp.cumsum(full)])
+    mids = nodes[:-1] + half
+    return jnp.concatenate([jnp.stack([nodes[:-1], mids], axis=1).reshape(-1), nodes[-1:]])
+
+
+def _hermite(grid, c, dc, x):
+    """`C(x)` from the cubic Hermite interpolant of values `c` and slopes `dc` on `grid`."""
+    return hermite_evaluate(grid, c[:, None], dc[:, None], x)[..., 0]
+
+
 class MorphoMechanics(AbstractBVP):
-    """The equilibrium (3.3)-(3.10) at given `gamma`, foundation state and `kappa_hat`
-    (linearly interpolated from the state grid)."""
+    """The equilibrium (3.3)-(3.10) on `[lower, upper]` at given `gamma`, foundation state
+    and `kappa_hat` (linearly interpolated from the state grid), with bending stiffness
+    `bending(S0, s, l)`."""
 
     grid: Float[Array, " points"]
     gamma: Float[Array, " points"]
     fstate: Float[Array, "points c"]
     kappa: Float[Array, " points"]
     foundation: AbstractFoundation
-    bending: Float[Array, ""]
+    bending: AbstractStiffness
+    lower: Float[Array, ""]
+    upper: Float[Array, ""]
+
+    def arclength(self, s0):
+        """Current arc length `s(S0)` from the domain's left end, and the length `l`."""
+        c = cumulative_integral(self.gamma)
+        ends = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, self.upper]))
+        return _hermite(self.grid, c, self.gamma, s0) - ends[0], ends[1] - ends[0]
 
     def vector_field(self, u, z, q, args):
         x, y, theta, nx, ny, m = z
-        g = jnp.interp(u, self.grid, self.gamma)
-        kh = jnp.interp(u, self.grid, self.kappa)
-        fs = _interp_columns(u, self.grid, self.fstate)
-        t = self.foundation.tension(u, jnp.stack([x, y]), fs)
-        c, s = jnp.cos(theta), jnp.sin(theta)
-        return g * jnp.stack([c, s, m / self.bending + kh, t[0], t[1], nx * s - ny * c])
+        width = self.upper - self.lower
+        s0 = self.lower + width * u
+        g = jnp.interp(s0, self.grid, self.gamma)
+        kh = jnp.interp(s0, self.grid, self.kappa)
+        fs = _interp_columns(s0, self.grid, self.fstate)
+        s, length = self.arclength(s0)
+        eb = self.bending(s0, s, length)
+        t = self.foundation.tension(s0, jnp.stack([x, y]), fs)
+        c, sn = jnp.cos(theta), jnp.sin(theta)
+        return width * g * jnp.stack([c, sn, m / eb + kh, t[0], t[1], nx * sn - ny * c])
 
     def boundary_residual(self, za, zb, q, args):
         return jnp.stack([za[X], za[Y], za[THETA], zb[X] - 1.0, zb[Y], zb[THETA]])
@@ -161,11 +148,17 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     - `foundation`: an [`jaxrod.AbstractFoundation`][] (default
       `ElasticFoundation(k=868)`).
-    - `growth`: an [`jaxrod.AbstractGrowth`][] (default `UniformGrowth(1.0)`).
+    - `growth`: an [`jaxrod.AbstractGrowth`][] (default `UniformGrowth(1.0)`, `gamma_dot = 1`).
     - `chi`: curvature relaxation rate (3.23), `>= 0` (default 0: no relaxation).
-    - `bending`: bending stiffness `E_b > 0` (default 1).
+    - `bending`: the bending stiffness, a number `> 0` (default 1) or an
+      [`jaxrod.AbstractStiffness`][] (e.g. [`jaxrod.GaussianStiffness`][], (3.26)).
+    - `sloughing`: an [`jaxrod.AbstractSloughing`][] (default [`jaxrod.NoSloughing`][]).
+    - `ageing_rate`: the base ageing rate `a >= 0` of (3.29) (default 1).
     - `direction`: `-1` (default: downward buckling, `y < 0` at the centre, invagination) or
       `+1`; used by the automatic first guess.
+    - `contact_gap`: the run stops cleanly (`QS_RESULTS.stopped`) at the end of the step at
+      which two parts of the rod that are more than `4 contact_gap` apart along it come closer
+      than `contact_gap` (default 0.01; self-contact needs a contact model, a later feature).
     - `num_intervals`: collocation intervals (static, default 48).
     - `start`: optional [`jaxrod.Guess`][] / [`jaxrod.Solution`][] for the first solve
       (default `None`: built automatically, see `guess`).
@@ -175,83 +168,114 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     foundation: AbstractFoundation
     growth: AbstractGrowth
+    sloughing: AbstractSloughing
+    bending: AbstractStiffness
     chi: Float[Array, ""]
-    bending: Float[Array, ""]
+    ageing_rate: Float[Array, ""]
     direction: Float[Array, ""]
+    contact_gap: Float[Array, ""]
     start: Guess | Solution | None
     num_intervals: int = eqx.field(static=True)
     homotopy_steps: int = eqx.field(static=True)
 
     def __init__(self, foundation=None, growth=None, chi=0.0, bending=1.0, direction=-1,
-                 num_intervals=48, start=None, homotopy_steps=8):
+                 num_intervals=48, start=None, homotopy_steps=8, *, sloughing=None,
+                 ageing_rate=1.0, contact_gap=0.01):
         foundation = ElasticFoundation() if foundation is None else foundation
         growth = UniformGrowth() if growth is None else growth
+        sloughing = NoSloughing() if sloughing is None else sloughing
         if not isinstance(foundation, AbstractFoundation):
             raise ValueError(
                 f"foundation must be an AbstractFoundation, got {type(foundation).__name__}"
             )
         if not isinstance(growth, AbstractGrowth):
             raise ValueError(f"growth must be an AbstractGrowth, got {type(growth).__name__}")
+        if not isinstance(sloughing, AbstractSloughing):
+            raise ValueError(
+                f"sloughing must be an AbstractSloughing, got {type(sloughing).__name__}"
+            )
+        if not isinstance(bending, AbstractStiffness):
+            fv = _concrete_float(bending)
+            if fv is not None and not (fv > 0 and jnp.isfinite(fv)):
+                raise ValueError(f"bending must be finite and > 0, got {fv}")
+            bending = ConstantStiffness(bending)
         if direction not in (-1, 1):
             raise ValueError(f"direction must be -1 (downward) or +1 (upward), got {direction!r}")
         if int(num_intervals) != num_intervals or int(num_intervals) < 4:
             raise ValueError(f"num_intervals must be an integer >= 4, got {num_intervals!r}")
         if int(homotopy_steps) != homotopy_steps or int(homotopy_steps) < 1:
             raise ValueError(f"homotopy_steps must be an integer >= 1, got {homotopy_steps!r}")
-        for name, v, strict in (("chi", chi, False), ("bending", bending, True)):
+        for name, v in (("chi", chi), ("ageing_rate", ageing_rate),
+                        ("contact_gap", contact_gap)):
             fv = _concrete_float(v)
-            if fv is not None and not ((fv > 0 if strict else fv >= 0) and jnp.isfinite(fv)):
-                raise ValueError(
-                    f"{name} must be finite and {'> 0' if strict else '>= 0'}, got {fv}"
-                )
+            if fv is not None and not (fv >= 0 and jnp.isfinite(fv)):
+                raise ValueError(f"{name} must be finite and >= 0, got {fv}")
         if start is not None and not isinstance(start, (Guess, Solution)):
             raise ValueError(f"start must be a Guess, a Solution or None, got {type(start)}")
-        self.foundation, self.growth = foundation, growth
-        self.chi, self.bending = _f(chi), _f(bending)
+        self.foundation, self.growth, self.sloughing = foundation, growth, sloughing
+        self.bending = bending
+        self.chi, self.ageing_rate = _f(chi), _f(ageing_rate)
         self.direction = _f(direction)
+        self.contact_gap = _f(contact_gap)
         self.start = start
         self.num_intervals = int(num_intervals)
         self.homotopy_steps = int(homotopy_steps)
 
     @property
     def mesh(self) -> Float[Array, " nodes"]:
-        """The uniform collocation mesh on `S0 in [0, 1]`."""
+        """The uniform collocation mesh on `u in [0, 1]`."""
         return jnp.linspace(0.0, 1.0, self.num_intervals + 1)
 
     @property
     def grid(self) -> Float[Array, " points"]:
-        """The state grid: mesh nodes and interval midpoints, `(2 N + 1,)`."""
+        """The state grid on `S0 in [0, 1]`: mesh nodes and interval midpoints, `(2 N + 1,)`."""
         return jnp.linspace(0.0, 1.0, 2 * self.num_intervals + 1)
 
     def initial_state(self, t0: ArrayLike = 0.0) -> MorphoState:
-        """`gamma = growth.initial(t0)`, the foundation's initial state, `kappa_hat = 0`."""
+        """`gamma = growth.initial(t0)`, the foundation's initial state, `kappa_hat = 0`, age
+        `a t0` (the age of (3.29) to first order in `t0`), `L_mu = 1`."""
         grid = self.grid
         return MorphoState(
             gamma=self.growth.initial(_f(t0), grid),
             foundation=self.foundation.initial_state(grid),
             kappa=jnp.zeros_like(grid),
+            age=self.ageing_rate * _f(t0) * jnp.ones_like(grid),
+            boundary=jnp.ones((), jnp.float64),
         )
 
+    def domain(self, state: MorphoState) -> tuple[Scalar, Scalar]:
+        """The reference domain `(1 - L_mu, L_mu)`."""
+        return 1.0 - state.boundary, state.boundary
+
     def mechanics(self, t, state):
+        lower, upper = self.domain(state)
         return MorphoMechanics(self.grid, state.gamma, state.foundation, state.kappa,
-                               self.foundation, self.bending)
+                               self.foundation, self.bending, lower, upper)
 
     def _integral(self, values):
         """Simpson's rule over `[0, 1]` of values on the state grid."""
         h = 1.0 / self.num_intervals
         return h / 6 * jnp.sum(values[:-2:2] + 4 * values[1:-1:2] + values[2::2], axis=0)
 
+    def length(self, state: MorphoState) -> Scalar:
+        """The total current length `l = int_{1 - L_mu}^{L_mu} gamma dS0`."""
+        lower, upper = self.domain(state)
+        c = cumulative_integral(state.gamma)
+        ends = _hermite(self.grid, c, state.gamma, jnp.stack([lower, upper]))
+        return ends[1] - ends[0]
+
     def guess(self, t, state):
         """A buckled first guess, solved on the way (the flat state does not exist once the
-        rod is longer than the gap, `l = int gamma > 1`).
+        rod is longer than the gap, `l > 1`).
 
         Unless `start` is given: the growth is continued from
         `gamma_h = 1 + lam (gamma - 1)` with a small excess length `l_h - 1 = 0.02` (or
         `lam = 1` if the excess is already smaller) up to `lam = 1` in `homotopy_steps`
         solves. The first solve starts from the small-slope first clamped mode
-        `y = direction (A / 2)(1 - cos 2 pi S0)`, amplitude from the excess length
+        `y = direction (A / 2)(1 - cos 2 pi u)`, amplitude from the excess length
         (`A = 2 sqrt(l - 1) / pi`), and the Rayleigh-quotient load
-        `n_x = -(4 pi^2 + 3 k / (4 pi^2))`. The continuation is not differentiated.
+        `n_x = -(4 pi^2 + 3 k / (4 pi^2))` (the linear elastic solution the thesis starts
+        from). The continuation is not differentiated.
         """
         if self.start is not None:
             return Guess(self.mesh, self.start.values, self.start.parameters)
@@ -261,7 +285,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         mesh = self.mesh
         state = jax.tree_util.tree_map(jax.lax.stop_gradient, state)
         mdl = jax.tree_util.tree_map(jax.lax.stop_gradient, self)
-        excess = mdl._integral(state.gamma) - 1.0
+        excess = mdl.length(state) - 1.0
         safe = jnp.where(excess > 0, excess, 1.0)
         lam0 = jnp.minimum(1.0, 0.02 / safe)
         e0 = lam0 * safe
@@ -269,10 +293,11 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         w = 2 * jnp.pi
         k = mdl.foundation.k
         load = w**2 + 0.75 * k / jnp.pi**2
+        eb = jnp.mean(mdl.bending(mdl.grid, mdl.grid, 1.0))
         c, s = jnp.cos(w * mesh), jnp.sin(w * mesh)
         y = 0.5 * amp * (1 - c)
         theta = jnp.arctan(0.5 * amp * w * s)
-        m = 0.5 * amp * w**2 * c * mdl.bending
+        m = 0.5 * amp * w**2 * c * eb
         ny = 0.5 * amp * w * s * (w**2 - load)
         z0 = jnp.stack([mesh, y, theta, -load * jnp.ones_like(mesh), ny, m], axis=1)
 
@@ -285,36 +310,74 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         z, _ = jax.lax.scan(step, z0, lams)
         return Guess(mesh, z)
 
-    def profiles(self, solution: Solution) -> Float[Array, "points 6"]:
-        """The rod state `z` on the state grid (collocation cubic)."""
-        return solution.evaluate(self.grid)
+    def fields(self, state: MorphoState, solution: Solution) -> RodFields:
+        """The [`jaxrod.RodFields`][] on the state grid at `state` and its equilibrium."""
+        grid = self.grid
+        lower, upper = self.domain(state)
+        u = jnp.clip((grid - lower) / (upper - lower), 0.0, 1.0)
+        c = cumulative_integral(state.gamma)
+        c_lower = _hermite(grid, c, state.gamma, lower)
+        active = ((grid >= lower) & (grid <= upper)).astype(grid.dtype)
+        return RodFields(
+            s0=grid, gamma=state.gamma, age=state.age, s=c - c_lower,
+            length=self.length(state), z=solution.evaluate(u), active=active,
+            boundary=state.boundary,
+        )
+
+    def profiles(self, state: MorphoState, solution: Solution) -> Float[Array, "points 6"]:
+        """The rod state `z` on the state grid (collocation cubic; clamped to the domain's
+        ends outside it)."""
+        return self.fields(state, solution).z
 
     def rates(self, t, state, solution):
-        z = self.profiles(solution)
-        grid = self.grid
-        r = z[:, :2]
-        gdot = jax.vmap(lambda s0, g, zz: self.growth.rate(t, s0, g, zz))(grid, state.gamma, z)
-        fdot = jax.vmap(self.foundation.rate)(grid, r, state.foundation)
-        fdot = jnp.reshape(fdot, state.foundation.shape)
-        kdot = self.chi * z[:, M] / self.bending
-        return MorphoState(gamma=gdot, foundation=fdot, kappa=kdot)
+        fields = self.fields(state, solution)
+        z, grid, active = fields.z, self.grid, fields.active
+        gdot = self.growth.rate(t, fields)
+        fdot = jax.vmap(self.foundation.rate)(grid, z[:, :2], state.foundation)
+        fdot = jnp.reshape(fdot, state.foundation.shape) * active[:, None]
+        eb = self.bending(grid, fields.s, fields.length)
+        kdot = self.chi * z[:, M] / eb * active
+        adot = self.ageing_rate - gdot / state.gamma * state.age
+        if isinstance(self.sloughing, NoSloughing):
+            ldot = jnp.zeros_like(state.boundary)
+        else:
+            lower, upper = self.domain(state)
+            cg = cumulative_integral(gdot)
+            ends = jnp.interp(jnp.stack([lower, upper]), grid, cg)
+            outside = ends[0] + (cg[-1] - ends[1])
+            mu_dot = self.sloughing.rate(t, fields)
+            g_ends = jnp.interp(jnp.stack([lower, upper]), grid, state.gamma)
+            ldot = -(mu_dot - outside) / (g_ends[0] + g_ends[1])
+        return MorphoState(gamma=gdot, foundation=fdot, kappa=kdot, age=adot, boundary=ldot)
+
+    def terminate(self, t, state, values):
+        """Stop (cleanly) when the rod is about to touch itself: two points more than
+        `4 contact_gap` apart along the rod closer than `contact_gap` (node polyline)."""
+        return near_contact(values[:, X], values[:, Y], self.contact_gap)
 
     def check(self, state):
-        foundation = self.foundation.check()
         gamma = state.gamma
-        leaves = jax.tree_util.tree_leaves(foundation)
+        for law in (self.growth, self.sloughing, self.bending):
+            for bad, message in law.errors():
+                gamma = eqx.error_if(gamma, bad, message)
+        checked = self.foundation.check()
+        for leaf in jax.tree_util.tree_leaves(checked):
+            gamma = gamma + 0.0 * jnp.sum(leaf)
         gamma = eqx.error_if(
-            gamma, ~(self._integral(gamma) > 1.0),
+            gamma, ~(self.length(state) > 1.0),
             "GrowingRod2D: the rod must be longer than the gap (int gamma dS0 > 1) at the start, "
             "or there is no buckled equilibrium; start at t0 > 0 (gamma = 1 + t0).",
         )
         gamma = eqx.error_if(gamma, jnp.any(gamma <= 0), "GrowingRod2D: gamma must be > 0.")
         gamma = eqx.error_if(
-            gamma, ~(self.chi >= 0) | ~(self.bending > 0),
-            "GrowingRod2D: need chi >= 0 and bending stiffness E_b > 0.",
+            gamma, ~(self.chi >= 0) | ~(self.ageing_rate >= 0),
+            "GrowingRod2D: need chi >= 0 and ageing_rate >= 0.",
         )
-        del leaves
-        return MorphoState(gamma=gamma, foundation=state.foundation, kappa=state.kappa)
+        boundary = eqx.error_if(
+            state.boundary, ~((state.boundary > 0.5) & (state.boundary <= 1.0)),
+            "GrowingRod2D: the sloughing boundary L_mu must be in (1/2, 1].",
+        )
+        return eqx.tree_at(lambda s_: (s_.gamma, s_.boundary), state, (gamma, boundary))
 
 
 @eqx.filter_jit
@@ -322,81 +385,70 @@ def _auto_guess(model, t, state):
     return model._auto_guess(t, state)
 
 
-class MorphoMeasures(eqx.Module):
-    """Morphology measures (Fig. 3.6) and net stresses (3.34)-(3.35) of a solution (or, with
-    a leading time axis, of a run).
-
-    - `depth`: `D_a = -min y`; `peak`: `P_a = max y`;
-    - `width`: `W_a = 2 (1/2 - x_v)`, `x_v` the smallest `x` on the left half
-      (`S0 <= 1/2`) with a vertical tangent (`cos theta = 0`), or `1` if none;
-    - `aspect`: `A_a = W_a / D_a`;
-    - `net_axial_stress`: `|int n3 dS0|`, `n3 = n_x cos theta + n_y sin theta`;
-    - `net_foundation_stress`: `|int sigma dS0|`.
-    """
-
-    depth: Float[Array, "..."]
-    peak: Float[Array, "..."]
-    width: Float[Array, "..."]
-    aspect: Float[Array, "..."]
-    net_axial_stress: Float[Array, "..."]
-    net_foundation_stress: Float[Array, "..."]
-
-
-def morpho_measures(model: GrowingRod2D, state: MorphoState, solution: Solution,
-                    num: int = 1025) -> MorphoMeasures:
-    """The [`jaxrod.MorphoMeasures`][] of one equilibrium `solution` at slow state `state`.
-
-    Depth and peak are taken over `num` samples of the collocation cubic (differentiable).
-    """
-    if int(num) < 3:
-        raise ValueError(f"num must be >= 3, got {num}")
-    zs = solution.evaluate(jnp.linspace(0.0, 1.0, int(num)))
-    depth = -jnp.min(zs[:, Y])
-    peak = jnp.max(zs[:, Y])
-    left = solution.evaluate(jnp.linspace(0.0, 0.5, int(num)))
-    cth = jnp.cos(left[:, THETA])
-    cross = (cth[:-1] > 0) & (cth[1:] <= 0)
-    has = jnp.any(cross)
-    i = jnp.argmax(cross)
-    c0, c1 = cth[i], cth[i + 1]
-    frac = c0 / jnp.where(has, c0 - c1, 1.0)
-    xv = left[i, X] + frac * (left[i + 1, X] - left[i, X])
-    width = jnp.where(has, 2.0 * (0.5 - xv), 1.0)
-    z = model.profiles(solution)
-    n3 = z[:, NX] * jnp.cos(z[:, THETA]) + z[:, NY] * jnp.sin(z[:, THETA])
-    sigma = jax.vmap(model.foundation.stress)(model.grid, z[:, :2], state.foundation)
-    return MorphoMeasures(
-        depth=depth,
-        peak=peak,
-        width=width,
-        aspect=width / depth,
-        net_axial_stress=jnp.abs(model._integral(n3)),
-        net_foundation_stress=jnp.abs(model._integral(sigma)),
-    )
+def near_contact(x: Float[Array, " nodes"], y: Float[Array, " nodes"],
+                 gap: Scalar) -> Bool[Array, ""]:
+    """Whether the polyline through `(x, y)` comes within `gap` of itself: some node and
+    some segment, more than `4 gap` apart along the polyline (and not touching), closer than
+    `gap`. Pure JAX, `O(nodes^2)`."""
+    p = jnp.stack([x, y], axis=1)
+    a, b = p[:-1], p[1:]
+    d = b - a
+    seg = jnp.sqrt(jnp.sum(d**2, axis=1))
+    s = jnp.concatenate([jnp.zeros((1,), x.dtype), jnp.cumsum(seg)])
+    rel = p[:, None, :] - a[None, :, :]
+    lam = jnp.clip(jnp.sum(rel * d[None], axis=-1) / jnp.maximum(seg**2, 1e-300)[None], 0, 1)
+    dist = jnp.sqrt(jnp.sum((rel - lam[..., None] * d[None]) ** 2, axis=-1))
+    along = jnp.minimum(jnp.abs(s[:, None] - s[None, :-1]), jnp.abs(s[:, None] - s[None, 1:]))
+    i = jnp.arange(p.shape[0])[:, None]
+    j = jnp.arange(a.shape[0])[None, :]
+    far = (along > 4 * gap) & (i != j) & (i != j + 1)
+    return jnp.any(far & (dist < gap))
 
 
-def morpho_series(model: GrowingRod2D, evolution: QuasiStaticSolution,
-                  num: int = 1025) -> MorphoMeasures:
-    """[`jaxrod.morpho_measures`][] at every save time of a run (leading axis: time)."""
-    return jax.vmap(lambda st, sol: morpho_measures(model, st, sol, num))(
-        evolution.states, evolution.mechanics
-    )
+class MorphogenesisError(RuntimeError):
+    """Raised by [`jaxrod.grow`][] (with `throw=True`) when a run fails; `.result` holds the
+    [`jaxrod.GrowResult`][] computed so far (valid up to `result.t_final`)."""
+
+    def __init__(self, message: str, result: "GrowResult"):
+        super().__init__(message)
+        self.result = result
 
 
 class GrowResult(eqx.Module):
-    """Output of [`jaxrod.grow`][]: `ts`, `states` ([`jaxrod.MorphoState`][] with a time
-    axis), `measures` (time series of [`jaxrod.MorphoMeasures`][]), `evolution` (the
-    [`jaxrod.QuasiStaticSolution`][]; `evolution.mechanics` are the equilibria) and
-    `successful`."""
+    """Output of [`jaxrod.grow`][].
+
+    - `ts`: the save times; `states`: [`jaxrod.MorphoState`][] with a time axis;
+    - `measures`: time series of [`jaxrod.MorphoMeasures`][] (NaN after `t_final`);
+    - `evolution`: the [`jaxrod.QuasiStaticSolution`][] (`evolution.mechanics` are the
+      equilibria);
+    - `result`, `t_final`, `valid` (save times reached), `successful` (ran to `t1`),
+      `stopped` (stopped cleanly before self-contact).
+    """
 
     ts: Float[Array, " saves"]
     states: MorphoState
-    measures: MorphoMeasures
+    measures: "MorphoMeasures"  # noqa: F821
     evolution: QuasiStaticSolution
 
     @property
     def successful(self):
         return self.evolution.successful
+
+    @property
+    def result(self):
+        return self.evolution.result
+
+    @property
+    def stopped(self):
+        return self.evolution.result == QS_RESULTS.stopped
+
+    @property
+    def t_final(self):
+        return self.evolution.t_final
+
+    @property
+    def valid(self):
+        return self.evolution.valid
 
 
 def grow(
@@ -406,6 +458,7 @@ def grow(
     *,
     t0: ArrayLike = 0.01,
     state0: MorphoState | None = None,
+    solver: diffrax.AbstractSolver | None = None,
     rtol: float = 1e-6,
     atol: float = 1e-8,
     dt0: float | None = None,
@@ -414,7 +467,7 @@ def grow(
     progress=None,
     throw: bool = True,
 ) -> GrowResult:
-    """Grow the Chapter 3 rod from `t0` to `t1` with [`jaxrod.evolve`][] (Tsit5, adaptive).
+    """Grow the Chapter 3 rod from `t0` to `t1` with [`jaxrod.evolve`][].
 
     **Arguments:**
 
@@ -424,13 +477,20 @@ def grow(
       and the buckled branch starts there, so the evolution starts just after it).
     - `state0`: the slow state at `t0` (default `model.initial_state(t0)`). To continue a run,
       pass its last state and set `model.start` to its last equilibrium.
-    - `rtol`, `atol`, `dt0`, `max_steps`, `adjoint`, `progress`, `throw`: passed to `evolve`.
+    - `solver`: a diffrax solver (default `Tsit5`, adaptive; `diffrax.Euler()` with `dt0` is
+      the thesis's fixed-step forward Euler).
+    - `rtol`, `atol`, `dt0`, `max_steps`, `adjoint`, `progress`: passed to `evolve`.
       If `model.growth.jump_times()` is not `None` (e.g. `UniformGrowth(stop=T)`), the
-      default PID controller is given those `jump_ts`.
+      adaptive controller is given those `jump_ts`.
+    - `throw`: on failure raise a [`jaxrod.MorphogenesisError`][] that says when and why and
+      carries the trajectory computed so far (`.result`); with `throw=False` (needed under
+      `vmap`/`grad`) inspect `result`. A clean stop before self-contact never raises.
 
     **Returns:** a [`jaxrod.GrowResult`][]. Differentiable with respect to the model's array
-    fields (e.g. `rho`, `nu`, `k`, `chi`); pass them as JAX arrays.
+    fields (e.g. `rho`, `nu`, `k`, `chi`, `sigma_w`); pass them as JAX arrays.
     """
+    from ._morpho_measures import morpho_series
+
     if not isinstance(model, GrowingRod2D):
         raise ValueError(f"model must be a GrowingRod2D, got {type(model).__name__}")
     saves = _f(saveat_times)
@@ -442,15 +502,33 @@ def grow(
     if state0 is None:
         state0 = model.initial_state(t0)
     controller = None
-    jumps = model.growth.jump_times()
-    if jumps is not None:
+    if not isinstance(solver, diffrax.Euler):
         # Step exactly to the growth law's jumps (an adaptive step across one fails at tight
-        # tolerances); otherwise the same controller as `evolve`'s default.
+        # tolerances); otherwise the same controller as `evolve`'s default. Without jumps a
+        # dummy one after t1 keeps the controller's structure, so runs with and without a
+        # growth arrest share one compiled simulation.
         span = _f(t1) - _f(t0)
+        jumps = model.growth.jump_times()
+        jumps = jnp.reshape(_f(t1) + span + 1.0, (1,)) if jumps is None else _f(jumps)
         controller = diffrax.PIDController(rtol=_f(rtol), atol=_f(atol), dtmin=1e-8 * span,
-                                           force_dtmin=False, jump_ts=_f(jumps))
-    evo = evolve(model, state0, t0, t1, saveat=saves, rtol=rtol, atol=atol, dt0=dt0,
-                 max_steps=max_steps, adjoint=adjoint, progress=progress, throw=throw,
-                 stepsize_controller=controller)
-    return GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
-                      evolution=evo)
+                                           force_dtmin=False, jump_ts=jumps)
+    evo = evolve(model, state0, t0, t1, saveat=saves, solver=solver, rtol=rtol, atol=atol,
+                 dt0=dt0, max_steps=max_steps, adjoint=adjoint, progress=progress,
+                 throw=False, stepsize_controller=controller)
+    out = GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
+                     evolution=evo)
+    if throw:
+        try:
+            code = int(evo.result._value)
+        except Exception:  # traced (under jit/grad/vmap): fall back to a runtime error
+            failed = (evo.result != QS_RESULTS.successful) & (evo.result != QS_RESULTS.stopped)
+            return evo.result.error_if(out, failed)
+        if code not in (int(QS_RESULTS.successful._value), int(QS_RESULTS.stopped._value)):
+            reason = QS_RESULTS[evo.result]
+            raise MorphogenesisError(
+                f"grow: the run failed at t = {float(evo.t_final):.6g} (of t1 = {ft1}): "
+                f"{reason} The trajectory computed so far is in this error's `.result` (save "
+                f"times up to t_final are valid).",
+                out,
+            )
+    return out

@@ -81,6 +81,17 @@ class AbstractQuasiStaticModel(eqx.Module):
         """Return `state`, with runtime checks attached (no-op by default)."""
         return state
 
+    def terminate(self, t: Scalar, state: State,
+                  values: Float[Array, "nodes n"]) -> Bool[Array, ""]:
+        """Whether to stop the evolution cleanly at the end of the current step (default:
+        never), given the slow state and the (predicted) node values of the equilibrium.
+
+        Used, e.g., to stop a growing rod before it touches itself; the run then reports
+        `QS_RESULTS.stopped` and `t_final`, and everything saved up to `t_final` is valid.
+        Only consulted with `warm_start="predict"` (the values are the carried warm start).
+        """
+        return jnp.asarray(False)
+
     def admissible(self, t: Scalar, state: State, solution: Solution) -> Bool[Array, ""]:
         """Whether a converged equilibrium is physically admissible (default: always).
 
@@ -99,6 +110,11 @@ class QS_RESULTS(eqxi.Enumeration):  # noqa: N801
         "saved states after the failure are not meaningful. Try a smaller time step (`dt0`) or "
         "tighter ODE tolerances, a finer BVP mesh, or check the parameters (a physically "
         "impossible state, e.g. a stretch 1 + n <= 0, has no equilibrium)."
+    )
+    stopped = (
+        "The model's stopping condition (`terminate`) was met before t1 (for a GrowingRod2D: "
+        "the rod is about to touch itself, which needs a contact model); the run stopped "
+        "cleanly at `t_final` and the states saved up to it are valid, later ones are NaN."
     )
     ode_failed = (
         "The ODE integrator (diffrax) stopped early: the maximum number of steps was reached or "
@@ -122,6 +138,8 @@ class QuasiStaticSolution(eqx.Module):
     - `result`: a `QS_RESULTS`: successful, `bvp_failed` or `ode_failed`.
     - `ode_result`: diffrax's own `diffrax.RESULTS`.
     - `num_steps`, `num_accepted_steps`, `num_rejected_steps`: integrator statistics.
+    - `t_final`: the time the integration reached (`t1` unless it stopped or failed early).
+    - `valid`: which save times lie within `[t0, t_final]` (the rest are NaN).
     - `successful`: boolean, `result == QS_RESULTS.successful`.
     """
 
@@ -133,6 +151,12 @@ class QuasiStaticSolution(eqx.Module):
     num_steps: Int[Array, ""]
     num_accepted_steps: Int[Array, ""]
     num_rejected_steps: Int[Array, ""]
+    t_final: Float[Array, ""]
+
+    @property
+    def valid(self) -> Bool[Array, " saves"]:
+        """Save times reached before the integration ended."""
+        return jnp.isfinite(self.ts) & (self.ts <= self.t_final)
 
     @property
     def successful(self) -> Bool[Array, ""]:
@@ -373,6 +397,9 @@ def _evolve(
         return _nan_like((rates, (dz, dq)), bad)
 
     y0 = (state0, (sol0.values, sol0.parameters))
+    event = None
+    if predict:
+        event = diffrax.Event(lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0]))
     out = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         solver,
@@ -381,28 +408,42 @@ def _evolve(
         dt0,
         y0,
         args=model,
-        saveat=diffrax.SaveAt(ts=saveat),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=saveat), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=controller,
         adjoint=adjoint,
         max_steps=max_steps,
         throw=False,
         progress_meter=meter,
+        event=event,
     )
+    t_final = out.ts[1][0]
+    ts, ys = out.ts[0], out.ys[0]
+    valid = jnp.isfinite(ts) & (ts <= t_final)
     # Re-solve the equilibrium at the save times, outside the integrator's loop and one at a
     # time (solving inside a `SaveAt(fn=...)` traces the BVP solve several more times, and a
     # vmapped solve compiles slower, which together more than doubled the compile time).
-    states = out.ys[0]
-    mech = jax.lax.map(lambda ty: equilibrium(ty[0], ty[1], model), (out.ts, out.ys))
-    admissible = jax.vmap(model.admissible)(out.ts, states, mech)
+    states = ys[0]
+    mech = jax.lax.map(lambda ty: equilibrium(ty[0], ty[1], model), (ts, ys))
+    admissible = jax.vmap(model.admissible)(ts, states, mech)
+
+    def finite_where_valid(x):
+        ok = jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=1)
+        return jnp.all(ok | ~valid)
+
     finite = jnp.all(
-        jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(states)])
+        jnp.stack([finite_where_valid(x) for x in jax.tree_util.tree_leaves(states)])
     )
-    ode_ok = out.result == diffrax.RESULTS.successful
-    bvp_ok = jnp.all(mech.converged & admissible) & sol0.converged & finite
+    stopped = out.result == diffrax.RESULTS.event_occurred
+    ode_ok = (out.result == diffrax.RESULTS.successful) | stopped
+    bvp_ok = jnp.all((mech.converged & admissible) | ~valid) & sol0.converged & finite
     result = QS_RESULTS.where(ode_ok, QS_RESULTS.successful, QS_RESULTS.ode_failed)
+    result = QS_RESULTS.where(stopped, QS_RESULTS.stopped, result)
     result = QS_RESULTS.where(ode_ok & ~bvp_ok, QS_RESULTS.bvp_failed, result)
+    states = jax.tree_util.tree_map(
+        lambda x, m: jnp.where(m, x, jnp.nan), states, _broadcast_leading(valid, states)
+    )
     res = QuasiStaticSolution(
-        ts=out.ts,
+        ts=ts,
         states=states,
         mechanics=mech,
         result=result,
@@ -410,7 +451,16 @@ def _evolve(
         num_steps=out.stats["num_steps"],
         num_accepted_steps=out.stats["num_accepted_steps"],
         num_rejected_steps=out.stats["num_rejected_steps"],
+        t_final=t_final,
     )
     if throw:
-        res = result.error_if(res, result != QS_RESULTS.successful)
+        failed = (result != QS_RESULTS.successful) & (result != QS_RESULTS.stopped)
+        res = result.error_if(res, failed)
     return res
+
+
+def _broadcast_leading(mask, tree):
+    """`mask (saves,)` broadcast against each leaf of `tree` (leading axis: saves)."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)), tree
+    )

@@ -1,20 +1,26 @@
-"""Tests for the Chapter 3 growing rod (`_morpho`, `_foundations`).
+"""Tests for the Chapter 3 growing rod (`_morpho`, `_foundations`, `_morpho_laws`).
 
-Compilation dominates: the tests share one compiled simulation per foundation type
-(elastic, remodelling, viscoelastic) on a 32-interval mesh, plus one gradient.
+Compilation dominates, so the tests share a few compiled simulations on a 32-interval mesh:
+one structure (remodelling foundation, uniform growth with an arrest time, Gaussian
+stiffness, no sloughing) serves the remodelling, elastic (rho = 0), curvature-relaxation,
+stiffness, contact and failure tests (every parameter is an array, so new values reuse it);
+plus the viscoelastic foundation, and fixed-step Euler. Turnover and Wnt growth are in
+`test_morpho_turnover.py`, gradients and mesh convergence in `test_morpho_gradients.py`.
 """
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxrod as jr
 from jaxrod._bvp import solve_bvp
 from jaxrod._collocation import LobattoIIIA
 from jaxrod._foundations import ElasticFoundation, RemodellingFoundation, ViscoelasticFoundation
-from jaxrod._morpho import GrowingRod2D, UniformGrowth, grow, morpho_measures
+from jaxrod._morpho import GrowingRod2D, grow
+from jaxrod._morpho_laws import GaussianStiffness, UniformGrowth
+from jaxrod._morpho_measures import morpho_measures
 from jaxrod._rod import InextensibleRod
 from jaxrod._solution import Guess
 
@@ -23,8 +29,17 @@ f64 = lambda x: jnp.asarray(x, jnp.float64)
 T0 = f64(0.01)
 K = 868.0
 # One tolerance for all runs, tight enough for finite differences (arrays: no recompiles).
-TOL = dict(rtol=1e-8, atol=1e-10)
+TOL = dict(rtol=f64(1e-8), atol=f64(1e-10))
 SAVES = f64([0.5, 1.0])
+
+
+def rod(rho=10.0, chi=0.0, stop=jnp.inf, b=0.0, sigma_b=0.08, frame="lagrangian", gap=0.01):
+    """The shared structure: every argument is an array field."""
+    return GrowingRod2D(
+        RemodellingFoundation(f64(rho), f64(K)), UniformGrowth(f64(1.0), f64(stop)),
+        chi=f64(chi), bending=GaussianStiffness(f64(b), f64(sigma_b), frame),
+        num_intervals=N, contact_gap=f64(gap),
+    )
 
 
 def _run(foundation, t1=1.0, saves=SAVES, growth=None, **kw):
@@ -32,10 +47,14 @@ def _run(foundation, t1=1.0, saves=SAVES, growth=None, **kw):
     return model, grow(model, f64(t1), saves, t0=T0, **TOL, **kw)
 
 
+def run(model, t1=1.0, saves=SAVES, **kw):
+    return model, grow(model, f64(t1), saves, t0=T0, **{**TOL, **kw})
+
+
 @pytest.fixture(scope="module")
 def remodelling():
     """Runs to t = 1 for rho = 0 (elastic), 1 and 10: one compiled simulation."""
-    return {rho: _run(RemodellingFoundation(f64(rho), f64(K))) for rho in (0.0, 1.0, 10.0)}
+    return {rho: run(rod(rho)) for rho in (0.0, 1.0, 10.0)}
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +98,7 @@ def test_elastic_matches_static_solve(remodelling):
     np.testing.assert_allclose(m.depth, res.measures.depth[-1], rtol=1e-6)
     # At t = 0 the rod exactly spans the gap: no buckled state to start from (same compile).
     with pytest.raises(Exception, match="longer than the gap"):
-        grow(model, f64(0.5), SAVES, t0=f64(0.0), **TOL)
+        grow(model, f64(1.0), SAVES, t0=f64(0.0), **TOL)
 
 
 def test_faster_remodelling_deepens(remodelling):
@@ -115,21 +134,106 @@ def test_viscoelastic_after_growth_stops(viscoelastic):
         assert abs(float(m.depth[1] - m.depth[0])) > 1e-4
 
 
-@pytest.mark.slow
-def test_depth_gradient_wrt_rho(remodelling):
-    """d D_a(t = 1) / d rho by forward mode (the jvp compiles once, ~80 s) vs central finite
-    differences (which reuse the fixture's compiled simulation)."""
-    model = remodelling[1.0][0]
+def test_remodelling_deepens_after_growth_stops():
+    """Fig. 3.10(b): growth arrested at t = 1, the attachments keep remodelling towards the
+    rod and the invagination keeps deepening (at fixed length)."""
+    _, res = run(rod(10.0, stop=1.0), t1=2.0, saves=f64([1.0, 2.0]))
+    assert res.successful
+    np.testing.assert_allclose(res.states.gamma[:, 0], 2.0, rtol=1e-12)
+    d = np.asarray(res.measures.depth)
+    assert d[1] > d[0] + 0.01
+    np.testing.assert_allclose(res.measures.length, 2.0, rtol=1e-10)
 
-    def depth(rho, adjoint=diffrax.RecursiveCheckpointAdjoint()):
-        m = eqx.tree_at(lambda m_: m_.foundation.rho, model, rho)
-        return grow(m, f64(1.0), SAVES, t0=T0, adjoint=adjoint, **TOL).measures.depth[-1]
 
-    rho0, h = 5.0, 1e-3
-    _, tangent = jax.jvp(lambda r: depth(r, diffrax.ForwardMode()), (f64(rho0),), (f64(1.0),))
-    fd = (depth(f64(rho0 + h)) - depth(f64(rho0 - h))) / (2 * h)
-    assert float(tangent) > 0
-    np.testing.assert_allclose(tangent, fd, rtol=1e-5)
+def test_curvature_relaxation_makes_shallower(remodelling):
+    """Fig. 3.13: faster intrinsic-curvature relaxation (chi) counteracts the invagination
+    (elastic foundation, rho = 0); after growth stops, with kappa_hat still relaxing, the
+    invagination gets shallower and its base flattens."""
+    depth = {0.0: float(remodelling[0.0][1].measures.depth[-1])}
+    for chi in (1.0, 5.0):
+        _, res = run(rod(0.0, chi=chi))
+        assert res.successful
+        depth[chi] = float(res.measures.depth[-1])
+    assert depth[0.0] > depth[1.0] > depth[5.0] > 0.1
+    model, res = run(rod(0.0, chi=5.0, stop=1.0), t1=2.0, saves=f64([1.0, 2.0]))
+    assert res.successful
+    assert float(res.measures.depth[1]) < float(res.measures.depth[0])
+    # The base flattens (the onset of the thesis's 'fission'): kappa_hat, which follows the
+    # curvature, drops at the centre while it grows on the flanks.
+    kappa = np.asarray(res.states.kappa)
+    assert kappa[1, N] < 0.5 * kappa[0, N]
+    assert np.abs(kappa[1]).max() > np.abs(kappa[0]).max()
+
+
+def test_stiffness_frames_shape_difference():
+    """Fig. 3.15: the norm N (3.38) between the E_b(s) and E_b(S0) morphologies at t = 1 is
+    small for a small softening b and grows with b."""
+    norm = {}
+    for sigma_b in (0.08, 0.24):
+        for b in (0.1, 0.5):
+            sols = []
+            for frame in ("lagrangian", "eulerian"):
+                _, res = run(rod(10.0, b=b, sigma_b=sigma_b, frame=frame), saves=f64([0.5, 1.0]))
+                assert res.successful
+                sols.append(jax.tree_util.tree_map(lambda x: x[-1], res.evolution.mechanics))
+            norm[sigma_b, b] = float(jr.shape_difference(*sols))
+    print(norm)
+    for sigma_b in (0.08, 0.24):
+        assert norm[sigma_b, 0.1] < 0.005
+        assert norm[sigma_b, 0.5] > 2 * norm[sigma_b, 0.1]
+    # N vanishes identically for a homogeneous rod, and is symmetric
+    assert float(jr.shape_difference(sols[0], sols[0])) == 0.0
+    np.testing.assert_allclose(jr.shape_difference(*sols), jr.shape_difference(*sols[::-1]))
+
+
+def test_near_contact():
+    s = jnp.linspace(0.0, 1.0, 41)
+    # A U whose walls are `w` apart: far apart along the rod, close in space.
+    for w, expected in ((0.05, True), (0.3, False)):
+        x = jnp.where(s < 0.5, 0.5 - w / 2, 0.5 + w / 2) + 0.0 * s
+        y = -jnp.where(s < 0.5, s, 1.0 - s)
+        x = x.at[20].set(0.5)
+        assert bool(jr.near_contact(x, y, 0.1)) is expected
+    # A straight line never touches itself, whatever the gap.
+    assert not bool(jr.near_contact(s, 0.0 * s, 0.2))
+
+
+def test_stops_cleanly_before_self_contact():
+    """A run that would bring the walls of the invagination within `contact_gap` stops at
+    the end of that step, without raising, and keeps what it saved before."""
+    model, res = run(rod(10.0, gap=0.2), t1=3.0, saves=f64([1.0, 3.0]))
+    assert bool(res.stopped) and not bool(res.successful)
+    assert 1.0 < float(res.t_final) < 3.0
+    np.testing.assert_array_equal(res.valid, [True, False])
+    assert np.isfinite(float(res.measures.depth[0])) and np.isnan(float(res.measures.depth[1]))
+    assert "touch itself" in jr.QS_RESULTS[res.result]
+
+
+def test_failure_mid_run_keeps_trajectory():
+    """A strongly softened wide centre (b = 0.8, sigma_b = 0.24) has no smooth quasi-static
+    path past t ~ 0.23 in this model: the run raises with the time and the reason, and the
+    error carries what was computed before."""
+    with pytest.raises(jr.MorphogenesisError, match=r"failed at t = 0\.2") as info:
+        run(rod(10.0, b=0.8, sigma_b=0.24), saves=f64([0.1, 1.0]))
+    partial = info.value.result
+    np.testing.assert_array_equal(partial.valid, [True, False])
+    assert np.isfinite(float(partial.measures.depth[0]))
+    assert 0.1 < float(partial.t_final) < 1.0
+
+
+def test_fixed_step_euler_agrees_with_adaptive(remodelling):
+    """The thesis's forward Euler (dt = 0.02, 0.01) converges to the adaptive Tsit5 run at
+    first order in dt (rho = 10, depth at t = 1)."""
+    model, ref = remodelling[10.0]
+    err = []
+    for dt in (0.0225, 0.01125):
+        res = grow(model, f64(1.0), SAVES, t0=T0, solver=diffrax.Euler(), dt0=f64(dt))
+        assert res.successful
+        err.append(abs(float(res.measures.depth[-1] - ref.measures.depth[-1])))
+    order = np.log2(err[0] / err[1])
+    print(err, order)
+    assert 0.8 < order < 1.2
+    assert err[1] < 2e-3
 
 
 def test_bad_input():
@@ -155,6 +259,22 @@ def test_bad_input():
         UniformGrowth(-1.0)
     with pytest.raises(ValueError, match="start"):
         GrowingRod2D(start=np.zeros(3))
+    with pytest.raises(ValueError, match="sigma_w"):
+        jr.WntSignalGrowth(0.0)
+    with pytest.raises(ValueError, match="b must be"):
+        GaussianStiffness(b=1.0)
+    with pytest.raises(ValueError, match="frame"):
+        GaussianStiffness(frame="current")
+    with pytest.raises(ValueError, match="rate"):
+        jr.TimedSloughing(rate=-1.0)
+    with pytest.raises(ValueError, match="rate"):
+        jr.AgeSloughing(rate=-0.5)
+    with pytest.raises(ValueError, match="sloughing"):
+        GrowingRod2D(sloughing="fast")
+    with pytest.raises(ValueError, match="bending"):
+        GrowingRod2D(bending=0.0)
+    with pytest.raises(ValueError, match="ageing_rate"):
+        GrowingRod2D(ageing_rate=-1.0)
     model = GrowingRod2D(num_intervals=N)
     with pytest.raises(ValueError, match="t1 > t0"):
         grow(model, 0.5, [0.5], t0=1.0)

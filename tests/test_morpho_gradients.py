@@ -1,0 +1,63 @@
+"""Gradients of an end-of-run morphology measure (the depth D_a at t = 1) of the Chapter 3
+growing rod with respect to the foundation's rho, nu, k and the Wnt width sigma_W, by
+reverse-mode autodiff through diffrax and the implicitly differentiated BVP solves, against
+central finite differences (which reuse the compiled forward simulation)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrod as jr
+
+N = 24
+f64 = lambda x: jnp.asarray(x, jnp.float64)
+TOL = dict(rtol=f64(1e-9), atol=f64(1e-11))
+SAVES = f64([0.5, 1.0])
+
+
+def _depth(model):
+    return jr.grow(model, f64(1.0), SAVES, throw=False, **TOL).measures.depth[-1]
+
+
+@eqx.filter_jit
+def _depth_jit(model):
+    return _depth(model)
+
+
+def _fd(depth_of, x, h):
+    return (depth_of(x + h) - depth_of(x - h)) / (2 * h)
+
+
+@pytest.mark.slow
+def test_depth_gradient_remodelling_wnt():
+    """d D_a / d (rho, k, sigma_W) for Eulerian Wnt growth on a remodelling foundation."""
+    params = {"rho": f64(5.0), "k": f64(868.0), "sigma_w": f64(0.16)}
+
+    def model(p):
+        return jr.GrowingRod2D(jr.RemodellingFoundation(p["rho"], p["k"]),
+                               jr.WntSignalGrowth(p["sigma_w"], "eulerian"), num_intervals=N)
+
+    grad = jax.grad(lambda p: _depth(model(p)))(params)
+    print({k: float(v) for k, v in grad.items()})
+    for name, h in (("rho", 1e-3), ("k", 1e-1), ("sigma_w", 1e-5)):
+        fd = _fd(lambda v, name=name: _depth_jit(model({**params, name: v})), params[name], h)
+        np.testing.assert_allclose(grad[name], fd, rtol=2e-5, err_msg=name)
+    assert float(grad["rho"]) > 0  # faster remodelling: deeper
+    assert float(grad["sigma_w"]) > 0  # wider signal: more growth, deeper
+
+
+@pytest.mark.slow
+def test_depth_gradient_viscoelastic_nu():
+    """d D_a / d nu for the standard-linear-solid foundation (beta = 0.5, nu = 0.1)."""
+
+    def model(nu):
+        return jr.GrowingRod2D(jr.ViscoelasticFoundation(f64(0.5), nu, f64(868.0)),
+                               num_intervals=N)
+
+    grad = jax.grad(lambda nu: _depth(model(nu)))(f64(0.1))
+    fd = _fd(lambda nu: _depth_jit(model(nu)), f64(0.1), 1e-4)
+    print(float(grad), float(fd))
+    np.testing.assert_allclose(grad, fd, rtol=2e-5)
+    assert float(grad) > 0  # faster relaxation: deeper (Fig. 3.8(a))

@@ -87,7 +87,7 @@ def main():
     rng = np.random.default_rng(0)
     b = 8
     thetas = jnp.asarray(prob.initial()[None, :] + 0.1 * rng.standard_normal((b, 32)))
-    run = lambda: inv.fit_multistart(prob, thetas, start, rod, max_iter=10)
+    run = lambda: inv.fit_multistart(prob, thetas, start, max_iter=10)
     run()
     t = time.perf_counter()
     ms = run()

@@ -87,6 +87,7 @@ def main(argv=None):
                         fourier_modes=modes, num_coefficients=param.num_coefficients),
         shape_rmse=runs[0]["shape_rmse"],
         profile_rel_error=runs[0]["profile_rel_error"],
+        profile_rel_error_by_noise={str(r["noise"]): r["profile_rel_error"] for r in runs},
         target_max_deflection=float(jaxrod.max_deflection(truth)),
         noise_study=[{k: v for k, v in r.items() if k not in ("k_fit", "history", "sol")}
                      for r in runs],

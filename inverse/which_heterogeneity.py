@@ -4,9 +4,12 @@ compare the stress and energy signatures.
 
 Target: k = k0 (1 + 0.75 cos(2 pi S0/L0)), k0 = 0.04, L0 = 20, growth 1.9 (as in
 `recover_foundation`). Fits (Levenberg-Marquardt, arc-length shape loss, symmetric Fourier
-profiles, exp-positive, light smoothness penalty): (E) k = k0 homogeneous, E(S0) and gamma0
-free; (gamma) k = k0, E = 1, gamma(S0) = gamma0 * profile(S0) free. Reported honestly: each
-fit's best `shape_rmse`, and the signatures of Fig. 2.10(b)-(c): the sign of the axial stress
+profiles, exp-positive, light smoothness penalty): (E) k = k0 homogeneous, E(S0) (with its
+level, 5 cosine coefficients) and gamma0 free; (gamma) k = k0, E = 1,
+gamma(S0) = gamma0 exp(sum_j a_j cos(2 pi j S0/L0)) with the net growth gamma0 and a zero-mean
+shape (`FourierProfile(..., constant=False)`: a constant term would duplicate log gamma0 and make
+the problem singular). Reported honestly: each fit's best `shape_rmse` (the smallest over both
+is the top-level `shape_rmse`), and the signatures of Fig. 2.10(b)-(c): the sign of the axial stress
 n3 in the outer regions (S0 < 0.2 L0 or > 0.8 L0) and the foundation energy density
 U_F = k/(2 gamma) ((x - S0)^2 + y^2) in the middle (0.4 L0 < S0 < 0.6 L0).
 
@@ -71,7 +74,9 @@ def main(argv=None):
                truth=dict(signatures=sig_truth))
     fits = {}
     for name, field in (("stiffness", "stiffness"), ("growth", "growth_profile")):
-        param = inv.FourierProfile(4, scale=1.0, symmetric=True)
+        # E(S0): level and shape (the level of E is not the net growth); gamma(S0): shape only,
+        # the level is gamma0 (fit_growth).
+        param = inv.FourierProfile(4, scale=1.0, symmetric=True, constant=(field == "stiffness"))
         prob = inv.FitProblem(rod_k, param, target, field, fit_growth=True, smoothness=1e-7)
         t = time.perf_counter()
         res = inv.fit_profile(prob, prob.initial(), start, max_iter=iters, jump_threshold=2.0)
@@ -87,6 +92,15 @@ def main(argv=None):
             seconds=time.perf_counter() - t,
             signatures=sig,
         )
+    for name in ("stiffness", "growth"):
+        sig = out[name]["signatures"]
+        # What tells the candidates apart (Fig. 2.10(b)-(c)): the sign of n3 in the outer
+        # regions and the foundation energy density in the middle, relative to the truth's.
+        sig["n3_outer_sign_matches_truth"] = bool(
+            np.sign(sig["n3_outer_max"]) == np.sign(sig_truth["n3_outer_max"]))
+        sig["foundation_energy_density_middle_ratio"] = (
+            sig["foundation_energy_density_middle"]
+            / sig_truth["foundation_energy_density_middle"])
     best = min(("stiffness", "growth"), key=lambda k: out[k]["shape_rmse"])
     out["shape_rmse"] = out[best]["shape_rmse"]
     out["best_alternative"] = best

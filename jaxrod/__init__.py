@@ -106,6 +106,7 @@ from ._inverse import (  # noqa: E402
     FitResult as FitResult,
     FourierProfile as FourierProfile,
     Homotopy as Homotopy,
+    LeastSquaresResult as LeastSquaresResult,
     MultiStartResult as MultiStartResult,
     ShapeTarget as ShapeTarget,
     branch_jump as branch_jump,
@@ -113,6 +114,7 @@ from ._inverse import (  # noqa: E402
     fit_multistart as fit_multistart,
     fit_profile as fit_profile,
     homotopy_solve as homotopy_solve,
+    least_squares as least_squares,
     resample_by_arclength as resample_by_arclength,
     shape_rmse as shape_rmse,
 )

@@ -1,10 +1,10 @@
 """The `jaxrod fit` subcommand: the inverse-problem studies of `inverse/` (thesis Fig. 2.10, A.6).
 
-`jaxrod fit {recover_foundation,which_heterogeneity,homeostasis_fit} [--json] [--out DIR]
-[--quick]` runs the study's `main` (figures and a JSON report in DIR). The studies live in the
-repository's `inverse/` package; it is imported as `inverse.<study>` if importable, else loaded
-from the `inverse/` folder next to the `jaxrod` package. Wire it into a parser with
-`add_parser(subparsers)` and dispatch to `run(ns)`.
+`jaxrod fit {recover_foundation,which_heterogeneity,homeostasis_fit,morphogenesis_fit} [--json]
+[--out DIR] [--quick]` runs the study's `main` (figures and a JSON report in DIR). The studies
+live in the repository's `inverse/` package; it is imported as `inverse.<study>` if
+importable, else loaded from the `inverse/` folder next to the `jaxrod` package. Wire it into
+a parser with `add_parser(subparsers)` and dispatch to `run(ns)`.
 """
 
 import argparse
@@ -15,7 +15,7 @@ import sys
 
 __all__ = ["STUDIES", "add_parser", "run"]
 
-STUDIES = ("recover_foundation", "which_heterogeneity", "homeostasis_fit")
+STUDIES = ("recover_foundation", "which_heterogeneity", "homeostasis_fit", "morphogenesis_fit")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -27,8 +27,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             "Inverse problems (thesis Fig. 2.10, A.6): recover_foundation fits k(S0) to a "
             "k-heterogeneous buckled shape (with and without noise); which_heterogeneity fits "
             "E(S0) or gamma(S0) (net growth free) to the same shape and compares stress/energy "
-            "signatures; homeostasis_fit fits (mu, n*, sigma_W) to a bimodal homeostatic "
-            "growth profile."
+            "signatures; homeostasis_fit fits (mu, n*, sigma_W) jointly to a bimodal "
+            "homeostatic growth profile; morphogenesis_fit fits the remodelling foundation "
+            "(rho, k) of the Chapter 3 growing rod to a crypt-like shape at t = 1."
         ),
     )
     p.add_argument("study", choices=STUDIES, help="which study to run")

@@ -16,6 +16,7 @@ Attachments start at `p = (S0, 0)`.
 """
 
 import abc
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ def _check_positive(name: str, value, strict: bool = False):
     except Exception:  # a tracer: checked at run time by `check`
         return
     ok = v > 0 if strict else v >= 0
-    if not (ok and jnp.isfinite(v)):
+    if not (ok and math.isfinite(v)):
         raise ValueError(f"{name} must be finite and {'> 0' if strict else '>= 0'}, got {v}")
 
 

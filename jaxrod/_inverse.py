@@ -13,7 +13,11 @@ Three ingredients:
   is warm-started from the previous iterate's solution so the fit stays on one branch; the first
   solve is reached by homotopy ([`jaxrod.homotopy_solve`][]) from the homogeneous buckled rod;
   each accepted step is checked for a branch jump ([`jaxrod.branch_jump`][]). Multi-start fits are
-  batched with `vmap` ([`jaxrod.fit_multistart`][]).
+  batched with `vmap` ([`jaxrod.fit_multistart`][]);
+- for a handful of scalar parameters of any differentiable simulation (the Chapter 4
+  homeostasis solve, the Chapter 3 growing rod), a small dense Levenberg-Marquardt driver
+  ([`jaxrod.least_squares`][]) that also reports the Jacobian's singular values
+  (identifiability).
 """
 
 from collections.abc import Callable
@@ -145,15 +149,24 @@ class BSplineProfile(_BasisProfile):
 class FourierProfile(_BasisProfile):
     """A profile from a Fourier series in `S0 / L0`: coefficients `[a0, a1..aM, b1..bM]` of
     `a0 + sum_j a_j cos(2 pi j S0/L0) + b_j sin(2 pi j S0/L0)` (`symmetric=True`: cosines only,
-    profiles symmetric about the mid-point), then `scale * positive(.)`."""
+    profiles symmetric about the mid-point), then `scale * positive(.)`.
+
+    `constant=False` drops `a0`: a pure *shape* (zero-mean before the positivity transform),
+    whose overall level is `scale`. Use it when the level is fitted separately, e.g. the
+    relative growth profile together with the net growth `gamma0` (`FitProblem(...,
+    field="growth_profile", fit_growth=True)`), where `a0` and `log gamma0` would be the same
+    parameter (`gamma = gamma0 exp(a0 + ...)`) and the least-squares problem singular.
+    """
 
     def __init__(self, num_modes: int = 4, *, scale: float = 1.0, positivity="exp",
-                 symmetric: bool = False, num_nodes: int = 129):
+                 symmetric: bool = False, constant: bool = True, num_nodes: int = 129):
         if num_modes < 0:
             raise ValueError(f"num_modes must be >= 0, got {num_modes}.")
+        if not constant and num_modes == 0:
+            raise ValueError("constant=False needs num_modes >= 1 (no coefficients left).")
         _check_positivity(positivity)
         u = np.linspace(0.0, 1.0, num_nodes)
-        cols = [np.ones_like(u)]
+        cols = [np.ones_like(u)] if constant else []
         cols += [np.cos(2 * np.pi * j * u) for j in range(1, num_modes + 1)]
         if not symmetric:
             cols += [np.sin(2 * np.pi * j * u) for j in range(1, num_modes + 1)]
@@ -434,20 +447,43 @@ class FitProblem(eqx.Module):
     """What to fit: the `field` of `rod` (one of `"foundation_stiffness"`, `"stiffness"`,
     `"growth_profile"`) given by `parameterisation(c)`, optionally the net growth too
     (`fit_growth`: the last coefficient is `log(gamma0)`), to `target`, with residual weight
-    `smoothness` on the parameterisation's roughness and optional extra residuals
-    `extra(rod, sol)` (e.g. stress or energy terms)."""
+    `smoothness` (`>= 0`, an array leaf: changing it does not recompile) on the
+    parameterisation's roughness and optional extra residuals
+    `extra(rod, sol)` (e.g. stress or energy terms).
+
+    With `field = "growth_profile"` and `fit_growth = True` the parameterisation must not
+    contain the constant profile (`gamma = gamma0 * profile`: its level and `log gamma0` would
+    be one parameter); use e.g. `FourierProfile(..., constant=False)`. Raises `ValueError`
+    for that, for an unknown `field`, and for a target built for another rod length."""
 
     rod: AbstractPlanarRod
     parameterisation: _BasisProfile
     target: ShapeTarget
     field: str = eqx.field(static=True)
     fit_growth: bool = eqx.field(static=True, default=False)
-    smoothness: float = eqx.field(static=True, default=0.0)
+    smoothness: jax.Array = eqx.field(default=0.0, converter=lambda w: jnp.asarray(w, float))
     extra: Callable | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.field not in FIELDS:
             raise ValueError(f"field must be one of {FIELDS}, got {self.field!r}.")
+        try:
+            w = float(self.smoothness)
+        except Exception:  # traced
+            w = 0.0
+        if not w >= 0:
+            raise ValueError(f"smoothness must be >= 0, got {w}.")
+        if (self.fit_growth and self.field == "growth_profile"
+                and self.parameterisation.positivity in ("exp", "none")):
+            basis = np.asarray(self.parameterisation.basis)
+            ones = np.ones(basis.shape[0])
+            fit = basis @ np.linalg.lstsq(basis, ones, rcond=None)[0]
+            if np.max(np.abs(fit - ones)) < 1e-8:
+                raise ValueError(
+                    "FitProblem: with field='growth_profile' and fit_growth=True the "
+                    "parameterisation must not contain the constant profile (gamma = gamma0 * "
+                    "profile: the constant term and log(gamma0) are one and the same parameter, "
+                    "the Jacobian is singular); use e.g. FourierProfile(..., constant=False).")
         if abs(float(self.rod.length) - self.target.length) > 1e-9 * self.target.length:
             raise ValueError(f"target was built for L0 = {self.target.length:g} but the rod has "
                              f"L0 = {float(self.rod.length):g}.")
@@ -476,8 +512,9 @@ class FitProblem(eqx.Module):
         """Shape residuals, then the smoothness and extra residuals."""
         c, _ = self.split(theta)
         parts = [self.target.residuals(sol)]
-        if self.smoothness > 0:
-            parts.append(np.sqrt(self.smoothness) * self.parameterisation.smoothness(c))
+        # Always present (zero weight: zero residuals), so that fits with different weights
+        # share one compilation.
+        parts.append(jnp.sqrt(self.smoothness) * self.parameterisation.smoothness(c))
         if self.extra is not None:
             parts.append(jnp.atleast_1d(self.extra(self.model(theta), sol)))
         return jnp.concatenate(parts)
@@ -590,8 +627,9 @@ def fit_profile(problem: FitProblem, theta0, start: Solution, *, method: str = "
 
     `method = "lm"`: Levenberg-Marquardt (Jacobian by forward-mode implicit differentiation);
     `"adam"`: optax Adam on the loss (reverse mode), with the learning rate halved after a
-    rejected step. Stops after `max_iter` iterations or when the loss falls below `tol` or
-    the relative loss decrease stalls.
+    rejected step. Stops after `max_iter` iterations (rejected trial steps count), when the
+    loss falls below `tol`, when the LM damping exceeds `1e8` (no acceptable step), or when
+    four accepted steps in a row each lower the loss by less than a relative `1e-6`.
     """
     if method not in ("lm", "adam"):
         raise ValueError(f"method must be 'lm' or 'adam', got {method!r}.")
@@ -618,19 +656,25 @@ def fit_profile(problem: FitProblem, theta0, start: Solution, *, method: str = "
                 print(f"  lm {it:3d}: loss {history[-1]:.4e} lambda {float(state.lam):.2e}")
             if history[-1] < tol or float(state.lam) > 1e8:
                 break
-            stall = stall + 1 if prev - history[-1] <= 1e-6 * prev else 0
+            # A rejected step (loss unchanged) only raises the damping: it is not a stall.
+            if history[-1] < prev:
+                stall = stall + 1 if prev - history[-1] <= 1e-6 * prev else 0
             if stall >= 4:
                 break
         theta, sol, jumps = state.theta, state.sol, int(state.jumps)
     else:
         opt = optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
-        opt_state = opt.init(theta)
+        # optax's step count is int32 (bias correction `decay ** count`): allow the promotion
+        # even under `jax_numpy_dtype_promotion = "strict"`.
+        with jax.numpy_dtype_promotion("standard"):
+            opt_state = opt.init(theta)
         best = (float(loss), theta, sol)
         it = 0
         for it in range(1, max_iter + 1):
             (loss, sol_now), g = _value_and_grad(problem, theta, sol)
-            updates, new_state = opt.update(g, opt_state, theta)
-            trial = optax.apply_updates(theta, updates)
+            with jax.numpy_dtype_promotion("standard"):
+                updates, new_state = opt.update(g, opt_state, theta)
+                trial = optax.apply_updates(theta, updates)
             t_loss, t_sol = _loss_only(problem, trial, sol_now)
             check = branch_jump(sol_now, t_sol, jump_threshold)
             if bool(check.jumped) or not np.isfinite(float(t_loss)):
@@ -690,20 +734,37 @@ def _batched_steps(a_models, b_models, start, steps):
         a_models, b_models)
 
 
-def fit_multistart(problem: FitProblem, thetas, start: Solution, start_model, *,
-                   max_iter: int = 20, jump_threshold: float = 0.5,
-                   homotopy_steps: int = 8) -> MultiStartResult:
+def fit_multistart(problem: FitProblem, thetas, start: Solution,
+                   start_model: AbstractPlanarRod | None = None, *, max_iter: int = 20,
+                   jump_threshold: float = 0.5, homotopy_steps: int = 8) -> MultiStartResult:
     """Batched Levenberg-Marquardt fits from the rows of `thetas` (shape `(B, P)`), all
-    `vmap`ped: each start's first solution comes from a batched step homotopy from
-    `start`, which must solve `problem.model(problem.initial())` (the homogeneous rod);
-    `start_model` is currently unused (kept for a later arclength homotopy per start)."""
+    `vmap`ped.
+
+    `start` is a converged solution of `start_model` (default: the homogeneous model
+    `problem.model(problem.initial())`); `start_model` must have the pytree structure of
+    `problem.model(theta)` (e.g. `problem.model(theta_ref)` for a reference `theta_ref`, or an
+    equivalent rod with the same [`jaxrod.Interpolated`][] node count). Each start's first
+    solution comes from a batched `homotopy_steps`-step homotopy
+    ([`jaxrod.homotopy_solve`][] with `method="steps"`) from `start_model` to
+    `problem.model(theta_b)`; starts whose homotopy fails get loss `inf` and do not move.
+    """
     thetas = jnp.asarray(thetas, float)
+    if thetas.ndim != 2:
+        raise ValueError(f"thetas must have shape (B, P), got {thetas.shape}.")
     b = thetas.shape[0]
     models = jax.vmap(problem.model)(thetas)
+    base = problem.model(problem.initial()) if start_model is None else start_model
+    ref = problem.model(problem.initial())
+    s_ref = jax.tree_util.tree_structure(eqx.filter(ref, eqx.is_inexact_array))
+    s_base = jax.tree_util.tree_structure(eqx.filter(base, eqx.is_inexact_array))
+    shapes = lambda m: [jnp.shape(x) for x in jax.tree_util.tree_leaves(
+        eqx.filter(m, eqx.is_inexact_array))]
+    if s_ref != s_base or shapes(ref) != shapes(base):
+        raise ValueError("fit_multistart: start_model must have the same pytree structure as "
+                         "problem.model(theta) (e.g. problem.model(theta_ref)).")
     a_models = jax.tree_util.tree_map(
         lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)) if eqx.is_inexact_array(x) else x,
-        problem.model(problem.initial()))
-    del start_model
+        base)
     sols = _batched_steps(a_models, models, start, homotopy_steps)
     losses, sols = jax.vmap(lambda th, s: problem.loss(th, s))(thetas, sols)
     losses = jnp.where(sols.converged, losses, jnp.inf)
@@ -715,3 +776,106 @@ def fit_multistart(problem: FitProblem, thetas, start: Solution, start_model, *,
     best = int(jnp.argmin(states.loss))
     return MultiStartResult(theta=states.theta, loss=states.loss, history=np.stack(hist),
                             branch_jumps=states.jumps, solutions=states.sol, best=best)
+
+
+# --------------------------------------------------------------------------------------------
+# small dense least-squares problems (a few scalar parameters)
+
+
+class LeastSquaresResult(eqx.Module):
+    """Outcome of [`jaxrod.least_squares`][]: `x` (fitted parameters), `residuals` at `x`,
+    `loss` (`sum residuals^2`), `history` (loss after each iteration, first entry at `x0`),
+    `jacobian` at `x`, `singular_values` of the Jacobian (largest first: a tiny ratio
+    `s_min / s_max` means a direction in parameter space that the data do not determine),
+    `iterations`, and `converged` (the loss reached `tol` or the relative decrease stalled with
+    a finite loss)."""
+
+    x: jax.Array
+    residuals: jax.Array
+    loss: float
+    history: np.ndarray
+    jacobian: jax.Array
+    singular_values: np.ndarray
+    iterations: int
+    converged: bool
+
+
+def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: float = 1e-28,
+                  lam: float = 1e-3, max_step: float = 1.0, jacobian: str = "fwd",
+                  progress: bool = False) -> LeastSquaresResult:
+    """Minimise `sum(fun(x)^2)` for a small parameter vector `x` by Levenberg-Marquardt.
+
+    `fun` maps `x` (1-D, float64) to a residual vector: `fun(x)`, or `fun(x, args)` when
+    `args` is given (a pytree passed through `jit` as an argument, so its arrays are traced
+    rather than baked in as constants: pass the simulation's model there). The Jacobian is
+    `jax.jacfwd(fun)` (`jacobian="fwd"`, one tangent per parameter: cheap for a handful of
+    parameters whatever the number of residuals; needs forward-mode-differentiable code,
+    e.g. diffrax with `adjoint=diffrax.ForwardMode()`) or `jax.jacrev(fun)` (`"rev"`, one
+    cotangent per residual, batched; for code with a custom VJP such as diffrax's default
+    `RecursiveCheckpointAdjoint`). Parameterise `x` so that its components are of order one
+    (e.g. logs of positive parameters): the damping is Marquardt's (`diag(J^T J)`) and each
+    step is capped at `max_step` in the max norm. A trial step whose residuals are not finite
+    is rejected (the damping grows). Stops after `max_iter` iterations, when the loss is
+    below `tol`, when no step lowers it (damping above `1e10`), or when it stalls (relative
+    decrease below
+    `1e-10` four times in a row).
+    """
+    if jacobian not in ("fwd", "rev"):
+        raise ValueError(f"least_squares: jacobian must be 'fwd' or 'rev', got {jacobian!r}.")
+    x = jnp.asarray(x0, jnp.float64)
+    if x.ndim != 1:
+        raise ValueError(f"least_squares: x0 must be a 1-D array, got shape {x.shape}.")
+
+    call = (lambda x_, a_: fun(x_)) if args is None else fun
+
+    @eqx.filter_jit
+    def lin(x, a):
+        f = lambda x_: call(x_, a)
+        if jacobian == "fwd":
+            r, tangent = jax.linearize(f, x)
+            return r, jax.vmap(tangent, out_axes=1)(jnp.eye(x.shape[0], dtype=x.dtype))
+        r, cotangent = jax.vjp(f, x)
+        return r, jax.vmap(lambda e: cotangent(e)[0])(jnp.eye(r.shape[0], dtype=r.dtype))
+
+    f_jit = eqx.filter_jit(call)
+    r, jac = lin(x, args)
+    loss = float(jnp.sum(r**2))
+    if not np.isfinite(loss):
+        raise RuntimeError("least_squares: the residuals at x0 are not finite.")
+    history = [loss]
+    stall, it = 0, 0
+    for it in range(1, max_iter + 1):
+        jtj, g = jac.T @ jac, jac.T @ r
+        d = jnp.diag(jtj) + 1e-12 * jnp.max(jnp.diag(jtj)) + 1e-300
+        while True:
+            dx = -jnp.linalg.solve(jtj + lam * jnp.diag(d), g)
+            big = float(jnp.max(jnp.abs(dx)))
+            if big > max_step:
+                dx = dx * (max_step / big)
+            r_new = f_jit(x + dx, args)
+            new = float(jnp.sum(r_new**2))
+            if np.isfinite(new) and new < loss:
+                lam = max(lam / 3, 1e-12)
+                break
+            lam *= 4
+            if lam > 1e10:
+                break
+        if lam > 1e10:
+            break
+        x = x + dx
+        r, jac = lin(x, args)
+        prev, loss = loss, float(jnp.sum(r**2))
+        history.append(loss)
+        if progress:
+            print(f"  lm {it:3d}: loss {loss:.4e} lambda {lam:.2e}")
+        if loss < tol:
+            break
+        stall = stall + 1 if prev - loss <= 1e-10 * prev else 0
+        if stall >= 4:
+            break
+    sv = np.linalg.svd(np.asarray(jac), compute_uv=False)
+    converged = np.isfinite(loss) and (loss < tol or stall >= 4 or lam > 1e10
+                                       or it < max_iter)
+    return LeastSquaresResult(x=x, residuals=r, loss=loss, history=np.asarray(history),
+                              jacobian=jac, singular_values=sv, iterations=it,
+                              converged=bool(converged))

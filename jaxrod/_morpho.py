@@ -22,6 +22,8 @@ with the foundation's own rate and a sloughing law `mu_dot` ([`jaxrod.AbstractSl
 [`jaxrod.grow`][] integrates it with [`jaxrod.evolve`][].
 """
 
+import math
+
 import diffrax
 import equinox as eqx
 import jax
@@ -31,6 +33,7 @@ from ._bvp import solve_bvp
 from ._collocation import LobattoIIIA
 from ._custom_types import Array, ArrayLike, Bool, Float, Scalar
 from ._foundations import AbstractFoundation, ElasticFoundation
+from ._grid import _hermite, cumulative_integral, smooth_interp
 from ._morpho_laws import (
     AbstractGrowth,
     AbstractSloughing,
@@ -42,7 +45,7 @@ from ._morpho_laws import (
 )
 from ._problem import AbstractBVP
 from ._quasistatic import QS_RESULTS, AbstractQuasiStaticModel, QuasiStaticSolution, evolve
-from ._solution import Guess, Solution, hermite_evaluate
+from ._solution import Guess, Solution
 
 __all__ = [
     "GrowResult",
@@ -79,34 +82,9 @@ class MorphoState(eqx.Module):
     boundary: Float[Array, ""]
 
 
-def _interp_columns(u, grid, values):
-    if values.shape[-1] == 0:
-        return jnp.zeros((0,), values.dtype)
-    return jax.vmap(lambda col: jnp.interp(u, grid, col), in_axes=1)(values)
-
-
-def cumulative_integral(values: Float[Array, " points"]) -> Float[Array, " points"]:
-    """`C(S0) = int_0^S0 f` at the points of a state grid of `[0, 1]` (`2 N + 1` points: nodes
-    and midpoints), exact for a piecewise quadratic `f` (Simpson on each interval, the
-    quadratic's partial integral at the midpoint)."""
-    n = (values.shape[0] - 1) // 2
-    h = 1.0 / n
-    f0, fm, f1 = values[:-2:2], values[1:-1:2], values[2::2]
-    half = h / 24 * (5 * f0 + 8 * fm - f1)
-    full = h / 6 * (f0 + 4 * fm + f1)
-    nodes = jnp.concatenate([jnp.zeros((1,), values.dtype), jnp.cumsum(full)])
-    mids = nodes[:-1] + half
-    return jnp.concatenate([jnp.stack([nodes[:-1], mids], axis=1).reshape(-1), nodes[-1:]])
-
-
-def _hermite(grid, c, dc, x):
-    """`C(x)` from the cubic Hermite interpolant of values `c` and slopes `dc` on `grid`."""
-    return hermite_evaluate(grid, c[:, None], dc[:, None], x)[..., 0]
-
-
 class MorphoMechanics(AbstractBVP):
     """The equilibrium (3.3)-(3.10) on `[lower, upper]` at given `gamma`, foundation state
-    and `kappa_hat` (linearly interpolated from the state grid), with bending stiffness
+    and `kappa_hat` (C^1-interpolated from the state grid, `smooth_interp`), with bending stiffness
     `bending(S0, s, l)`."""
 
     grid: Float[Array, " points"]
@@ -128,9 +106,9 @@ class MorphoMechanics(AbstractBVP):
         x, y, theta, nx, ny, m = z
         width = self.upper - self.lower
         s0 = self.lower + width * u
-        g = jnp.interp(s0, self.grid, self.gamma)
-        kh = jnp.interp(s0, self.grid, self.kappa)
-        fs = _interp_columns(s0, self.grid, self.fstate)
+        fields = jnp.concatenate([self.gamma[:, None], self.kappa[:, None], self.fstate], 1)
+        interpolated = smooth_interp(s0, self.grid, fields)
+        g, kh, fs = interpolated[0], interpolated[1], interpolated[2:]
         s, length = self.arclength(s0)
         eb = self.bending(s0, s, length)
         t = self.foundation.tension(s0, jnp.stack([x, y]), fs)
@@ -159,6 +137,9 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     - `contact_gap`: the run stops cleanly (`QS_RESULTS.stopped`) at the end of the step at
       which two parts of the rod that are more than `4 contact_gap` apart along it come closer
       than `contact_gap` (default 0.01; self-contact needs a contact model, a later feature).
+    - `min_excess`: the run also stops cleanly once sloughing has shortened the rod to
+      `l < 1 + min_excess` (default 1e-3): the invagination flattens out and at `l = 1` the
+      buckled equilibrium ceases to exist.
     - `num_intervals`: collocation intervals (static, default 48).
     - `start`: optional [`jaxrod.Guess`][] / [`jaxrod.Solution`][] for the first solve
       (default `None`: built automatically, see `guess`).
@@ -174,13 +155,14 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     ageing_rate: Float[Array, ""]
     direction: Float[Array, ""]
     contact_gap: Float[Array, ""]
+    min_excess: Float[Array, ""]
     start: Guess | Solution | None
     num_intervals: int = eqx.field(static=True)
     homotopy_steps: int = eqx.field(static=True)
 
     def __init__(self, foundation=None, growth=None, chi=0.0, bending=1.0, direction=-1,
                  num_intervals=48, start=None, homotopy_steps=8, *, sloughing=None,
-                 ageing_rate=1.0, contact_gap=0.01):
+                 ageing_rate=1.0, contact_gap=0.01, min_excess=1e-3):
         foundation = ElasticFoundation() if foundation is None else foundation
         growth = UniformGrowth() if growth is None else growth
         sloughing = NoSloughing() if sloughing is None else sloughing
@@ -196,7 +178,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
             )
         if not isinstance(bending, AbstractStiffness):
             fv = _concrete_float(bending)
-            if fv is not None and not (fv > 0 and jnp.isfinite(fv)):
+            if fv is not None and not (fv > 0 and math.isfinite(fv)):
                 raise ValueError(f"bending must be finite and > 0, got {fv}")
             bending = ConstantStiffness(bending)
         if direction not in (-1, 1):
@@ -206,9 +188,9 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         if int(homotopy_steps) != homotopy_steps or int(homotopy_steps) < 1:
             raise ValueError(f"homotopy_steps must be an integer >= 1, got {homotopy_steps!r}")
         for name, v in (("chi", chi), ("ageing_rate", ageing_rate),
-                        ("contact_gap", contact_gap)):
+                        ("contact_gap", contact_gap), ("min_excess", min_excess)):
             fv = _concrete_float(v)
-            if fv is not None and not (fv >= 0 and jnp.isfinite(fv)):
+            if fv is not None and not (fv >= 0 and math.isfinite(fv)):
                 raise ValueError(f"{name} must be finite and >= 0, got {fv}")
         if start is not None and not isinstance(start, (Guess, Solution)):
             raise ValueError(f"start must be a Guess, a Solution or None, got {type(start)}")
@@ -216,7 +198,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         self.bending = bending
         self.chi, self.ageing_rate = _f(chi), _f(ageing_rate)
         self.direction = _f(direction)
-        self.contact_gap = _f(contact_gap)
+        self.contact_gap, self.min_excess = _f(contact_gap), _f(min_excess)
         self.start = start
         self.num_intervals = int(num_intervals)
         self.homotopy_steps = int(homotopy_steps)
@@ -331,29 +313,35 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     def rates(self, t, state, solution):
         fields = self.fields(state, solution)
-        z, grid, active = fields.z, self.grid, fields.active
+        z, grid = fields.z, self.grid
         gdot = self.growth.rate(t, fields)
         fdot = jax.vmap(self.foundation.rate)(grid, z[:, :2], state.foundation)
-        fdot = jnp.reshape(fdot, state.foundation.shape) * active[:, None]
+        # Outside the (sloughing) domain `z` is held at the domain's ends, so these rates stay
+        # continuous in time as points leave it (the values there are never used again).
+        fdot = jnp.reshape(fdot, state.foundation.shape)
         eb = self.bending(grid, fields.s, fields.length)
-        kdot = self.chi * z[:, M] / eb * active
+        kdot = self.chi * z[:, M] / eb
         adot = self.ageing_rate - gdot / state.gamma * state.age
         if isinstance(self.sloughing, NoSloughing):
             ldot = jnp.zeros_like(state.boundary)
         else:
             lower, upper = self.domain(state)
+            bounds = jnp.stack([lower, upper])
             cg = cumulative_integral(gdot)
-            ends = jnp.interp(jnp.stack([lower, upper]), grid, cg)
+            ends = _hermite(grid, cg, gdot, bounds)
             outside = ends[0] + (cg[-1] - ends[1])
             mu_dot = self.sloughing.rate(t, fields)
-            g_ends = jnp.interp(jnp.stack([lower, upper]), grid, state.gamma)
+            g_ends = smooth_interp(bounds, grid, state.gamma)
             ldot = -(mu_dot - outside) / (g_ends[0] + g_ends[1])
         return MorphoState(gamma=gdot, foundation=fdot, kappa=kdot, age=adot, boundary=ldot)
 
     def terminate(self, t, state, values):
         """Stop (cleanly) when the rod is about to touch itself: two points more than
-        `4 contact_gap` apart along the rod closer than `contact_gap` (node polyline)."""
-        return near_contact(values[:, X], values[:, Y], self.contact_gap)
+        `4 contact_gap` apart along the rod closer than `contact_gap` (node polyline); or
+        when sloughing has shortened it to within `min_excess` of the gap (`l - 1 <
+        min_excess`), where the buckled state flattens out and ceases to exist."""
+        flat = self.length(state) - 1.0 < self.min_excess
+        return near_contact(values[:, X], values[:, Y], self.contact_gap) | flat
 
     def check(self, state):
         gamma = state.gamma
@@ -387,9 +375,9 @@ def _auto_guess(model, t, state):
 
 def near_contact(x: Float[Array, " nodes"], y: Float[Array, " nodes"],
                  gap: Scalar) -> Bool[Array, ""]:
-    """Whether the polyline through `(x, y)` comes within `gap` of itself: some node and
-    some segment, more than `4 gap` apart along the polyline (and not touching), closer than
-    `gap`. Pure JAX, `O(nodes^2)`."""
+    """Whether the polyline through `(x, y)` comes within `gap` of itself (some node and
+    some segment, more than `4 gap` apart along the polyline and not touching, closer than
+    `gap`) or crosses itself (two non-adjacent segments intersect). Pure JAX, `O(nodes^2)`."""
     p = jnp.stack([x, y], axis=1)
     a, b = p[:-1], p[1:]
     d = b - a
@@ -402,7 +390,19 @@ def near_contact(x: Float[Array, " nodes"], y: Float[Array, " nodes"],
     i = jnp.arange(p.shape[0])[:, None]
     j = jnp.arange(a.shape[0])[None, :]
     far = (along > 4 * gap) & (i != j) & (i != j + 1)
-    return jnp.any(far & (dist < gap))
+    close = jnp.any(far & (dist < gap))
+    # A step can carry the rod from clear of itself to crossed: test segment crossings too.
+    def orient(o, q, r):
+        return (q[..., 0] - o[..., 0]) * (r[..., 1] - o[..., 1]) - (
+            q[..., 1] - o[..., 1]) * (r[..., 0] - o[..., 0])
+
+    ai, bi, aj, bj = a[:, None], b[:, None], a[None, :], b[None, :]
+    o1, o2 = orient(ai, bi, aj), orient(ai, bi, bj)
+    o3, o4 = orient(aj, bj, ai), orient(aj, bj, bi)
+    k = jnp.arange(a.shape[0])
+    apart = jnp.abs(k[:, None] - k[None, :]) > 1
+    crossed = jnp.any(apart & (o1 * o2 < 0) & (o3 * o4 < 0))
+    return close | crossed
 
 
 class MorphogenesisError(RuntimeError):

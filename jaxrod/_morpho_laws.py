@@ -17,11 +17,13 @@ gamma`, and the centre of a Gaussian profile is `S0 = 1/2` (Lagrangian) or `s = 
 """
 
 import abc
+import math
 
 import equinox as eqx
 import jax.numpy as jnp
 
 from ._custom_types import Array, ArrayLike, Float, Scalar
+from ._grid import smooth_interp
 
 __all__ = [
     "AbstractGrowth",
@@ -56,7 +58,7 @@ def _require(name: str, value, *, low=None, high=None, strict_low=False, strict_
     v = _concrete(value)
     if v is None:
         return
-    ok = bool(jnp.isfinite(v))
+    ok = math.isfinite(v)
     if low is not None:
         ok &= v > low if strict_low else v >= low
     if high is not None:
@@ -160,7 +162,7 @@ class UniformGrowth(AbstractGrowth):
 
     def jump_times(self):
         stop = _concrete(self.stop)
-        if stop is not None and not jnp.isfinite(stop):
+        if stop is not None and not math.isfinite(stop):
             return None
         return jnp.reshape(self.stop, (1,))
 
@@ -221,7 +223,7 @@ class WntSignalGrowth(AbstractGrowth):
 
     def jump_times(self):
         stop = _concrete(self.stop)
-        if stop is not None and not jnp.isfinite(stop):
+        if stop is not None and not math.isfinite(stop):
             return None
         return jnp.reshape(self.stop, (1,))
 
@@ -384,7 +386,7 @@ class AgeSloughing(AbstractSloughing):
             _f(threshold), _f(rate), _f(steepness))
 
     def rate(self, t, fields):
-        age_end = jnp.interp(fields.boundary, fields.s0, fields.age)
+        age_end = smooth_interp(fields.boundary, fields.s0, fields.age)
         return self.rate_value * _switch(age_end - self.threshold, self.steepness)
 
     def errors(self):

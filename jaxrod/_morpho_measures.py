@@ -6,7 +6,8 @@ import jax
 import jax.numpy as jnp
 
 from ._custom_types import Array, ArrayLike, Float
-from ._morpho import NX, NY, THETA, GrowingRod2D, GrowResult, MorphoState, X, Y, _interp_columns
+from ._grid import smooth_interp
+from ._morpho import NX, NY, THETA, GrowingRod2D, GrowResult, MorphoState, X, Y
 from ._quasistatic import QuasiStaticSolution
 from ._solution import Solution
 
@@ -67,7 +68,7 @@ def morpho_measures(model: GrowingRod2D, state: MorphoState, solution: Solution,
     u = model.grid  # the same points, read as u in [0, 1] on the current domain
     z = solution.evaluate(u)
     s0 = lower + (upper - lower) * u
-    fs = jax.vmap(lambda p: _interp_columns(p, model.grid, state.foundation))(s0)
+    fs = smooth_interp(s0, model.grid, state.foundation)
     n3 = z[:, NX] * jnp.cos(z[:, THETA]) + z[:, NY] * jnp.sin(z[:, THETA])
     sigma = jax.vmap(model.foundation.stress)(s0, z[:, :2], fs)
     return MorphoMeasures(

@@ -113,8 +113,9 @@ class QS_RESULTS(eqxi.Enumeration):  # noqa: N801
     )
     stopped = (
         "The model's stopping condition (`terminate`) was met before t1 (for a GrowingRod2D: "
-        "the rod is about to touch itself, which needs a contact model); the run stopped "
-        "cleanly at `t_final` and the states saved up to it are valid, later ones are NaN."
+        "the rod is about to touch itself, which needs a contact model, or sloughing has "
+        "shortened it to the gap, where it flattens); the run stopped cleanly at `t_final` and "
+        "the states saved up to it are valid, later ones are NaN."
     )
     ode_failed = (
         "The ODE integrator (diffrax) stopped early: the maximum number of steps was reached or "

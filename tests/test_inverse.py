@@ -111,3 +111,85 @@ def test_bad_targets_raise(setup):
         inv.FitProblem(setup["rod"], setup["param"], target, "foundation_stiffness")
     with pytest.raises(ValueError, match="field"):
         inv.FitProblem(setup["rod"], setup["param"], setup["prob"].target, "nonsense")
+
+
+def test_adam_reduces_loss(setup):
+    """The optax Adam path (reverse-mode gradients): a few steps lower the loss, every
+    accepted step is a genuine loss value and no branch jump is taken."""
+    prob = setup["prob"]
+    res = inv.fit_profile(prob, prob.initial(), setup["start"], method="adam", max_iter=6,
+                          learning_rate=0.05)
+    assert res.history.shape == (7,)
+    assert res.history[-1] < 0.5 * res.history[0]
+    assert np.all(np.isfinite(res.history)) and res.branch_jumps == 0 and res.converged
+    # the returned state is the best one seen, and its loss is what the history says
+    val, _ = inv._loss_only(prob, res.theta, res.solution)
+    np.testing.assert_allclose(float(val), res.history.min(), rtol=1e-8)
+    with pytest.raises(ValueError, match="method"):
+        inv.fit_profile(prob, prob.initial(), setup["start"], method="sgd")
+
+
+def test_growth_profile_level_is_not_a_free_coefficient(setup):
+    """gamma = gamma0 * profile: a constant term in the profile duplicates log(gamma0)."""
+    rod, target = setup["rod"], setup["prob"].target
+    with pytest.raises(ValueError, match="constant"):
+        inv.FitProblem(rod, inv.FourierProfile(2, symmetric=True), target, "growth_profile",
+                       fit_growth=True)
+    shape = inv.FourierProfile(2, symmetric=True, constant=False, num_nodes=65)
+    assert shape.num_coefficients == 2
+    prob = inv.FitProblem(rod, shape, target, "growth_profile", fit_growth=True)
+    theta = prob.initial()
+    np.testing.assert_allclose(np.asarray(theta), [0.0, 0.0, np.log(GROWTH)], atol=1e-12)
+    m = prob.model(theta)
+    np.testing.assert_allclose(float(m.local_growth(3.0)), GROWTH, rtol=1e-12)
+    # level and shape are separate: theta[-1] scales gamma, the coefficients reshape it
+    m2 = prob.model(theta.at[0].set(0.3))
+    s0 = jnp.linspace(0.0, L0, 65)
+    g = np.asarray(jnp.asarray([m2.local_growth(s) for s in s0]))
+    np.testing.assert_allclose(np.log(g / GROWTH), 0.3 * np.cos(2 * np.pi * s0 / L0),
+                               atol=1e-12)
+
+
+def test_multistart_start_model_structure(setup):
+    prob = setup["prob"]
+    thetas = prob.initial()[None, :] + jnp.zeros((2, 1))
+    with pytest.raises(ValueError, match="structure"):
+        inv.fit_multistart(prob, thetas, setup["start"], setup["rod"], max_iter=1)
+    with pytest.raises(ValueError, match="shape"):
+        inv.fit_multistart(prob, thetas[0], setup["start"], max_iter=1)
+
+
+def test_least_squares_recovers_exponential_decay():
+    """The small dense LM driver, forward and reverse Jacobians, on a known-truth problem."""
+    t = jnp.linspace(0.0, 3.0, 40)
+    y = 2.5 * jnp.exp(-1.3 * t) + 0.2
+
+    def residuals(x):
+        return x[0] * jnp.exp(-x[1] * t) + x[2] - y
+
+    for jac in ("fwd", "rev"):
+        res = inv.least_squares(residuals, jnp.asarray([1.0, 0.5, 0.0]), jacobian=jac)
+        np.testing.assert_allclose(np.asarray(res.x), [2.5, 1.3, 0.2], rtol=1e-9)
+        assert res.converged and res.loss < 1e-24 and res.singular_values.shape == (3,)
+    with pytest.raises(ValueError, match="jacobian"):
+        inv.least_squares(residuals, jnp.zeros(3), jacobian="central")
+
+
+def test_cli_fit_quick_json(tmp_path, capsys):
+    """`jaxrod fit homeostasis_fit --quick --json` end to end (the cheapest study): one JSON
+    object on stdout with the required keys, the three parameters recovered jointly."""
+    import json
+
+    from jaxrod._cli import main
+
+    assert main(["fit", "homeostasis_fit", "--quick", "--json", "--out", str(tmp_path)]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["study"] == "homeostasis_fit"
+    assert report["shape_rmse"] < 1e-8 and report["profile_rel_error"] < 1e-8
+    for key in ("mu", "n_star", "sigma_w"):
+        assert report["parameter_rel_error"][key] < 1e-6
+    assert report["jacobian_condition"] < 50
+    assert (tmp_path / "homeostasis_fit.json").exists()
+    assert (tmp_path / "homeostasis_fit.png").exists()
+    with pytest.raises(SystemExit):
+        main(["fit", "no_such_study"])

@@ -4,8 +4,9 @@ Compilation dominates, so the tests share a few compiled simulations on a 32-int
 one structure (remodelling foundation, uniform growth with an arrest time, Gaussian
 stiffness, no sloughing) serves the remodelling, elastic (rho = 0), curvature-relaxation,
 stiffness, contact and failure tests (every parameter is an array, so new values reuse it);
-plus the viscoelastic foundation, and fixed-step Euler. Turnover and Wnt growth are in
-`test_morpho_turnover.py`, gradients and mesh convergence in `test_morpho_gradients.py`.
+plus the viscoelastic foundation, fixed-step Euler, and two coarser meshes (convergence).
+Turnover and Wnt growth are in `test_morpho_turnover.py`, gradients in
+`test_morpho_gradients.py`.
 """
 
 import diffrax
@@ -33,12 +34,13 @@ TOL = dict(rtol=f64(1e-8), atol=f64(1e-10))
 SAVES = f64([0.5, 1.0])
 
 
-def rod(rho=10.0, chi=0.0, stop=jnp.inf, b=0.0, sigma_b=0.08, frame="lagrangian", gap=0.01):
-    """The shared structure: every argument is an array field."""
+def rod(rho=10.0, chi=0.0, stop=jnp.inf, b=0.0, sigma_b=0.08, frame="lagrangian", gap=0.01,
+        n=N):
+    """The shared structure: every argument but `n` is an array field."""
     return GrowingRod2D(
         RemodellingFoundation(f64(rho), f64(K)), UniformGrowth(f64(1.0), f64(stop)),
         chi=f64(chi), bending=GaussianStiffness(f64(b), f64(sigma_b), frame),
-        num_intervals=N, contact_gap=f64(gap),
+        num_intervals=n, contact_gap=f64(gap),
     )
 
 
@@ -196,6 +198,11 @@ def test_near_contact():
         assert bool(jr.near_contact(x, y, 0.1)) is expected
     # A straight line never touches itself, whatever the gap.
     assert not bool(jr.near_contact(s, 0.0 * s, 0.2))
+    # A figure of eight crosses itself between nodes that are all far from other segments.
+    u = 0.3 + jnp.linspace(0.0, 2 * jnp.pi, 9)
+    x8, y8 = jnp.sin(2 * u), jnp.sin(u)
+    assert bool(jr.near_contact(x8, y8, 1e-6))
+    assert not bool(jr.near_contact(jnp.cos(u[:-1]), jnp.sin(u[:-1]), 1e-6))  # simple, open
 
 
 def test_stops_cleanly_before_self_contact():
@@ -234,6 +241,23 @@ def test_fixed_step_euler_agrees_with_adaptive(remodelling):
     print(err, order)
     assert 0.8 < order < 1.2
     assert err[1] < 2e-3
+
+
+@pytest.mark.slow
+def test_depth_mesh_convergence(remodelling):
+    """D_a(t = 1) (rho = 10, time stepping converged at rtol 1e-8) on 8, 16 and 32 intervals:
+    a fitted order of at least three (C^1 cubic interpolation of the slow fields, fourth-order
+    collocation)."""
+    depth = {N: float(remodelling[10.0][1].measures.depth[-1])}
+    for n in (8, 16):
+        _, res = run(rod(10.0, n=n))
+        assert res.successful
+        depth[n] = float(res.measures.depth[-1])
+    d1, d2 = abs(depth[8] - depth[16]), abs(depth[16] - depth[32])
+    order = np.log2(d1 / d2)
+    print(depth, order)
+    assert order > 2.5
+    assert d2 < 1e-4
 
 
 def test_bad_input():

@@ -38,18 +38,19 @@ def timed():
     return model, jr.grow(model, f64(3.0), saves, t0=T0, **TOL)
 
 
-def _wnt_model(frame, sloughing=None):
-    return jr.GrowingRod2D(jr.RemodellingFoundation(f64(10.0), f64(K)),
+def _wnt_model(frame, sloughing=None, rho=10.0):
+    return jr.GrowingRod2D(jr.RemodellingFoundation(f64(rho), f64(K)),
                            jr.WntSignalGrowth(f64(0.16), frame), num_intervals=N,
                            sloughing=sloughing)
 
 
 @pytest.fixture(scope="module")
 def wnt():
-    """Wnt-driven growth, sigma_W = 0.16, in both frames (one compiled simulation), to t = 2."""
+    """Wnt-driven growth, sigma_W = 0.16, in both frames (one compiled simulation), to t = 2,
+    on a slowly remodelling foundation (rho = 1; see `test_wnt_frames`)."""
     out = {}
     for frame in ("lagrangian", "eulerian"):
-        model = _wnt_model(frame)
+        model = _wnt_model(frame, rho=1.0)
         out[frame] = model, jr.grow(model, f64(2.0), f64([1.0, 2.0]), t0=T0, **TOL)
     return out
 
@@ -72,8 +73,9 @@ def test_sloughing_balances_growth(timed):
     assert abs(depth[4] - depth[3]) < 0.01 * depth[4]
     pts = np.asarray(jr.tracked_points(model, res, [0.6, 0.7, 0.9]))
     assert np.all(np.isfinite(pts[:, :2]))
-    assert abs(pts[4, 0, 0] - pts[3, 0, 0]) > 0.01  # migrating while the shape is static
-    assert abs(pts[4, 1, 0] - pts[3, 1, 0]) > 0.01
+    assert abs(depth[4] - depth[2]) < 0.01 * depth[4]  # static from t = 2 to 3 ...
+    moved = np.linalg.norm(pts[4, :2] - pts[2, :2], axis=-1)
+    assert np.all(moved > 0.02)  # ... while material points migrate
     assert np.all(np.isnan(pts[2:, 2]))  # S0 = 0.9 has been sloughed (L_mu < 0.9 by t = 2)
     assert np.all(np.isfinite(pts[:2, 2]))
 
@@ -81,13 +83,16 @@ def test_sloughing_balances_growth(timed):
 def test_wnt_frames(wnt):
     """Fig. 3.14: a Lagrangian signal W(S0) spreads with the material and raises peaks
     P_a > 0 beside a deeper invagination; an Eulerian W(s) keeps growth central and P_a ~ 0.
-    The Lagrangian growth is exactly gamma = exp(W(S0) t)."""
+    The Lagrangian growth is exactly gamma = exp(W(S0) t).
+
+    With k = 868 this holds for a slowly remodelling foundation (rho = 1, here); at the
+    thesis's rho = 10 neither frame raises a peak by t = 3 (the attachments follow the rod
+    too fast), and on an elastic foundation (rho = 0) both do."""
     (lm, lag), (_, eul) = wnt["lagrangian"], wnt["eulerian"]
     assert lag.successful and eul.successful
-    print("peak", lag.measures.peak, eul.measures.peak, "depth", lag.measures.depth,
-          eul.measures.depth)
-    assert float(lag.measures.peak[-1]) > 0.02
-    assert float(eul.measures.peak[-1]) < 1e-3
+    assert float(lag.measures.peak[-1]) > 0.05
+    assert float(lag.measures.peak[-1]) > 5 * float(lag.measures.peak[0])  # a rising peak
+    assert float(jnp.max(eul.measures.peak)) < 2e-3
     assert float(lag.measures.depth[-1]) > float(eul.measures.depth[-1])
     w = np.exp(-(((np.asarray(lm.grid) - 0.5) / 0.16) ** 2))
     np.testing.assert_allclose(lag.states.gamma, np.exp(np.outer(lag.ts, w)), rtol=1e-6)
@@ -117,17 +122,21 @@ def test_age_lowest_where_growth_highest(wnt):
 
 def test_age_dependent_sloughing():
     """Fig. 3.22: sloughing switched on by the age at the domain's end (3.40). Before the end
-    material reaches A* the domain does not move; after, the sloughing rate (1) exceeds the
-    total Wnt growth (~ sigma_W sqrt(pi) ~ 0.28), so the rod shortens."""
+    material reaches A* = 1.5 the domain does not move; after, the sloughing rate (1) exceeds
+    the total Wnt growth (~ sigma_W sqrt(pi) ~ 0.28), so the rod shortens and flattens, and
+    the run stops cleanly when it has shortened to the gap (t ~ 2.1)."""
     model = _wnt_model("eulerian", jr.AgeSloughing(f64(1.5), f64(1.0)))
-    res = jr.grow(model, f64(2.5), f64([1.0, 1.4, 2.0, 2.5]), t0=T0, **TOL)
-    assert res.successful
-    boundary = np.asarray(res.measures.boundary)
-    length = np.asarray(res.measures.length)
-    print("L_mu", boundary, "l", length, "age end",
-          [float(jnp.interp(b, model.grid, a)) for b, a in zip(res.states.boundary,
-                                                                res.states.age, strict=True)])
-    assert boundary[0] > 1 - 1e-5 and boundary[1] > 1 - 1e-3
-    assert boundary[3] < boundary[2] < 0.99
-    assert length[3] < length[2]
-    assert length[1] > length[0]
+    res = jr.grow(model, f64(2.5), f64([1.0, 1.4, 1.8, 2.5]), t0=T0, **TOL)
+    assert bool(res.stopped)
+    assert 1.8 < float(res.t_final) < 2.5
+    np.testing.assert_array_equal(res.valid, [True, True, True, False])
+    boundary = np.asarray(res.measures.boundary)[:3]
+    length = np.asarray(res.measures.length)[:3]
+    depth = np.asarray(res.measures.depth)[:3]
+    age_end = [float(jnp.interp(b, model.grid, a))
+               for b, a in zip(res.states.boundary[:3], res.states.age[:3], strict=True)]
+    assert age_end[0] < 1.1 and age_end[2] > 1.5  # the end ages at about rate 1
+    assert boundary[0] > 1 - 1e-4 and boundary[1] > 0.99  # the tanh switch is not sharp
+    assert boundary[2] < 0.95
+    assert length[1] > length[0] and length[2] < length[1]
+    assert depth[2] < depth[1]  # sloughing faster than growth: the invagination shallows

@@ -24,3 +24,18 @@ def number(name, *, low=None, strict=False, high=None):
         return value
 
     return parse
+
+
+def integer(name, low, high):
+    """An argparse `type` for an integer in `[low, high]`."""
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name} must be in [{low}, {high}], got {text}")
+        return value
+
+    return parse

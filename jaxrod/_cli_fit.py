@@ -44,12 +44,14 @@ def _load(study):
         return importlib.import_module(f"inverse.{study}")
     except ImportError:
         pass
-    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "inverse")
-    path = os.path.join(root, f"{study}.py")
-    if not os.path.exists(path):
+    # A source checkout (editable install) has `inverse/` next to the package; an installed
+    # package does not, so look in the working directory too (the repository root).
+    roots = [os.path.dirname(os.path.dirname(os.path.abspath(__file__))), os.getcwd()]
+    found = [r for r in roots if os.path.exists(os.path.join(r, "inverse", f"{study}.py"))]
+    if not found:
         raise SystemExit(f"jaxrod fit: cannot find the study module inverse/{study}.py (run from "
                          "the repository root).")
-    parent = os.path.dirname(root)
+    parent = found[0]
     if parent not in sys.path:
         sys.path.insert(0, parent)
     return importlib.import_module(f"inverse.{study}")

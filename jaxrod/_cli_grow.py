@@ -12,26 +12,13 @@ import math
 import os
 import sys
 
-from ._cli_args import number as _number
+from ._cli_args import integer, number as _number
 
 __all__ = ["add_parser", "run"]
 
 FOUNDATIONS = ("elastic", "viscoelastic", "remodelling")
 GROWTHS = ("uniform", "wnt-lagrangian", "wnt-eulerian")
 SLOUGHINGS = ("none", "timed", "age")
-
-
-def _count(name, low, high):
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{name} must be in [{low}, {high}], got {text}")
-        return value
-
-    return parse
 
 
 def _beta(text):
@@ -87,9 +74,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="buckling direction: -1 invaginates downwards (default)")
     p.add_argument("--t", type=_number("--t", low=0.01, strict=True), default=1.0,
                    help="final time t > 0.01 (default 1)")
-    p.add_argument("--saves", type=_count("--saves", 2, 1000), default=11,
+    p.add_argument("--saves", type=integer("--saves", 2, 1000), default=11,
                    help="number of save times (default 11)")
-    p.add_argument("--intervals", type=_count("--intervals", 4, 1024), default=32,
+    p.add_argument("--intervals", type=integer("--intervals", 4, 1024), default=32,
                    help="collocation intervals (default 32)")
     p.add_argument("--rtol", type=_number("--rtol", low=0.0, strict=True), default=1e-6,
                    help="relative tolerance of the time stepping (default 1e-6)")

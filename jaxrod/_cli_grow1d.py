@@ -10,19 +10,9 @@ import json
 import os
 import sys
 
-from ._cli_args import number as _number
+from ._cli_args import integer, number as _number
 
 __all__ = ["add_parser", "run"]
-
-
-def _intervals(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--intervals must be an integer, got {text!r}") from None
-    if not 4 <= value <= 4096:
-        raise argparse.ArgumentTypeError(f"--intervals must be between 4 and 4096, got {text}")
-    return value
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -52,7 +42,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    default=0.16, help="Wnt width sigma_W > 0 (default 0.16)")
     p.add_argument("--t", type=_number("--t", low=0.0, strict=True), default=5.0,
                    help="final time t > 0 (default 5)")
-    p.add_argument("--intervals", type=_intervals, default=32,
+    p.add_argument("--intervals", type=integer("--intervals", 4, 4096), default=32,
                    help="collocation intervals in S0 (default 32)")
     p.add_argument("--grading", type=_number("--grading", low=1.0), default=1.0,
                    help="mesh grading >= 1: nodes S0 = (j/N)^grading, clustered at the base "

@@ -42,6 +42,8 @@ from ._morpho_laws import (
     NoSloughing,
     RodFields,
     UniformGrowth,
+    _concrete as _concrete_float,
+    _f,
 )
 from ._problem import AbstractBVP
 from ._quasistatic import QS_RESULTS, AbstractQuasiStaticModel, QuasiStaticSolution, evolve
@@ -57,17 +59,6 @@ __all__ = [
 ]
 
 X, Y, THETA, NX, NY, M = range(6)
-
-
-def _f(x) -> Float[Array, "..."]:
-    return jnp.asarray(x, dtype=jnp.float64)
-
-
-def _concrete_float(x):
-    try:
-        return float(x)
-    except Exception:
-        return None
 
 
 class MorphoState(eqx.Module):

@@ -1,8 +1,9 @@
 """Gradients of an end-of-run morphology measure (the depth D_a at t = 1) of the Chapter 3
 growing rod with respect to the foundation's rho, nu, k and the Wnt width sigma_W, by
-reverse-mode autodiff through diffrax and the implicitly differentiated BVP solves, against
+autodiff through diffrax and the implicitly differentiated BVP solves, against
 central finite differences (which reuse the compiled forward simulation)."""
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,13 +51,20 @@ def test_depth_gradient_remodelling_wnt():
 
 @pytest.mark.slow
 def test_depth_gradient_viscoelastic_nu():
-    """d D_a / d nu for the standard-linear-solid foundation (beta = 0.5, nu = 0.1)."""
+    """d D_a / d nu for the standard-linear-solid foundation (beta = 0.5, nu = 0.1), by
+    forward mode (`diffrax.ForwardMode`, the natural choice for one parameter; reverse mode of
+    this structure once crashed XLA's CPU compiler on the CI machine)."""
 
     def model(nu):
         return jr.GrowingRod2D(jr.ViscoelasticFoundation(f64(0.5), nu, f64(868.0)),
                                num_intervals=N)
 
-    grad = jax.grad(lambda nu: _depth(model(nu)))(f64(0.1))
+    def depth_forward(nu):
+        res = jr.grow(model(nu), f64(1.0), SAVES, throw=False, adjoint=diffrax.ForwardMode(),
+                      **TOL)
+        return res.measures.depth[-1]
+
+    _, grad = jax.jvp(depth_forward, (f64(0.1),), (f64(1.0),))
     fd = _fd(lambda nu: _depth_jit(model(nu)), f64(0.1), 1e-4)
     print(float(grad), float(fd))
     np.testing.assert_allclose(grad, fd, rtol=2e-5)

@@ -22,10 +22,9 @@ solver's collocation cubic).
   the first whose error is `<=` scipy's is chosen and timed warm (after a first, compiling
   call; `jax.block_until_ready`; median over repeats). `speedup_vs_scipy = scipy seconds /
   jaxrod seconds` (below 1 if jaxrod is slower). jaxrod is `jaxrod.grow` wrapped in
-  `eqx.filter_jit` (tolerances traced). Un-jitted, `grow` runs its jitted integration and then
-  evaluates the morphology measures op by op, which at this size costs more than the
-  integration itself; that variant is estimated (jitted time + eager `jaxrod.morpho_series`
-  time) and reported as `jaxrod_unjitted_grow_seconds_est`.
+  `eqx.filter_jit` (tolerances traced). Called plainly, `grow` runs its jitted integration and
+  then a separately jitted `jaxrod.morpho_series`; that variant is estimated (jitted time +
+  the `morpho_series` call's time) and reported as `jaxrod_unjitted_grow_seconds_est`.
 - Sanity: forward Euler is first order, so scipy is rerun (untimed) at dt = 0.005: its error
   must halve and the Richardson extrapolation `2 D(dt/2) - D(dt)` must agree with the jaxrod
   reference to well within scipy's error (an independent check that the two codes solve the same
@@ -193,8 +192,8 @@ def main():
     ev = chosen["res"].evolution
     print(f"[4/4] jaxrod warm: {1e3 * jax_t:.1f} ms (median of {JAX_REPEATS}, "
           f"min {1e3 * min(jt):.1f} ms)", flush=True)
-    # Plain (un-jitted) `jaxrod.grow` runs its jitted `evolve` and then the measures op by op;
-    # that extra cost is the eager `morpho_series` minus its share of the jitted run.
+    # Plain (un-jitted) `jaxrod.grow` runs its jitted `evolve` and then the separately jitted
+    # `morpho_series`; add that call's time.
     model = model_for(chosen["intervals"])
     eager = []
     for _ in range(3):
@@ -203,7 +202,7 @@ def main():
         eager.append(time.perf_counter() - t)
     eager_t = statistics.median(eager)
     plain_t = jax_t + eager_t
-    print(f"      un-jitted jaxrod.grow: its measures run op by op, {1e3 * eager_t:.0f} ms more "
+    print(f"      un-jitted jaxrod.grow: its separate measures call, {1e3 * eager_t:.0f} ms more "
           f"(~{1e3 * plain_t:.0f} ms in all, speedup ~{scipy_t / plain_t:.1f}x)", flush=True)
 
     depth = chosen["depth"]

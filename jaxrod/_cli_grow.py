@@ -114,7 +114,7 @@ def _model(ns):
                            num_intervals=ns.intervals, sloughing=sloughing)
 
 
-def _report(ns, model, res):
+def _report(ns, res):
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -234,7 +234,7 @@ def run(ns: argparse.Namespace) -> int:
         except jr.MorphogenesisError as err:
             print(f"jaxrod grow: {err}", file=sys.stderr)
             res = err.result
-    report = _report(ns, model, res)
+    report = _report(ns, res)
     if ns.out is not None:
         _plots(ns, report)
         with open(os.path.join(ns.out, "grow.json"), "w") as fh:

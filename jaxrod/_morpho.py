@@ -509,12 +509,12 @@ def grow(
     out = GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
                      evolution=evo)
     if throw:
+        failed = (evo.result != QS_RESULTS.successful) & (evo.result != QS_RESULTS.stopped)
         try:
-            code = int(evo.result._value)
-        except Exception:  # traced (under jit/grad/vmap): fall back to a runtime error
-            failed = (evo.result != QS_RESULTS.successful) & (evo.result != QS_RESULTS.stopped)
+            failed = bool(failed)
+        except jax.errors.ConcretizationTypeError:  # traced (jit/grad/vmap): a runtime error
             return evo.result.error_if(out, failed)
-        if code not in (int(QS_RESULTS.successful._value), int(QS_RESULTS.stopped._value)):
+        if failed:
             reason = QS_RESULTS[evo.result]
             raise MorphogenesisError(
                 f"grow: the run failed at t = {float(evo.t_final):.6g} (of t1 = {ft1}): "

@@ -1,6 +1,6 @@
 """Timing part for benchmarks/homeostasis.py: the 50 x 50 (k, rho) homeostasis map (Fig. 4.13).
 
-`run()` times `jaxrod._homeostasis.homeostasis_map` on k in [0, 1000] x rho in [1, 50] (50 x 50
+`run()` times `jaxrod.homeostasis_map` on k in [0, 1000] x rho in [1, 50] (50 x 50
 points, defaults mu = 10, n* = -0.5, n(0) = -0.55), warm (after a first call that compiles;
 median of 3), and the same computation with `scipy.integrate.solve_ivp` (DOP853 at the same
 tolerances, rtol = 1e-9, atol = 1e-11, series start at s0 = 5e-4, the same stagnation stopping
@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from jaxrod._homeostasis import homeostasis_growth, homeostasis_map, homeostasis_series
+from jaxrod import homeostasis_growth, homeostasis_map, homeostasis_series
 
 jax.config.update("jax_enable_x64", True)
 

@@ -1,4 +1,4 @@
-"""Benchmark: gradient-based heterogeneity fitting (jaxrod._inverse).
+"""Benchmark: gradient-based heterogeneity fitting (`jaxrod.fit_profile`).
 
 Problem: the Fig. 2.4(b) / A.6 rod (k0 = 0.04, L0 = 20, growth 1.9, 64 intervals), target shape
 from k = k0 (1 + 0.75 cos(2 pi S0/L0)) reached by a step homotopy from the homogeneous buckled

@@ -4,7 +4,7 @@ growth profile g(s) matches a target bimodal profile.
 Target: `solve_homeostasis` at k = 1000, rho = 35, n(0) = -0.55 with the known mu = 10,
 n* = -0.5, sigma_W = 0.16 (bimodal: g(0) = 0.5 with a maximum near s = 0.1), on 101 points of
 s in [0, 1] (optionally with Gaussian noise). Fit: Levenberg-Marquardt
-(`jaxrod._inverse.least_squares`, Jacobian by reverse mode through the differentiable
+(`jaxrod.least_squares`, Jacobian by reverse mode through the differentiable
 homeostasis solve) on the residuals `(g(s_i) - g_target(s_i)) / sqrt(101)`, from mu = 5,
 n* = -0.45, sigma_W = 0.22, in the well-conditioned variables
 

@@ -4,7 +4,7 @@ t = 1 matches a target crypt-like shape.
 Target: `jaxrod.grow(GrowingRod2D(foundation=RemodellingFoundation(rho=10, k=50),
 num_intervals=N), t1=1)` (uniform growth gamma_dot = 1 from t0 = 0.01, so the rod is twice the
 gap at t = 1; the thesis's crypt parameters k = 50, rho = 10 of Fig. 3.21), its centreline at
-t = 1 sampled at 401 points. Fit: Levenberg-Marquardt (`jaxrod._inverse.least_squares`) on the
+t = 1 sampled at 401 points. Fit: Levenberg-Marquardt (`jaxrod.least_squares`) on the
 arc-length-resampled shape residuals ([`jaxrod.ShapeTarget`][] on the domain [0, 1]) in the
 variables `(log rho, log k)`, from rho = 3, k = 120; the Jacobian is forward mode through the
 whole quasi-static evolution (`diffrax.ForwardMode()`, two tangents). A failed evolution

@@ -10,32 +10,25 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from ._adaptive import solve_bvp_adaptive as solve_bvp_adaptive  # noqa: E402
-from ._bifurcation import (  # noqa: E402
+from ._buckling.bifurcation import (  # noqa: E402
     BifurcationDiagram as BifurcationDiagram,
     bifurcation_diagram as bifurcation_diagram,
     plot_bifurcation_diagram as plot_bifurcation_diagram,
     switch_branch as switch_branch,
 )
-from ._block_banded import (  # noqa: E402
-    BlockFactorisation as BlockFactorisation,
-    factorise as factorise,
-    solve as solve,
-)
-from ._buckle import (  # noqa: E402
+from ._buckling.buckle import (  # noqa: E402
     BuckledBranch as BuckledBranch,
     amplitude_problem as amplitude_problem,
     solve_buckled as solve_buckled,
     solve_for_growth as solve_for_growth,
 )
-from ._bvp import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_bvp  # noqa: E402
-from ._collocation import LobattoIIIA as LobattoIIIA  # noqa: E402
-from ._continuation import (  # noqa: E402
-    ArclengthProblem as ArclengthProblem,
-    Branch as Branch,
-    continue_branch as continue_branch,
+from ._buckling.critical import (  # noqa: E402
+    CriticalGrowth as CriticalGrowth,
+    CriticalGrowthProblem as CriticalGrowthProblem,
+    flat_state as flat_state,
+    numerical_critical_growth as numerical_critical_growth,
 )
-from ._dispersion import (  # noqa: E402
+from ._buckling.dispersion import (  # noqa: E402
     BucklingMode as BucklingMode,
     buckling_mode as buckling_mode,
     critical_growth as critical_growth,
@@ -43,63 +36,69 @@ from ._dispersion import (  # noqa: E402
     dispersion_relation as dispersion_relation,
     infinite_critical_growth as infinite_critical_growth,
 )
-from ._foundations import (  # noqa: E402
-    AbstractFoundation as AbstractFoundation,
-    ElasticFoundation as ElasticFoundation,
-    RemodellingFoundation as RemodellingFoundation,
-    ViscoelasticFoundation as ViscoelasticFoundation,
+from ._buckling.dynamic_stability import (  # noqa: E402
+    Stability as Stability,
+    dynamic_stability as dynamic_stability,
+)
+from ._buckling.measures import (  # noqa: E402
+    RodEnergies as RodEnergies,
+    axial_stress as axial_stress,
+    energies as energies,
+    max_abs_component as max_abs_component,
+    max_deflection as max_deflection,
+    net_axial_stress as net_axial_stress,
+    shape as shape,
+)
+from ._buckling.normal_form import (  # noqa: E402
+    NormalForm as NormalForm,
+    PhaseDiagram as PhaseDiagram,
+    critical_growth_shift as critical_growth_shift,
+    homogeneous_normal_form as homogeneous_normal_form,
+    imperfection_coefficient as imperfection_coefficient,
+    infinite_rod_gamma2 as infinite_rod_gamma2,
+    infinite_rod_transition as infinite_rod_transition,
+    normal_form as normal_form,
+    pitchfork_phase_diagram as pitchfork_phase_diagram,
+    plot_pitchfork_phase_diagram as plot_pitchfork_phase_diagram,
+)
+from ._buckling.pitchfork import Pitchfork as Pitchfork, pitchfork as pitchfork  # noqa: E402
+from ._buckling.rod import (  # noqa: E402
+    STATE_NAMES as STATE_NAMES,
+    AbstractPlanarRod as AbstractPlanarRod,
+    ExtensibleRod as ExtensibleRod,
+    InextensibleRod as InextensibleRod,
+)
+from ._bvp._solver.base import AbstractBVPSolver as AbstractBVPSolver  # noqa: E402
+from ._bvp._solver.collocation import LobattoIIIA as LobattoIIIA  # noqa: E402
+from ._bvp._solver.shooting import MultipleShooting as MultipleShooting  # noqa: E402
+from ._bvp.adaptive import solve_bvp_adaptive as solve_bvp_adaptive  # noqa: E402
+from ._bvp.block_banded import (  # noqa: E402
+    BlockFactorisation as BlockFactorisation,
+    factorise as factorise,
+    solve as solve,
+)
+from ._bvp.problem import (  # noqa: E402
+    BVP as BVP,
+    AbstractBVP as AbstractBVP,
+    FreeParameter as FreeParameter,
+    InteriorSplit as InteriorSplit,
+)
+from ._bvp.solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402
+from ._bvp.solve import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_bvp  # noqa: E402
+from ._continuation.arclength import (  # noqa: E402
+    ArclengthProblem as ArclengthProblem,
+    Branch as Branch,
+    continue_branch as continue_branch,
+)
+from ._evolution.quasistatic import (  # noqa: E402
+    QS_RESULTS as QS_RESULTS,
+    AbstractQuasiStaticModel as AbstractQuasiStaticModel,
+    QuasiStaticSolution as QuasiStaticSolution,
+    StderrProgressMeter as StderrProgressMeter,
+    evolve as evolve,
 )
 from ._geometry import self_intersection as self_intersection  # noqa: E402
-from ._grow1d import (  # noqa: E402
-    FRAMES as FRAMES,
-    LAW_KINDS as LAW_KINDS,
-    Grow1DResult as Grow1DResult,
-    Grow1DState as Grow1DState,
-    GrowingRod1D as GrowingRod1D,
-    Rod1DMechanics as Rod1DMechanics,
-    grow1d as grow1d,
-    make_growth_law as make_growth_law,
-)
-from ._growth1d import (  # noqa: E402
-    PROFILE_CLASSES as PROFILE_CLASSES,
-    AbstractGrowthLaw as AbstractGrowthLaw,
-    EverPresentFeedback as EverPresentFeedback,
-    ThresholdFeedback as ThresholdFeedback,
-    WntGrowth as WntGrowth,
-    classify_profile as classify_profile,
-    incremental_growth as incremental_growth,
-    profile_class_name as profile_class_name,
-    rigid_growth as rigid_growth,
-    rigid_growth_everpresent as rigid_growth_everpresent,
-    rigid_growth_threshold as rigid_growth_threshold,
-    wnt as wnt,
-)
-from ._homeostasis import (  # noqa: E402
-    HOMEOSTASIS_STATUS as HOMEOSTASIS_STATUS,
-    HomeostasisMap as HomeostasisMap,
-    HomeostasisSolution as HomeostasisSolution,
-    bimodality_condition as bimodality_condition,
-    bimodality_threshold as bimodality_threshold,
-    growth_stretch as growth_stretch,
-    homeostasis_gamma0 as homeostasis_gamma0,
-    homeostasis_growth as homeostasis_growth,
-    homeostasis_map as homeostasis_map,
-    homeostasis_rhs as homeostasis_rhs,
-    homeostasis_series as homeostasis_series,
-    is_bimodal as is_bimodal,
-    material_label as material_label,
-    material_positions as material_positions,
-    slough_rate as slough_rate,
-    sloughing_boundary as sloughing_boundary,
-    solve_homeostasis as solve_homeostasis,
-)
-from ._homeostasis_plots import (  # noqa: E402
-    plot_homeostasis_contours as plot_homeostasis_contours,
-    plot_homeostasis_map as plot_homeostasis_map,
-    plot_homeostasis_profiles as plot_homeostasis_profiles,
-    plot_material_points as plot_material_points,
-)
-from ._inverse import (  # noqa: E402
+from ._inverse.fit import (  # noqa: E402
     BranchCheck as BranchCheck,
     BSplineProfile as BSplineProfile,
     FitProblem as FitProblem,
@@ -118,31 +117,13 @@ from ._inverse import (  # noqa: E402
     resample_by_arclength as resample_by_arclength,
     shape_rmse as shape_rmse,
 )
-from ._linear_stability import (  # noqa: E402
-    CriticalGrowth as CriticalGrowth,
-    CriticalGrowthProblem as CriticalGrowthProblem,
-    flat_state as flat_state,
-    numerical_critical_growth as numerical_critical_growth,
+from ._morphogenesis.foundations import (  # noqa: E402
+    AbstractFoundation as AbstractFoundation,
+    ElasticFoundation as ElasticFoundation,
+    RemodellingFoundation as RemodellingFoundation,
+    ViscoelasticFoundation as ViscoelasticFoundation,
 )
-from ._measures import (  # noqa: E402
-    RodEnergies as RodEnergies,
-    axial_stress as axial_stress,
-    energies as energies,
-    max_abs_component as max_abs_component,
-    max_deflection as max_deflection,
-    net_axial_stress as net_axial_stress,
-    shape as shape,
-)
-from ._morpho import (  # noqa: E402
-    GrowingRod2D as GrowingRod2D,
-    GrowResult as GrowResult,
-    MorphogenesisError as MorphogenesisError,
-    MorphoMechanics as MorphoMechanics,
-    MorphoState as MorphoState,
-    grow as grow,
-    near_contact as near_contact,
-)
-from ._morpho_laws import (  # noqa: E402
+from ._morphogenesis.laws import (  # noqa: E402
     AbstractGrowth as AbstractGrowth,
     AbstractSloughing as AbstractSloughing,
     AbstractStiffness as AbstractStiffness,
@@ -155,31 +136,27 @@ from ._morpho_laws import (  # noqa: E402
     UniformGrowth as UniformGrowth,
     WntSignalGrowth as WntSignalGrowth,
 )
-from ._morpho_measures import (  # noqa: E402
+from ._morphogenesis.measures import (  # noqa: E402
     MorphoMeasures as MorphoMeasures,
     morpho_measures as morpho_measures,
     morpho_series as morpho_series,
     shape_difference as shape_difference,
     tracked_points as tracked_points,
 )
-from ._normal_form import (  # noqa: E402
-    NormalForm as NormalForm,
-    PhaseDiagram as PhaseDiagram,
-    critical_growth_shift as critical_growth_shift,
-    homogeneous_normal_form as homogeneous_normal_form,
-    imperfection_coefficient as imperfection_coefficient,
-    infinite_rod_gamma2 as infinite_rod_gamma2,
-    infinite_rod_transition as infinite_rod_transition,
-    normal_form as normal_form,
-    pitchfork_phase_diagram as pitchfork_phase_diagram,
-    plot_pitchfork_phase_diagram as plot_pitchfork_phase_diagram,
+from ._morphogenesis.rod import (  # noqa: E402
+    GrowingRod2D as GrowingRod2D,
+    GrowResult as GrowResult,
+    MorphogenesisError as MorphogenesisError,
+    MorphoMechanics as MorphoMechanics,
+    MorphoState as MorphoState,
+    grow as grow,
+    near_contact as near_contact,
 )
-from ._pitchfork import Pitchfork as Pitchfork, pitchfork as pitchfork  # noqa: E402
-from ._problem import (  # noqa: E402
-    BVP as BVP,
-    AbstractBVP as AbstractBVP,
-    FreeParameter as FreeParameter,
-    InteriorSplit as InteriorSplit,
+from ._plots.homeostasis import (  # noqa: E402
+    plot_homeostasis_contours as plot_homeostasis_contours,
+    plot_homeostasis_map as plot_homeostasis_map,
+    plot_homeostasis_profiles as plot_homeostasis_profiles,
+    plot_material_points as plot_material_points,
 )
 from ._profiles import (  # noqa: E402
     AbstractProfile as AbstractProfile,
@@ -190,30 +167,56 @@ from ._profiles import (  # noqa: E402
     Multiplicative as Multiplicative,
     as_profile as as_profile,
 )
-from ._quasistatic import (  # noqa: E402
-    QS_RESULTS as QS_RESULTS,
-    AbstractQuasiStaticModel as AbstractQuasiStaticModel,
-    QuasiStaticSolution as QuasiStaticSolution,
-    StderrProgressMeter as StderrProgressMeter,
-    evolve as evolve,
+from ._straight.homeostasis import (  # noqa: E402
+    HOMEOSTASIS_STATUS as HOMEOSTASIS_STATUS,
+    HomeostasisMap as HomeostasisMap,
+    HomeostasisSolution as HomeostasisSolution,
+    bimodality_condition as bimodality_condition,
+    bimodality_threshold as bimodality_threshold,
+    growth_stretch as growth_stretch,
+    homeostasis_gamma0 as homeostasis_gamma0,
+    homeostasis_growth as homeostasis_growth,
+    homeostasis_map as homeostasis_map,
+    homeostasis_rhs as homeostasis_rhs,
+    homeostasis_series as homeostasis_series,
+    is_bimodal as is_bimodal,
+    material_label as material_label,
+    material_positions as material_positions,
+    slough_rate as slough_rate,
+    sloughing_boundary as sloughing_boundary,
+    solve_homeostasis as solve_homeostasis,
 )
-from ._rod import (  # noqa: E402
-    STATE_NAMES as STATE_NAMES,
-    AbstractPlanarRod as AbstractPlanarRod,
-    ExtensibleRod as ExtensibleRod,
-    InextensibleRod as InextensibleRod,
+from ._straight.laws import (  # noqa: E402
+    PROFILE_CLASSES as PROFILE_CLASSES,
+    AbstractGrowthLaw as AbstractGrowthLaw,
+    EverPresentFeedback as EverPresentFeedback,
+    ThresholdFeedback as ThresholdFeedback,
+    WntGrowth as WntGrowth,
+    classify_profile as classify_profile,
+    incremental_growth as incremental_growth,
+    profile_class_name as profile_class_name,
+    rigid_growth as rigid_growth,
+    rigid_growth_everpresent as rigid_growth_everpresent,
+    rigid_growth_threshold as rigid_growth_threshold,
+    wnt as wnt,
 )
-from ._shooting import MultipleShooting as MultipleShooting  # noqa: E402
-from ._slough1d import (  # noqa: E402
+from ._straight.rod import (  # noqa: E402
+    FRAMES as FRAMES,
+    LAW_KINDS as LAW_KINDS,
+    Grow1DResult as Grow1DResult,
+    Grow1DState as Grow1DState,
+    GrowingRod1D as GrowingRod1D,
+    Rod1DMechanics as Rod1DMechanics,
+    grow1d as grow1d,
+    make_growth_law as make_growth_law,
+)
+from ._straight.sloughing import (  # noqa: E402
     SloughComparison as SloughComparison,
     SloughingRod1D as SloughingRod1D,
     compare_slough_homeostasis as compare_slough_homeostasis,
     simulate_slough as simulate_slough,
 )
-from ._solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402
-from ._solver_base import AbstractBVPSolver as AbstractBVPSolver  # noqa: E402
-from ._stability import Stability as Stability, dynamic_stability as dynamic_stability  # noqa: E402
-from ._sweep1d import (  # noqa: E402
+from ._straight.sweep import (  # noqa: E402
     GrowthSweep as GrowthSweep,
     default_k_values as default_k_values,
     default_mu_values as default_mu_values,

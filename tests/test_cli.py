@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from jaxrod._cli import main
+from jaxrod.internal import main
 
 
 def test_bare_buckle_json(capsys):

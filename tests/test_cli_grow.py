@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from jaxrod._cli import main
+from jaxrod.internal import main
 
 
 def test_grow_json_and_figures(tmp_path, capsys):

@@ -8,7 +8,7 @@ import pytest
 from scipy.optimize import brentq, minimize_scalar
 
 import jaxrod  # noqa: F401  (enables float64)
-from jaxrod._dispersion import (
+from jaxrod import (
     BucklingMode,
     buckling_mode,
     critical_growth,

@@ -9,7 +9,6 @@ numbers are passed as arrays); new compilations are only for a new interval coun
 integrator, reverse-mode differentiation, the batched sweep and the sloughing model.
 """
 
-import argparse
 import json
 
 import diffrax
@@ -19,15 +18,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrod import _cli_grow1d, _quasistatic as qs
-from jaxrod._grow1d import GrowingRod1D, _canonical, grow1d, make_growth_law
-from jaxrod._growth1d import (
+from jaxrod import (
     EverPresentFeedback,
     ThresholdFeedback,
     WntGrowth,
     rigid_growth,
     wnt,
 )
+from jaxrod._evolution import quasistatic as qs
+from jaxrod._straight.rod import GrowingRod1D, _canonical, grow1d, make_growth_law
+from jaxrod.internal import main
 
 N, SAVES = 16, 2
 
@@ -303,7 +303,7 @@ def test_sweep_classification_and_vmap():
     arithmetic round differently, so the adaptive step sequences differ, and the final g of
     each has an error ~ mu rtol (measured above), so they differ by at most ~ 2 mu rtol.
     """
-    from jaxrod._sweep1d import growth_sweep
+    from jaxrod import growth_sweep
 
     ks = jnp.array([10.0, 3000.0])
     mus = jnp.array([0.3, 50.0])
@@ -329,12 +329,7 @@ def test_sweep_classification_and_vmap():
 
 
 def _cli(argv):
-    parser = argparse.ArgumentParser(prog="jaxrod")
-    sub = parser.add_subparsers(dest="command", required=True)
-    _cli_grow1d.add_parser(sub)
-    ns = parser.parse_args(argv)
-    assert ns.command == "grow1d"
-    return _cli_grow1d.run(ns)
+    return main(argv)
 
 
 def test_cli_json_and_out(tmp_path, capsys):
@@ -378,7 +373,7 @@ def test_slough_approaches_homeostasis():
     The C1 Hermite interpolation of the material states keeps the ODE step rejections a
     minority (measured 47-64 of 167-194 steps; with linear interpolation most were rejected).
     """
-    from jaxrod._slough1d import compare_slough_homeostasis, simulate_slough
+    from jaxrod import compare_slough_homeostasis, simulate_slough
 
     model, evo = simulate_slough(t1=6.0, num_saves=4, num_intervals=32, num_points=161,
                                  rtol=1e-5, atol=1e-7)

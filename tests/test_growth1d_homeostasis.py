@@ -6,27 +6,25 @@ import numpy as np
 import pytest
 from scipy.integrate import simpson, solve_ivp
 
-from jaxrod._growth1d import (
+from jaxrod import (
     PROFILE_CLASSES,
     AbstractGrowthLaw,
     EverPresentFeedback,
     ThresholdFeedback,
     WntGrowth,
+    bimodality_condition,
+    bimodality_threshold,
     classify_profile,
+    homeostasis_series,
     incremental_growth,
+    is_bimodal,
     profile_class_name,
     rigid_growth,
     rigid_growth_everpresent,
     rigid_growth_threshold,
-    wnt,
-)
-from jaxrod._homeostasis import (
-    bimodality_condition,
-    bimodality_threshold,
-    homeostasis_series,
-    is_bimodal,
     slough_rate,
     solve_homeostasis,
+    wnt,
 )
 
 MU, N_STAR, N0 = 10.0, -0.5, -0.55  # defaults of Section 4.4 / Fig. 4.13

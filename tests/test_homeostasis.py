@@ -1,7 +1,6 @@
 """Tests for homeostasis (thesis Section 4.4): solution, growth and sloughing, the (k, rho) map,
 gradients, plots and the `homeostasis` CLI."""
 
-import argparse
 import json
 
 import equinox as eqx
@@ -11,26 +10,25 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from jaxrod import _cli_homeostasis
-from jaxrod._growth1d import classify_profile, profile_class_name
-from jaxrod._homeostasis import (
+from jaxrod import (
     HOMEOSTASIS_STATUS,
     bimodality_condition,
+    classify_profile,
     growth_stretch,
     homeostasis_gamma0,
     homeostasis_map,
     material_label,
     material_positions,
-    slough_rate,
-    sloughing_boundary,
-    solve_homeostasis,
-)
-from jaxrod._homeostasis_plots import (
     plot_homeostasis_contours,
     plot_homeostasis_map,
     plot_homeostasis_profiles,
     plot_material_points,
+    profile_class_name,
+    slough_rate,
+    sloughing_boundary,
+    solve_homeostasis,
 )
+from jaxrod.internal import main
 
 MU, N_STAR, N0 = 10.0, -0.5, -0.55
 
@@ -218,12 +216,7 @@ def test_plots(bimodal):
 
 
 def _cli(argv):
-    parser = argparse.ArgumentParser(prog="jaxrod")
-    sub = parser.add_subparsers(dest="command", required=True)
-    _cli_homeostasis.add_parser(sub)
-    ns = parser.parse_args(argv)
-    assert ns.command == "homeostasis"
-    return _cli_homeostasis.run(ns)
+    return main(argv)
 
 
 def test_cli(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Inverse problem: fitting heterogeneity profiles to target shapes (jaxrod._inverse)."""
+"""Inverse problem: fitting heterogeneity profiles to target shapes (`jaxrod.fit_profile`)."""
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -180,7 +180,7 @@ def test_cli_fit_quick_json(tmp_path, capsys):
     object on stdout with the required keys, the three parameters recovered jointly."""
     import json
 
-    from jaxrod._cli import main
+    from jaxrod.internal import main
 
     assert main(["fit", "homeostasis_fit", "--quick", "--json", "--out", str(tmp_path)]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

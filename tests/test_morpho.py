@@ -16,14 +16,20 @@ import numpy as np
 import pytest
 
 import jaxrod as jr
-from jaxrod._bvp import solve_bvp
-from jaxrod._collocation import LobattoIIIA
-from jaxrod._foundations import ElasticFoundation, RemodellingFoundation, ViscoelasticFoundation
-from jaxrod._morpho import GrowingRod2D, grow
-from jaxrod._morpho_laws import GaussianStiffness, UniformGrowth
-from jaxrod._morpho_measures import morpho_measures
-from jaxrod._rod import InextensibleRod
-from jaxrod._solution import Guess
+from jaxrod import (
+    ElasticFoundation,
+    GaussianStiffness,
+    GrowingRod2D,
+    Guess,
+    InextensibleRod,
+    LobattoIIIA,
+    RemodellingFoundation,
+    UniformGrowth,
+    ViscoelasticFoundation,
+    grow,
+    morpho_measures,
+    solve_bvp,
+)
 
 N = 32
 f64 = lambda x: jnp.asarray(x, jnp.float64)

@@ -1,0 +1,216 @@
+"""Bifurcation diagrams of the growing rod: branch switching at gamma*, both buckled branches,
+stability along them (thesis Figs. 2.1, 2.2)."""
+
+import sys
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._bvp._solver.base import AbstractBVPSolver
+from .._bvp._solver.collocation import LobattoIIIA
+from .._bvp.solution import Guess, Solution
+from .._bvp.solve import solve_bvp
+from .._continuation.arclength import continue_branch
+from .buckle import solve_for_growth
+from .critical import CriticalGrowth, numerical_critical_growth
+from .dynamic_stability import dynamic_stability
+from .measures import max_deflection, shape
+from .normal_form import NormalForm, normal_form
+from .rod import AbstractPlanarRod, Y
+
+
+def _growth_field(rod):
+    return rod.growth
+
+
+def _amplitude(sol):
+    return float(max_deflection(sol))
+
+
+def switch_branch(
+    rod: AbstractPlanarRod,
+    normal: NormalForm,
+    *,
+    direction: int = 1,
+    amplitude: float = 0.05,
+    solver: AbstractBVPSolver = LobattoIIIA(),
+) -> tuple[Solution, float]:
+    """Switch from the flat state at `gamma*` onto one of the two buckled branches.
+
+    The normal-form point at signed amplitude `a = direction * amplitude`
+    ([`jaxrod.NormalForm.predict`][]: `z0 + a phi + a^2 w2 + a^3 w3` at
+    `gamma* + gamma2 a^2`) is corrected with the deflection at the mode's peak held fixed and
+    the growth free ([`jaxrod.solve_for_growth`][]), so the corrector can neither fall back onto
+    the flat state nor jump to the mirror branch; the point is then re-solved at that growth.
+    `direction = +1` is the branch with a positive deflection at the mode's peak, `-1` its mirror
+    image (`y -> -y`).
+
+    **Returns:** `(solution, growth)`: a converged [`jaxrod.Solution`][] of
+    `rod.with_growth(growth)` on the chosen branch, ready for [`jaxrod.continue_branch`][].
+    """
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be +1 or -1, got {direction!r}.")
+    if not amplitude > 0:
+        raise ValueError(f"amplitude must be > 0, got {amplitude!r}.")
+    a = jnp.asarray(direction * float(amplitude))
+    i = int(np.argmax(np.abs(np.asarray(normal.mode.values[:, Y]))))
+    i = min(max(i, 1), normal.mode.mesh.shape[0] - 2)
+    guess = normal.predict(a)
+    # The deflection is prescribed at the predictor's own value at the peak node (the
+    # higher-order terms move it slightly off `a`).
+    sol = solve_for_growth(rod, guess.values[i, Y], guess, at=normal.mode.mesh[i], solver=solver)
+    growth = float(sol.parameters[0])
+    fixed = solve_bvp(rod.with_growth(jnp.asarray(growth)), solver, Guess(sol.mesh, sol.values))
+    return fixed, growth
+
+
+class BifurcationDiagram(eqx.Module):
+    """Both buckled branches from the first critical growth, from
+    [`jaxrod.bifurcation_diagram`][].
+
+    **Attributes:** `critical_growth`, `normal` (the [`jaxrod.NormalForm`][]), `kind`
+    (`"supercritical"`/`"subcritical"`), `branches` (a dict `{+1: Branch, -1: Branch}` of the
+    traced [`jaxrod.Branch`][]es), `stable` (a dict of boolean arrays, one mark per branch point,
+    from the dynamic test [`jaxrod.dynamic_stability`][]; `None` if not computed), `folds`
+    (growths of the folds on the `+1` branch, or on the only branch traced), `branch_points`
+    (secondary branch points found on it: reported, not followed).
+    """
+
+    critical_growth: float
+    normal: NormalForm
+    branches: dict
+    stable: dict | None
+    kind: str = eqx.field(static=True)
+
+    def _first(self):
+        return self.branches[1] if 1 in self.branches else next(iter(self.branches.values()))
+
+    @property
+    def folds(self):
+        return self._first().folds
+
+    @property
+    def branch_points(self):
+        return self._first().branch_points
+
+    def weakly_nonlinear(self, gamma):
+        """The weakly nonlinear amplitude `C1(gamma)` ([`jaxrod.NormalForm.amplitude`][])."""
+        return np.asarray(self.normal.amplitude(jnp.asarray(gamma)))
+
+
+def bifurcation_diagram(
+    rod: AbstractPlanarRod,
+    *,
+    max_amplitude: float = 3.0,
+    directions: tuple = (1, -1),
+    critical: CriticalGrowth | None = None,
+    normal: NormalForm | None = None,
+    num_intervals: int = 200,
+    switch_amplitude: float = 0.05,
+    step: float = 0.05,
+    max_step: float = 0.25,
+    max_points: int = 400,
+    stability: bool = True,
+    stability_intervals: int = 80,
+    stop_on_self_contact: bool = True,
+    solver: AbstractBVPSolver = LobattoIIIA(),
+    progress: bool = False,
+) -> BifurcationDiagram:
+    """Trace the primary buckled branches of `rod` in the growth, as AUTO-07p would, but
+    without its tuning: the thesis's Figs. 2.1-2.2.
+
+    1. `gamma*` and the mode by [`jaxrod.numerical_critical_growth`][] (a determinant-sign
+       scan fine enough to separate the close first two critical growths, then an eigen-BVP),
+       not by stepping along the flat branch (which skips close critical growths);
+    2. the normal form at `gamma*` ([`jaxrod.normal_form`][]) for the pitchfork type, `gamma2`
+       and the predictor;
+    3. branch switching onto each requested branch ([`jaxrod.switch_branch`][]);
+    4. pseudo-arclength continuation ([`jaxrod.continue_branch`][]) in the growth, first in
+       the direction of growing amplitude (towards `gamma > gamma*` when supercritical, below it
+       when subcritical), until `max|y| >= max_amplitude`, the rod touches itself
+       (`stop_on_self_contact`), the step collapses, or `max_points`; secondary branch points
+       are reported on the branch, not followed, and folds located;
+    5. the dynamic stability test ([`jaxrod.dynamic_stability`][]) at every point (for a rod
+       without imperfection the mirror branch, which has the same spectrum, reuses the marks).
+
+    Long runs show progress on stderr with `progress=True`. Points already computed are kept
+    whatever stops a branch (its `reason` says what).
+    """
+    log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    if critical is None:
+        log("critical growth...")
+        critical = numerical_critical_growth(rod, num_intervals=num_intervals, solver=solver)
+    if normal is None:
+        log("normal form...")
+        normal = normal_form(rod, critical=critical, solver=solver)
+    gstar = float(normal.critical_growth)
+    sense = 1.0 if float(normal.gamma2) > 0 else -1.0
+    branches, marks = {}, {} if stability else None
+    for direction in directions:
+        log(f"branch {direction:+d}: switching at gamma* = {gstar:.8g}")
+        start, growth = switch_branch(rod, normal, direction=direction,
+                                      amplitude=switch_amplitude, solver=solver)
+        branch = continue_branch(
+            rod.with_growth(jnp.asarray(growth)), _growth_field, start, step=step,
+            max_step=max_step, max_points=max_points, bounds=(1.0, 10 * gstar),
+            measure=_amplitude, max_measure=max_amplitude, direction=sense, solver=solver,
+            curve=shape if stop_on_self_contact else None, progress=progress,
+        )
+        log(f"branch {direction:+d}: {len(branch.parameter)} points; {branch.reason}")
+        branches[direction] = branch
+        if stability and -direction in marks and float(rod.imperfection) == 0:
+            # y -> -y maps the rod onto itself (no imperfection), so the mirror branch has the
+            # same spectrum: reuse the marks.
+            n = min(len(marks[-direction]), len(branch.parameter))
+            if n == len(branch.parameter):
+                marks[direction] = marks[-direction][:n]
+                continue
+        if stability:
+            marks[direction] = np.asarray([
+                dynamic_stability(rod.with_growth(jnp.asarray(g)), s,
+                                  num_intervals=stability_intervals).stable
+                for g, s in zip(branch.parameter, branch.solutions)
+            ])
+    return BifurcationDiagram(
+        critical_growth=gstar, normal=normal, kind=normal.kind(), branches=branches,
+        stable=marks,
+    )
+
+
+def plot_bifurcation_diagram(diagram: BifurcationDiagram, ax=None, *, weakly_nonlinear=True,
+                             label=None):
+    """Plot `±max|y|` against the growth (Figs. 2.1, 2.2): solid where stable, dashed where
+    unstable, the flat state (stable below `gamma*`, unstable above), and the weakly nonlinear
+    curves `±C1(gamma)` dotted. Returns the axes."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4))
+    gstar = diagram.critical_growth
+    gmax = max(float(np.max(b.parameter)) for b in diagram.branches.values())
+    gmin = min(float(np.min(b.parameter)) for b in diagram.branches.values())
+    ax.plot([min(gmin, gstar) - 0.05, gstar], [0, 0], "-", color="C3", lw=1.2)
+    ax.plot([gstar, gmax], [0, 0], "--", color="C3", lw=1.2)
+    for direction, branch in diagram.branches.items():
+        amp = direction * branch.amplitude
+        g = branch.parameter
+        stable = (diagram.stable[direction] if diagram.stable is not None
+                  else np.ones(g.shape, bool))
+        for mask, style in ((stable, "-"), (~stable, "--")):
+            seg_g = np.where(mask, g, np.nan)
+            ax.plot(seg_g, np.where(mask, amp, np.nan), style, color="C3", lw=1.5,
+                    label=label if (direction == 1 and style == "-") else None)
+    if weakly_nonlinear:
+        if diagram.kind == "supercritical":
+            gg = np.linspace(gstar, gmax, 200)
+        else:
+            gg = np.linspace(gmin, gstar, 200)
+        c1 = diagram.weakly_nonlinear(gg)
+        ax.plot(gg, c1, ":", color="C0", lw=1.5, label="weakly nonlinear")
+        ax.plot(gg, -c1, ":", color="C0", lw=1.5)
+    for f in diagram.folds:
+        ax.axvline(f, color="0.6", lw=0.6)
+    ax.set_xlabel(r"$\gamma$")
+    ax.set_ylabel(r"$\pm\|y\|$")
+    return ax

@@ -1,0 +1,62 @@
+"""Assembly of the discrete residual and its block-banded Jacobian.
+
+The unknowns are stored node-wise as `X = [z_i, q]` of size `m = n + p` at each node; the
+unknown parameters are carried as constant states (`q_{i+1} - q_i = 0`), which keeps every
+Jacobian block-bidiagonal with square `m x m` blocks whatever the boundary conditions are.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from .block_banded import factorise
+
+
+def split(x, n):
+    return x[:, :n], x[0, n:]
+
+
+def residual(solver, model, args, mesh, x, n):
+    """Interval residuals `(N, m)` and boundary residual `(m,)` at node unknowns `x`."""
+    z, q = x[:, :n], x[:, n:]
+
+    def one(u0, u1, z0, z1, q0):
+        return solver.interval_residual(model, args, u0, u1, z0, z1, q0)
+
+    r = jax.vmap(one)(mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1])
+    r = jnp.concatenate([r, q[1:] - q[:-1]], axis=1)
+    rb = model.boundary_residual(z[0], z[-1], q[0], args)
+    return r, rb
+
+
+def jacobian_blocks(solver, model, args, mesh, x, n):
+    """The blocks `(A, B, C_a, C_b)` of the Jacobian of `residual` with respect to `x`."""
+    z, q = x[:, :n], x[:, n:]
+    p = q.shape[1]
+
+    def one(u0, u1, z0, z1, q0):
+        return solver.interval_residual(model, args, u0, u1, z0, z1, q0)
+
+    jz0, jz1, jq = jax.vmap(jax.jacfwd(one, argnums=(2, 3, 4)))(
+        mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1]
+    )
+    num = jz0.shape[0]
+    eye_p = jnp.broadcast_to(jnp.eye(p, dtype=x.dtype), (num, p, p))
+    zeros_pn = jnp.zeros((num, p, n), x.dtype)
+    zeros_np = jnp.zeros((num, n, p), x.dtype)
+    a = jnp.concatenate(
+        [jnp.concatenate([jz0, jq], axis=2), jnp.concatenate([zeros_pn, -eye_p], axis=2)], axis=1
+    )
+    b = jnp.concatenate(
+        [jnp.concatenate([jz1, zeros_np], axis=2), jnp.concatenate([zeros_pn, eye_p], axis=2)],
+        axis=1,
+    )
+    dza, dzb, dq = jax.jacfwd(model.boundary_residual, argnums=(0, 1, 2))(z[0], z[-1], q[0], args)
+    ca = jnp.concatenate([dza, dq], axis=1)
+    cb = jnp.concatenate([dzb, jnp.zeros_like(dq)], axis=1)
+    return a, b, ca, cb
+
+
+def factorise_at(solver, model, args, mesh, x, n, *, determinant_only=False):
+    """Factorised Jacobian at `x`."""
+    blocks = jacobian_blocks(solver, model, args, mesh, x, n)
+    return factorise(*blocks, determinant_only=determinant_only)

@@ -1,0 +1,169 @@
+"""`solve_bvp`: the jitted entry point for boundary value problems."""
+
+import equinox as eqx
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+
+from ._solver.base import AbstractBVPSolver
+from .block_banded import solve
+from .discretise import factorise_at, residual
+from .newton import CONVERGED, MAX_STEPS, NONFINITE, SINGULAR, damped_newton
+from .problem import AbstractBVP
+from .solution import RESULTS, Guess, Solution
+
+
+class ImplicitAdjoint(eqx.Module):
+    """Differentiate the solution by the implicit function theorem (the default and only adjoint).
+
+    At a converged discrete solution `F(X, theta) = 0`, the tangent is
+    `dX = -J^{-1} (dF/dtheta) dtheta`, computed with one block-banded factorisation of
+    `J = dF/dX` at the solution. Reverse mode transposes that solve. The Newton iterations
+    themselves are never differentiated.
+
+    First derivatives (forward or reverse mode, any number of parameters) are exact for the
+    discrete solution. Higher derivatives are not supported: the factorisation is treated as
+    a constant in the tangent solve, so a second derivative would miss the change of `J`.
+    """
+
+
+@eqx.filter_custom_jvp
+def _root(model, args, *, solver, mesh, x0, n):
+    return damped_newton(solver, model, args, mesh, x0, n)
+
+
+@_root.def_jvp
+def _root_jvp(primals, tangents, *, solver, mesh, x0, n):
+    model, args = primals
+    t_model, t_args = tangents
+    x, steps, status = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+
+    def fn(model, args):
+        return residual(solver, model, args, mesh, x, n)
+
+    # `None` marks a symbolic-zero or non-differentiable tangent; make them explicit zeros.
+    def zero_tangents(primal, tangent):
+        if tangent is None:
+            return jax.tree_util.tree_map(lambda _: None, primal)
+        return jax.tree_util.tree_map(
+            lambda p, t: (jnp.zeros_like(p) if t is None and eqx.is_inexact_array(p) else t),
+            primal,
+            tangent,
+            is_leaf=lambda v: v is None,
+        )
+
+    t_model = zero_tangents(model, t_model)
+    t_args = zero_tangents(args, t_args)
+    if solver.residual_is_transposable:
+        (r0, rb0), (dr, drb) = eqx.filter_jvp(fn, (model, args), (t_model, t_args))
+    else:
+        # The residual's jvp cannot be transposed (it runs through a while loop, e.g. an adaptive
+        # ODE integration), so materialise dF/dtheta once by forward mode and apply it as a
+        # matrix: a linear map that reverse mode can transpose.
+        diff, static = eqx.partition((model, args), eqx.is_inexact_array)
+        flat, unravel = jax.flatten_util.ravel_pytree(diff)
+        flat_fn = lambda v: fn(*eqx.combine(unravel(v), static))
+        r0, rb0 = flat_fn(flat)
+        jr, jrb = jax.jacfwd(flat_fn)(flat)
+        t_diff = eqx.filter((t_model, t_args), eqx.is_inexact_array)
+        t_flat, _ = jax.flatten_util.ravel_pytree(t_diff)
+        dr, drb = jr @ t_flat, jrb @ t_flat
+    dr = jnp.zeros_like(r0) if dr is None else dr
+    drb = jnp.zeros_like(rb0) if drb is None else drb
+    fact = factorise_at(solver, model, args, mesh, x, n)
+    dx = solve(jax.lax.stop_gradient(fact), -dr, -drb)
+    return (x, steps, status), (dx, None, None)
+
+
+def _check_guess(model, guess, args):
+    mesh, values, params = guess.mesh, guess.values, guess.parameters
+    if mesh.ndim != 1 or mesh.shape[0] < 2:
+        raise ValueError(f"guess.mesh must be 1-D with at least 2 nodes, got shape {mesh.shape}.")
+    if values.ndim != 2 or values.shape[0] != mesh.shape[0]:
+        raise ValueError(
+            f"guess.values must have shape (nodes, state) = ({mesh.shape[0]}, n); got "
+            f"{values.shape}."
+        )
+    if params.ndim != 1:
+        raise ValueError(f"guess.parameters must be 1-D, got shape {params.shape}.")
+    n, p = values.shape[1], params.shape[0]
+    out = jax.eval_shape(model.boundary_residual, values[0], values[-1], params, args)
+    if out.shape != (n + p,):
+        raise ValueError(
+            f"boundary_residual returned shape {out.shape}, but a state of size n = {n} with "
+            f"p = {p} unknown parameters needs n + p = {n + p} boundary residuals."
+        )
+    fshape = jax.eval_shape(model.vector_field, mesh[0], values[0], params, args)
+    if fshape.shape != (n,):
+        raise ValueError(f"vector_field returned shape {fshape.shape}, expected ({n},).")
+
+
+@eqx.filter_jit
+def solve_bvp(
+    model: AbstractBVP,
+    solver: AbstractBVPSolver,
+    guess: Guess | Solution,
+    args=None,
+    *,
+    adjoint: ImplicitAdjoint = ImplicitAdjoint(),
+    throw: bool = True,
+) -> Solution:
+    """Solve a boundary value problem on a fixed mesh.
+
+    **Arguments:**
+
+    - `model`: the [`jaxrod.AbstractBVP`][] (its floating-point fields are differentiable).
+    - `solver`: a discretisation, e.g. [`jaxrod.LobattoIIIA`][] or [`jaxrod.MultipleShooting`][].
+    - `guess`: a [`jaxrod.Guess`][] or a previous [`jaxrod.Solution`][]; its mesh is the mesh.
+    - `args`: any pytree passed to the model's functions (differentiable too).
+    - `adjoint`: how to differentiate; [`jaxrod.ImplicitAdjoint`][].
+    - `throw`: if `True` (default) a failed solve raises with a message saying what failed and how
+      to help it; if `False` inspect `solution.result` / `solution.converged` instead (needed under
+      `vmap` when some solves may fail).
+
+    **Returns:** a [`jaxrod.Solution`][].
+
+    The function is jitted; repeated calls with arrays of the same shapes do not recompile (pass
+    varying numbers as JAX arrays: plain Python floats are static under `eqx.filter_jit`, so a new
+    value compiles again). It `vmap`s over model parameters, `args` and guesses. Use
+    [`jaxrod.solve_bvp_adaptive`][] to ask for a tolerance instead of giving a mesh.
+    """
+    del adjoint
+    _check_guess(model, guess, args)
+    mesh = jax.lax.stop_gradient(guess.mesh)
+    values = jax.lax.stop_gradient(guess.values)
+    params = jax.lax.stop_gradient(guess.parameters)
+    mesh = eqx.error_if(
+        mesh,
+        (mesh[0] != 0) | (mesh[-1] != 1) | jnp.any(jnp.diff(mesh) < 0),
+        "guess.mesh must be non-decreasing from 0 to 1.",
+    )
+    model = model.check(args)
+    n, p = values.shape[1], params.shape[0]
+    x0 = jnp.concatenate([values, jnp.broadcast_to(params, (values.shape[0], p))], axis=1)
+    x, steps, status = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    z, q = x[:, :n], x[0, n:]
+    derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
+    r, rb = residual(solver, model, args, mesh, jax.lax.stop_gradient(x), n)
+    res_norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
+    defect = solver.defect(model, args, mesh, z, derivs, q)
+    result = RESULTS.successful
+    result = RESULTS.where(status == MAX_STEPS, RESULTS.max_steps_reached, result)
+    result = RESULTS.where(status == SINGULAR, RESULTS.singular, result)
+    result = RESULTS.where(status == NONFINITE, RESULTS.nonfinite, result)
+    result = RESULTS.where(
+        (status == CONVERGED) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
+    )
+    sol = Solution(
+        mesh=mesh,
+        values=z,
+        derivatives=derivs,
+        parameters=q,
+        result=result,
+        num_steps=steps,
+        residual_norm=res_norm,
+        defect=defect,
+    )
+    if throw:
+        sol = result.error_if(sol, result != RESULTS.successful)
+    return sol

@@ -1,0 +1,25 @@
+"""The `jaxrod` command line: one module per subcommand, each with `add_parser(subparsers)`
+(which sets `func`) and `run(ns)`."""
+
+import argparse
+
+from . import buckle, fit, grow, grow1d, homeostasis
+
+_SUBCOMMANDS = (buckle, grow, grow1d, homeostasis, fit)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `jaxrod` argument parser, with every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="jaxrod", description="Differentiable simulation of growing elastic rods."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    for module in _SUBCOMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the `jaxrod` command."""
+    ns = build_parser().parse_args(argv)
+    return ns.func(ns)

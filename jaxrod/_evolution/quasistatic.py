@@ -1,0 +1,467 @@
+"""Quasi-static evolution: slow ODEs driven by a mechanical BVP solved at every instant.
+
+Morphoelastic growth separates time scales: the rod is in mechanical equilibrium at every
+instant (a boundary value problem in the material coordinate), while slow state variables
+(growth stretch, foundation attachments, rest curvature...) evolve by ODEs whose rates depend on
+the current equilibrium. [`jaxrod.AbstractQuasiStaticModel`][] describes such a system and
+[`jaxrod.evolve`][] integrates it with diffrax, solving the mechanical BVP (with
+[`jaxrod.solve_bvp`][]) inside every evaluation of the ODE vector field. The same driver serves
+the Chapter 4 straight rod ([`jaxrod.grow1d`][]) and is written to be reused for the Chapter 3
+inextensible-rod morphogenesis.
+"""
+
+import abc
+import importlib.util
+from typing import Literal
+
+import diffrax
+import equinox as eqx
+import equinox.internal as eqxi
+import jax
+import jax.numpy as jnp
+
+from .._bvp._solver.base import AbstractBVPSolver
+from .._bvp._solver.collocation import LobattoIIIA
+from .._bvp.block_banded import solve
+from .._bvp.discretise import factorise_at, residual
+from .._bvp.problem import AbstractBVP
+from .._bvp.solution import Guess, Solution
+from .._bvp.solve import solve_bvp
+from .._custom_types import Array, ArrayLike, Bool, Float, Int, PyTree, Scalar
+
+__all__ = [
+    "QS_RESULTS",
+    "AbstractQuasiStaticModel",
+    "QuasiStaticSolution",
+    "StderrProgressMeter",
+    "evolve",
+]
+
+State = PyTree[Float[Array, "..."]]
+
+
+class AbstractQuasiStaticModel(eqx.Module):
+    """A quasi-static system: a mechanical BVP at each instant plus slow rate equations.
+
+    The slow `state` is any pytree of float64 arrays (e.g. node values of the growth stretch).
+    At time `t` the mechanics is the BVP `mechanics(t, state)`; given its solution, the slow
+    state evolves by `d state / dt = rates(t, state, solution)`.
+
+    Subclasses implement:
+
+    - `mechanics(t, state) -> AbstractBVP`: the equilibrium problem at the current state (its
+      `args` are always `None`: put everything in the model's fields, so that it is
+      differentiable);
+    - `guess(t, state) -> Guess`: an initial guess for that BVP. It is used at `t0` and, with
+      `warm_start="fixed"`, at every evaluation; its mesh is the mesh of every solve;
+    - `rates(t, state, solution) -> state`: the time derivative of the slow state (same pytree
+      structure as `state`);
+    - optionally `check(state)`, returning `state` with runtime checks attached (for example
+      with `eqx.error_if`); the default does nothing;
+    - optionally `admissible(t, state, solution) -> bool`: whether a converged equilibrium is
+      physical (default `True`); an inadmissible one counts as a failed solve.
+
+    All fields should be JAX arrays (floats passed as arrays do not trigger recompilation);
+    gradients of any output of [`jaxrod.evolve`][] with respect to them are available.
+    """
+
+    @abc.abstractmethod
+    def mechanics(self, t: Scalar, state: State) -> AbstractBVP:
+        """The mechanical boundary value problem at time `t` and slow state `state`."""
+
+    @abc.abstractmethod
+    def guess(self, t: Scalar, state: State) -> Guess:
+        """An initial guess (and the mesh) for `mechanics(t, state)`."""
+
+    @abc.abstractmethod
+    def rates(self, t: Scalar, state: State, solution: Solution) -> State:
+        """`d state / dt` given the equilibrium `solution` of `mechanics(t, state)`."""
+
+    def check(self, state: State) -> State:
+        """Return `state`, with runtime checks attached (no-op by default)."""
+        return state
+
+    def terminate(self, t: Scalar, state: State,
+                  values: Float[Array, "nodes n"]) -> Bool[Array, ""]:
+        """Whether to stop the evolution cleanly at the end of the current step (default:
+        never), given the slow state and the (predicted) node values of the equilibrium.
+
+        Used, e.g., to stop a growing rod before it touches itself; the run then reports
+        `QS_RESULTS.stopped` and `t_final`, and everything saved up to `t_final` is valid.
+        Only consulted with `warm_start="predict"` (the values are the carried warm start).
+        """
+        return jnp.asarray(False)
+
+    def admissible(self, t: Scalar, state: State, solution: Solution) -> Bool[Array, ""]:
+        """Whether a converged equilibrium is physically admissible (default: always).
+
+        An inadmissible one (e.g. a negative elastic stretch) is treated like a failed solve.
+        """
+        return jnp.asarray(True)
+
+
+class QS_RESULTS(eqxi.Enumeration):  # noqa: N801
+    """Outcome of [`jaxrod.evolve`][]; `QS_RESULTS.successful` means all went well."""
+
+    successful = ""
+    bvp_failed = (
+        "The mechanical boundary value problem failed (Newton did not converge, the Jacobian "
+        "was singular or values became non-finite) during the quasi-static evolution; the "
+        "saved states after the failure are not meaningful. Try a smaller time step (`dt0`) or "
+        "tighter ODE tolerances, a finer BVP mesh, or check the parameters (a physically "
+        "impossible state, e.g. a stretch 1 + n <= 0, has no equilibrium)."
+    )
+    stopped = (
+        "The model's stopping condition (`terminate`) was met before t1 (for a GrowingRod2D: "
+        "the rod is about to touch itself, which needs a contact model, or sloughing has "
+        "shortened it to the gap, where it flattens); the run stopped cleanly at `t_final` and "
+        "the states saved up to it are valid, later ones are NaN."
+    )
+    ode_failed = (
+        "The ODE integrator (diffrax) stopped early: the maximum number of steps was reached or "
+        "the step size fell below `dtmin` (with the default controller this also happens when "
+        "the mechanical BVP keeps failing). See `ode_result` for diffrax's own message; raise "
+        "`max_steps` or loosen the tolerances."
+    )
+
+
+class QuasiStaticSolution(eqx.Module):
+    """The output of [`jaxrod.evolve`][].
+
+    **Attributes:**
+
+    - `ts`: the save times, shape `(saves,)`.
+    - `states`: the slow state at the save times (the pytree of `state0` with a leading axis
+      of size `saves`).
+    - `mechanics`: the equilibrium [`jaxrod.Solution`][] at each save time (batched along the
+      leading axis), solved afresh at the saved state; `mechanics.converged` says whether each
+      solve converged.
+    - `result`: a `QS_RESULTS`: successful, `bvp_failed` or `ode_failed`.
+    - `ode_result`: diffrax's own `diffrax.RESULTS`.
+    - `num_steps`, `num_accepted_steps`, `num_rejected_steps`: integrator statistics.
+    - `t_final`: the time the integration reached (`t1` unless it stopped or failed early).
+    - `valid`: which save times lie within `[t0, t_final]` (the rest are NaN).
+    - `successful`: boolean, `result == QS_RESULTS.successful`.
+    """
+
+    ts: Float[Array, " saves"]
+    states: State
+    mechanics: Solution
+    result: QS_RESULTS
+    ode_result: diffrax.RESULTS
+    num_steps: Int[Array, ""]
+    num_accepted_steps: Int[Array, ""]
+    num_rejected_steps: Int[Array, ""]
+    t_final: Float[Array, ""]
+
+    @property
+    def valid(self) -> Bool[Array, " saves"]:
+        """Save times reached before the integration ended."""
+        return jnp.isfinite(self.ts) & (self.ts <= self.t_final)
+
+    @property
+    def successful(self) -> Bool[Array, ""]:
+        """Whether the evolution ran to the end with every mechanical solve converged."""
+        return self.result == QS_RESULTS.successful
+
+
+class StderrProgressMeter(diffrax.AbstractProgressMeter):
+    """A text progress meter like `diffrax.TextProgressMeter`, but printing to `stderr`.
+
+    Prints the percentage done each time it grew by at least `minimum_increase` (so `stdout`
+    stays clean, e.g. for JSON output).
+    """
+
+    minimum_increase: float = 0.05
+
+    def init(self):
+        return jnp.asarray(0.0)
+
+    def step(self, state, progress):
+        def report(p):
+            import sys
+
+            print(f"  {100 * float(p):5.1f}%", file=sys.stderr, flush=True)
+
+        due = progress - state >= self.minimum_increase
+        jax.lax.cond(due, lambda p: jax.debug.callback(report, p), lambda p: None, progress)
+        return jnp.where(due, progress, state)
+
+    def close(self, state):
+        import sys
+
+        jax.debug.callback(lambda: print("  100.0%", file=sys.stderr, flush=True))
+
+
+def _progress(meter) -> diffrax.AbstractProgressMeter:
+    if isinstance(meter, diffrax.AbstractProgressMeter):
+        return meter
+    if meter is None or meter is False or meter == "none":
+        return diffrax.NoProgressMeter()
+    if meter is True or meter == "auto":
+        if importlib.util.find_spec("tqdm") is not None:
+            return diffrax.TqdmProgressMeter()
+        return diffrax.TextProgressMeter()
+    if meter == "tqdm":
+        return diffrax.TqdmProgressMeter()
+    if meter == "text":
+        return diffrax.TextProgressMeter()
+    if meter == "stderr":
+        return StderrProgressMeter()
+    raise ValueError(
+        f"progress must be None/False, True/'auto', 'tqdm', 'text', 'stderr' or a "
+        f"diffrax.AbstractProgressMeter; got {meter!r}"
+    )
+
+
+def _stop(tree):
+    return jax.tree_util.tree_map(
+        lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree
+    )
+
+
+def _nan_like(tree, bad):
+    return jax.tree_util.tree_map(lambda x: jnp.where(bad, jnp.nan, x), tree)
+
+
+def _predictor(model, bvp_solver, t, state, rates, sol):
+    """`d(node values, parameters)/dt` of the equilibrium along `rates` (implicit function
+    theorem), treated as a constant for differentiation: it only feeds the next warm start."""
+    model, t, state, rates, sol = _stop((model, t, state, rates, sol))
+    n = sol.values.shape[1]
+    nodes = sol.values.shape[0]
+    q = jnp.broadcast_to(sol.parameters, (nodes,) + sol.parameters.shape)
+    x = jnp.concatenate([sol.values, q], axis=1)
+    bvp = model.mechanics(t, state)
+
+    def res(tt, st):
+        return residual(bvp_solver, model.mechanics(tt, st), None, sol.mesh, x, n)
+
+    (r0, rb0), (dr, drb) = eqx.filter_jvp(res, (t, state), (jnp.ones_like(t), rates))
+    dr = jnp.zeros_like(r0) if dr is None else dr  # None: a symbolic zero tangent
+    drb = jnp.zeros_like(rb0) if drb is None else drb
+    fact = factorise_at(bvp_solver, bvp, None, sol.mesh, x, n)
+    dx = solve(fact, -dr, -drb)
+    return dx[:, :n], dx[0, n:]
+
+
+def evolve(
+    model: AbstractQuasiStaticModel,
+    state0: State,
+    t0: ArrayLike,
+    t1: ArrayLike,
+    *,
+    saveat: Float[ArrayLike, " saves"],
+    solver: diffrax.AbstractSolver | None = None,
+    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
+    dt0: float | None = None,
+    rtol: float = 1e-6,
+    atol: float = 1e-8,
+    max_steps: int = 4096,
+    bvp_solver: AbstractBVPSolver = LobattoIIIA(),
+    warm_start: Literal["predict", "fixed"] = "predict",
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+    progress: bool | str | diffrax.AbstractProgressMeter | None = None,
+    throw: bool = True,
+) -> QuasiStaticSolution:
+    """Integrate a quasi-static model from `t0` to `t1` with diffrax.
+
+    Every evaluation of the ODE vector field solves the mechanical BVP
+    `model.mechanics(t, state)` with [`jaxrod.solve_bvp`][] and returns
+    `model.rates(t, state, solution)`.
+
+    **Arguments:**
+
+    - `model`: an [`jaxrod.AbstractQuasiStaticModel`][].
+    - `state0`: the slow state at `t0` (a pytree of float64 arrays).
+    - `t0`, `t1`: the time interval (`t1 > t0`).
+    - `saveat`: times in `[t0, t1]` at which to save the state and the equilibrium.
+    - `solver`: a diffrax solver; default `diffrax.Tsit5()` (adaptive). `diffrax.Euler()` with a
+      constant step `dt0` reproduces the thesis's forward Euler scheme (dt = 0.05).
+    - `stepsize_controller`: default `diffrax.PIDController(rtol, atol, dtmin, force_dtmin=False)`
+      with `dtmin = 1e-8 (t1 - t0)` for adaptive solvers, `diffrax.ConstantStepSize()` for
+      `Euler` (which then needs `dt0`).
+    - `dt0`: initial (or constant) step; `None` lets diffrax choose (adaptive only).
+    - `rtol`, `atol`: tolerances of the default controller (traced as arrays, so new values
+      reuse the compiled integration).
+    - `max_steps`: the most ODE steps.
+    - `bvp_solver`: the BVP discretisation (default [`jaxrod.LobattoIIIA`][]).
+    - `warm_start`: how each BVP solve is started (see below).
+    - `adjoint`: diffrax adjoint for reverse-mode gradients (default
+      `diffrax.RecursiveCheckpointAdjoint()`; the BVP solves inside are differentiated
+      implicitly).
+    - `progress`: `None`/`False` (none), `True`/`"auto"` (tqdm if installed, else text),
+      `"tqdm"`, `"text"`, `"stderr"` or a diffrax progress meter.
+    - `throw`: raise on failure (default). With `throw=False` (needed under `vmap`) inspect
+      `result` / `successful` instead.
+
+    **Warm start.** With `warm_start="predict"` (default) the node values and parameters of the
+    equilibrium are carried along in the ODE state as extra components, whose time derivative
+    is the exact tangent predicted by the implicit function theorem,
+    `dX/dt = -J^{-1} (dF/dstate . rates + dF/dt)` (one extra block-banded factorisation per
+    evaluation). The carried values track the equilibrium to the integrator's accuracy, so each
+    BVP solve starts within the ODE error of its solution and Newton converges in one or two
+    steps even when the state changes a lot (growth by orders of magnitude). This is robust
+    where a fixed guess is not: with `warm_start="fixed"` every solve starts from
+    `model.guess(t, state)`, which is cheaper per step but only works when that guess is good
+    for all states reached. The carried components are a guess only (they enter
+    `solve_bvp` through its stop-gradient guess and the prediction is not differentiated), so
+    gradients are those of the exact quasi-static trajectory.
+
+    **Failures.** If a BVP solve fails, the vector field returns NaN: an adaptive controller
+    rejects the step and shrinks it (so a trial step that was too long recovers); if that
+    does not help the default controller stops at `dtmin` (`result = ode_failed`); with a
+    constant step the NaN propagates and `result = bvp_failed`. The equilibrium is re-solved at
+    every save time and its convergence is part of the result, so a failure is never silent.
+
+    **Returns:** a [`jaxrod.QuasiStaticSolution`][].
+
+    Wrapped in `eqx.filter_jit`: pass numbers as JAX arrays so that new values do not recompile.
+    It `vmap`s over model parameters (use `throw=False`).
+    """
+    if warm_start not in ("predict", "fixed"):
+        raise ValueError(f"warm_start must be 'predict' or 'fixed', got {warm_start!r}")
+    if solver is None:
+        solver = diffrax.Tsit5()
+    if not isinstance(solver, diffrax.AbstractSolver):
+        raise ValueError(f"solver must be a diffrax solver, got {solver!r}")
+    t0f, t1f = jnp.asarray(t0, float), jnp.asarray(t1, float)
+    if stepsize_controller is None:
+        if isinstance(solver, diffrax.Euler):
+            stepsize_controller = diffrax.ConstantStepSize()
+        else:
+            # Tolerances as arrays: new values do not recompile (floats would be static).
+            stepsize_controller = diffrax.PIDController(
+                rtol=jnp.asarray(rtol, float), atol=jnp.asarray(atol, float),
+                dtmin=1e-8 * (t1f - t0f), force_dtmin=False,
+            )
+    if isinstance(stepsize_controller, diffrax.ConstantStepSize) and dt0 is None:
+        raise ValueError("a constant step size (e.g. with solver=diffrax.Euler()) needs dt0 > 0")
+    if dt0 is not None and not isinstance(dt0, jax.core.Tracer) and not float(dt0) > 0:
+        raise ValueError(f"dt0 must be positive, got {dt0}")
+    meter = _progress(progress)
+    return _evolve(
+        model,
+        state0,
+        t0f,
+        t1f,
+        jnp.asarray(saveat, float),
+        solver=solver,
+        controller=stepsize_controller,
+        dt0=None if dt0 is None else jnp.asarray(dt0, float),
+        max_steps=int(max_steps),
+        bvp_solver=bvp_solver,
+        warm_start=warm_start,
+        adjoint=adjoint,
+        meter=meter,
+        throw=bool(throw),
+    )
+
+
+@eqx.filter_jit
+def _evolve(
+    model, state0, t0, t1, saveat, *, solver, controller, dt0, max_steps, bvp_solver,
+    warm_start, adjoint, meter, throw,
+):
+    t1 = eqx.error_if(t1, ~(t1 > t0), "evolve: need t1 > t0.")
+    saveat = eqx.error_if(
+        saveat,
+        jnp.any(saveat < t0) | jnp.any(saveat > t1) | jnp.any(jnp.diff(saveat) < 0),
+        "evolve: saveat must be non-decreasing times in [t0, t1].",
+    )
+    state0 = model.check(state0)
+    guess0 = model.guess(t0, state0)
+    mesh = guess0.mesh
+    sol0 = solve_bvp(model.mechanics(t0, state0), bvp_solver, _stop(guess0), throw=False)
+    predict = warm_start == "predict"
+
+    def current_guess(t, state, zq):
+        if predict:
+            return Guess(mesh, jax.lax.stop_gradient(zq[0]), jax.lax.stop_gradient(zq[1]))
+        g = _stop(model.guess(t, state))
+        return Guess(mesh, g.values, g.parameters)
+
+    def equilibrium(t, y, mdl):
+        state, zq = y
+        return solve_bvp(mdl.mechanics(t, state), bvp_solver, current_guess(t, state, zq),
+                         throw=False)
+
+    def vector_field(t, y, mdl):
+        state = y[0]
+        sol = equilibrium(t, y, mdl)
+        rates = mdl.rates(t, state, sol)
+        bad = ~(sol.converged & mdl.admissible(t, state, sol))
+        if predict:
+            dz, dq = _predictor(mdl, bvp_solver, t, state, rates, sol)
+        else:
+            dz, dq = jnp.zeros_like(y[1][0]), jnp.zeros_like(y[1][1])
+        return _nan_like((rates, (dz, dq)), bad)
+
+    y0 = (state0, (sol0.values, sol0.parameters))
+    event = None
+    if predict:
+        event = diffrax.Event(lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0]))
+    out = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        solver,
+        t0,
+        t1,
+        dt0,
+        y0,
+        args=model,
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=saveat), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=controller,
+        adjoint=adjoint,
+        max_steps=max_steps,
+        throw=False,
+        progress_meter=meter,
+        event=event,
+    )
+    t_final = out.ts[1][0]
+    ts, ys = out.ts[0], out.ys[0]
+    valid = jnp.isfinite(ts) & (ts <= t_final)
+    # Re-solve the equilibrium at the save times, outside the integrator's loop and one at a
+    # time (solving inside a `SaveAt(fn=...)` traces the BVP solve several more times, and a
+    # vmapped solve compiles slower, which together more than doubled the compile time).
+    states = ys[0]
+    mech = jax.lax.map(lambda ty: equilibrium(ty[0], ty[1], model), (ts, ys))
+    admissible = jax.vmap(model.admissible)(ts, states, mech)
+
+    def finite_where_valid(x):
+        ok = jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=1)
+        return jnp.all(ok | ~valid)
+
+    finite = jnp.all(
+        jnp.stack([finite_where_valid(x) for x in jax.tree_util.tree_leaves(states)])
+    )
+    stopped = out.result == diffrax.RESULTS.event_occurred
+    ode_ok = (out.result == diffrax.RESULTS.successful) | stopped
+    bvp_ok = jnp.all((mech.converged & admissible) | ~valid) & sol0.converged & finite
+    result = QS_RESULTS.where(ode_ok, QS_RESULTS.successful, QS_RESULTS.ode_failed)
+    result = QS_RESULTS.where(stopped, QS_RESULTS.stopped, result)
+    result = QS_RESULTS.where(ode_ok & ~bvp_ok, QS_RESULTS.bvp_failed, result)
+    states = jax.tree_util.tree_map(
+        lambda x, m: jnp.where(m, x, jnp.nan), states, _broadcast_leading(valid, states)
+    )
+    res = QuasiStaticSolution(
+        ts=ts,
+        states=states,
+        mechanics=mech,
+        result=result,
+        ode_result=out.result,
+        num_steps=out.stats["num_steps"],
+        num_accepted_steps=out.stats["num_accepted_steps"],
+        num_rejected_steps=out.stats["num_rejected_steps"],
+        t_final=t_final,
+    )
+    if throw:
+        failed = (result != QS_RESULTS.successful) & (result != QS_RESULTS.stopped)
+        res = result.error_if(res, failed)
+    return res
+
+
+def _broadcast_leading(mask, tree):
+    """`mask (saves,)` broadcast against each leaf of `tree` (leading axis: saves)."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)), tree
+    )

@@ -1,0 +1,530 @@
+"""The Chapter 3 growing inextensible rod: quasi-static morphogenesis (MODEL.md section 2).
+
+The reference domain is `S0 in [1 - L_mu, L_mu]` (`L_mu = 1`, the whole `[0, 1]`, without
+sloughing), mapped onto the BVP coordinate `u in [0, 1]` by `S0 = 1 - L_mu + (2 L_mu - 1) u`.
+The unknowns are `z = (x, y, theta, n_x, n_y, m)`:
+
+    x' = gamma cos theta,   y' = gamma sin theta,   theta' = gamma (m / E_b + kappa_hat)
+    n' = gamma T,           m' = gamma (n_x sin theta - n_y cos theta)            (3.3)-(3.10)
+    x = y = theta = 0 at S0 = 1 - L_mu,   x = 1, y = theta = 0 at S0 = L_mu
+
+(primes: `d/dS0`) with the foundation tension `T = (sigma / Delta)(r - p)` of an
+[`jaxrod.AbstractFoundation`][] (the force on the rod is `-T`) and a bending stiffness profile
+`E_b(S0, s, l)` ([`jaxrod.AbstractStiffness`][]). The slow state ([`jaxrod.MorphoState`][], on
+the `2 N + 1` mesh nodes and interval midpoints of `[0, 1]`) evolves by
+
+    gamma_dot = growth law ([`jaxrod.AbstractGrowth`][]; default uniform, gamma_dot = 1),
+    kappa_hat_dot = chi (theta' / gamma - kappa_hat) = chi m / E_b                    (3.23)
+    A_dot = a - (gamma_dot / gamma) A                                                 (3.29)
+    L_mu_dot = -(mu_dot - int_outside gamma_dot) / (gamma(1 - L_mu) + gamma(L_mu))    (3.28)
+
+with the foundation's own rate and a sloughing law `mu_dot` ([`jaxrod.AbstractSloughing`][]).
+[`jaxrod.grow`][] integrates it with [`jaxrod.evolve`][].
+"""
+
+import math
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .._bvp._solver.collocation import LobattoIIIA
+from .._bvp.problem import AbstractBVP
+from .._bvp.solution import Guess, Solution
+from .._bvp.solve import solve_bvp
+from .._custom_types import Array, ArrayLike, Bool, Float, Scalar
+from .._evolution.quasistatic import (
+    QS_RESULTS,
+    AbstractQuasiStaticModel,
+    QuasiStaticSolution,
+    evolve,
+)
+from .._interpolation import _hermite, cumulative_integral, smooth_interp
+from .foundations import AbstractFoundation, ElasticFoundation
+from .laws import (
+    AbstractGrowth,
+    AbstractSloughing,
+    AbstractStiffness,
+    ConstantStiffness,
+    NoSloughing,
+    RodFields,
+    UniformGrowth,
+    _concrete as _concrete_float,
+    _f,
+)
+
+__all__ = [
+    "GrowResult",
+    "GrowingRod2D",
+    "MorphoMechanics",
+    "MorphoState",
+    "MorphogenesisError",
+    "grow",
+]
+
+X, Y, THETA, NX, NY, M = range(6)
+
+
+class MorphoState(eqx.Module):
+    """Slow state on the state grid: `gamma (points,)`, `foundation (points, c)`,
+    `kappa (points,)` (the intrinsic curvature `kappa_hat`), `age (points,)` (3.29) and the
+    sloughing boundary `boundary` (`L_mu`, a scalar; the domain is `[1 - L_mu, L_mu]`)."""
+
+    gamma: Float[Array, " points"]
+    foundation: Float[Array, "points c"]
+    kappa: Float[Array, " points"]
+    age: Float[Array, " points"]
+    boundary: Float[Array, ""]
+
+
+class MorphoMechanics(AbstractBVP):
+    """The equilibrium (3.3)-(3.10) on `[lower, upper]` at given `gamma`, foundation state
+    and `kappa_hat` (C^1-interpolated from the state grid, `smooth_interp`), with bending stiffness
+    `bending(S0, s, l)`."""
+
+    grid: Float[Array, " points"]
+    gamma: Float[Array, " points"]
+    fstate: Float[Array, "points c"]
+    kappa: Float[Array, " points"]
+    foundation: AbstractFoundation
+    bending: AbstractStiffness
+    lower: Float[Array, ""]
+    upper: Float[Array, ""]
+
+    def arclength(self, s0):
+        """Current arc length `s(S0)` from the domain's left end, and the length `l`."""
+        c = cumulative_integral(self.gamma)
+        ends = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, self.upper]))
+        return _hermite(self.grid, c, self.gamma, s0) - ends[0], ends[1] - ends[0]
+
+    def vector_field(self, u, z, q, args):
+        x, y, theta, nx, ny, m = z
+        width = self.upper - self.lower
+        s0 = self.lower + width * u
+        fields = jnp.concatenate([self.gamma[:, None], self.kappa[:, None], self.fstate], 1)
+        interpolated = smooth_interp(s0, self.grid, fields)
+        g, kh, fs = interpolated[0], interpolated[1], interpolated[2:]
+        s, length = self.arclength(s0)
+        eb = self.bending(s0, s, length)
+        t = self.foundation.tension(s0, jnp.stack([x, y]), fs)
+        c, sn = jnp.cos(theta), jnp.sin(theta)
+        return width * g * jnp.stack([c, sn, m / eb + kh, t[0], t[1], nx * sn - ny * c])
+
+    def boundary_residual(self, za, zb, q, args):
+        return jnp.stack([za[X], za[Y], za[THETA], zb[X] - 1.0, zb[Y], zb[THETA]])
+
+
+class GrowingRod2D(AbstractQuasiStaticModel):
+    """The Chapter 3 growing inextensible rod as an [`jaxrod.AbstractQuasiStaticModel`][].
+
+    **Arguments:**
+
+    - `foundation`: an [`jaxrod.AbstractFoundation`][] (default
+      `ElasticFoundation(k=868)`).
+    - `growth`: an [`jaxrod.AbstractGrowth`][] (default `UniformGrowth(1.0)`, `gamma_dot = 1`).
+    - `chi`: curvature relaxation rate (3.23), `>= 0` (default 0: no relaxation).
+    - `bending`: the bending stiffness, a number `> 0` (default 1) or an
+      [`jaxrod.AbstractStiffness`][] (e.g. [`jaxrod.GaussianStiffness`][], (3.26)).
+    - `sloughing`: an [`jaxrod.AbstractSloughing`][] (default [`jaxrod.NoSloughing`][]).
+    - `ageing_rate`: the base ageing rate `a >= 0` of (3.29) (default 1).
+    - `direction`: `-1` (default: downward buckling, `y < 0` at the centre, invagination) or
+      `+1`; used by the automatic first guess.
+    - `contact_gap`: the run stops cleanly (`QS_RESULTS.stopped`) at the end of the step at
+      which two parts of the rod that are more than `4 contact_gap` apart along it come closer
+      than `contact_gap` (default 0.01; self-contact needs a contact model, a later feature).
+    - `min_excess`: the run also stops cleanly once sloughing has shortened the rod to
+      `l < 1 + min_excess` (default 1e-3): the invagination flattens out and at `l = 1` the
+      buckled equilibrium ceases to exist.
+    - `num_intervals`: collocation intervals (static, default 48).
+    - `start`: optional [`jaxrod.Guess`][] / [`jaxrod.Solution`][] for the first solve
+      (default `None`: built automatically, see `guess`).
+    - `homotopy_steps`: static number of growth-continuation steps of the automatic guess
+      (default 8).
+    """
+
+    foundation: AbstractFoundation
+    growth: AbstractGrowth
+    sloughing: AbstractSloughing
+    bending: AbstractStiffness
+    chi: Float[Array, ""]
+    ageing_rate: Float[Array, ""]
+    direction: Float[Array, ""]
+    contact_gap: Float[Array, ""]
+    min_excess: Float[Array, ""]
+    start: Guess | Solution | None
+    num_intervals: int = eqx.field(static=True)
+    homotopy_steps: int = eqx.field(static=True)
+
+    def __init__(self, foundation=None, growth=None, chi=0.0, bending=1.0, direction=-1,
+                 num_intervals=48, start=None, homotopy_steps=8, *, sloughing=None,
+                 ageing_rate=1.0, contact_gap=0.01, min_excess=1e-3):
+        foundation = ElasticFoundation() if foundation is None else foundation
+        growth = UniformGrowth() if growth is None else growth
+        sloughing = NoSloughing() if sloughing is None else sloughing
+        if not isinstance(foundation, AbstractFoundation):
+            raise ValueError(
+                f"foundation must be an AbstractFoundation, got {type(foundation).__name__}"
+            )
+        if not isinstance(growth, AbstractGrowth):
+            raise ValueError(f"growth must be an AbstractGrowth, got {type(growth).__name__}")
+        if not isinstance(sloughing, AbstractSloughing):
+            raise ValueError(
+                f"sloughing must be an AbstractSloughing, got {type(sloughing).__name__}"
+            )
+        if not isinstance(bending, AbstractStiffness):
+            fv = _concrete_float(bending)
+            if fv is not None and not (fv > 0 and math.isfinite(fv)):
+                raise ValueError(f"bending must be finite and > 0, got {fv}")
+            bending = ConstantStiffness(bending)
+        if direction not in (-1, 1):
+            raise ValueError(f"direction must be -1 (downward) or +1 (upward), got {direction!r}")
+        if int(num_intervals) != num_intervals or int(num_intervals) < 4:
+            raise ValueError(f"num_intervals must be an integer >= 4, got {num_intervals!r}")
+        if int(homotopy_steps) != homotopy_steps or int(homotopy_steps) < 1:
+            raise ValueError(f"homotopy_steps must be an integer >= 1, got {homotopy_steps!r}")
+        for name, v in (("chi", chi), ("ageing_rate", ageing_rate),
+                        ("contact_gap", contact_gap), ("min_excess", min_excess)):
+            fv = _concrete_float(v)
+            if fv is not None and not (fv >= 0 and math.isfinite(fv)):
+                raise ValueError(f"{name} must be finite and >= 0, got {fv}")
+        if start is not None and not isinstance(start, (Guess, Solution)):
+            raise ValueError(f"start must be a Guess, a Solution or None, got {type(start)}")
+        self.foundation, self.growth, self.sloughing = foundation, growth, sloughing
+        self.bending = bending
+        self.chi, self.ageing_rate = _f(chi), _f(ageing_rate)
+        self.direction = _f(direction)
+        self.contact_gap, self.min_excess = _f(contact_gap), _f(min_excess)
+        self.start = start
+        self.num_intervals = int(num_intervals)
+        self.homotopy_steps = int(homotopy_steps)
+
+    @property
+    def mesh(self) -> Float[Array, " nodes"]:
+        """The uniform collocation mesh on `u in [0, 1]`."""
+        return jnp.linspace(0.0, 1.0, self.num_intervals + 1)
+
+    @property
+    def grid(self) -> Float[Array, " points"]:
+        """The state grid on `S0 in [0, 1]`: mesh nodes and interval midpoints, `(2 N + 1,)`."""
+        return jnp.linspace(0.0, 1.0, 2 * self.num_intervals + 1)
+
+    def initial_state(self, t0: ArrayLike = 0.0) -> MorphoState:
+        """`gamma = growth.initial(t0)`, the foundation's initial state, `kappa_hat = 0`, age
+        `a t0` (the age of (3.29) to first order in `t0`), `L_mu = 1`."""
+        grid = self.grid
+        return MorphoState(
+            gamma=self.growth.initial(_f(t0), grid),
+            foundation=self.foundation.initial_state(grid),
+            kappa=jnp.zeros_like(grid),
+            age=self.ageing_rate * _f(t0) * jnp.ones_like(grid),
+            boundary=jnp.ones((), jnp.float64),
+        )
+
+    def domain(self, state: MorphoState) -> tuple[Scalar, Scalar]:
+        """The reference domain `(1 - L_mu, L_mu)`."""
+        return 1.0 - state.boundary, state.boundary
+
+    def mechanics(self, t, state):
+        lower, upper = self.domain(state)
+        return MorphoMechanics(self.grid, state.gamma, state.foundation, state.kappa,
+                               self.foundation, self.bending, lower, upper)
+
+    def _integral(self, values):
+        """Simpson's rule over `[0, 1]` of values on the state grid."""
+        h = 1.0 / self.num_intervals
+        return h / 6 * jnp.sum(values[:-2:2] + 4 * values[1:-1:2] + values[2::2], axis=0)
+
+    def length(self, state: MorphoState) -> Scalar:
+        """The total current length `l = int_{1 - L_mu}^{L_mu} gamma dS0`."""
+        lower, upper = self.domain(state)
+        c = cumulative_integral(state.gamma)
+        ends = _hermite(self.grid, c, state.gamma, jnp.stack([lower, upper]))
+        return ends[1] - ends[0]
+
+    def guess(self, t, state):
+        """A buckled first guess, solved on the way (the flat state does not exist once the
+        rod is longer than the gap, `l > 1`).
+
+        Unless `start` is given: the growth is continued from
+        `gamma_h = 1 + lam (gamma - 1)` with a small excess length `l_h - 1 = 0.02` (or
+        `lam = 1` if the excess is already smaller) up to `lam = 1` in `homotopy_steps`
+        solves. The first solve starts from the small-slope first clamped mode
+        `y = direction (A / 2)(1 - cos 2 pi u)`, amplitude from the excess length
+        (`A = 2 sqrt(l - 1) / pi`), and the Rayleigh-quotient load
+        `n_x = -(4 pi^2 + 3 k / (4 pi^2))` (the linear elastic solution the thesis starts
+        from). The continuation is not differentiated.
+        """
+        if self.start is not None:
+            return Guess(self.mesh, self.start.values, self.start.parameters)
+        return _auto_guess(self, t, state)
+
+    def _auto_guess(self, t, state):
+        mesh = self.mesh
+        state = jax.tree_util.tree_map(jax.lax.stop_gradient, state)
+        mdl = jax.tree_util.tree_map(jax.lax.stop_gradient, self)
+        excess = mdl.length(state) - 1.0
+        safe = jnp.where(excess > 0, excess, 1.0)
+        lam0 = jnp.minimum(1.0, 0.02 / safe)
+        e0 = lam0 * safe
+        amp = 2.0 * jnp.sqrt(e0) / jnp.pi * mdl.direction
+        w = 2 * jnp.pi
+        k = mdl.foundation.k
+        load = w**2 + 0.75 * k / jnp.pi**2
+        eb = jnp.mean(mdl.bending(mdl.grid, mdl.grid, 1.0))
+        c, s = jnp.cos(w * mesh), jnp.sin(w * mesh)
+        y = 0.5 * amp * (1 - c)
+        theta = jnp.arctan(0.5 * amp * w * s)
+        m = 0.5 * amp * w**2 * c * eb
+        ny = 0.5 * amp * w * s * (w**2 - load)
+        z0 = jnp.stack([mesh, y, theta, -load * jnp.ones_like(mesh), ny, m], axis=1)
+
+        def step(z, lam):
+            st = eqx.tree_at(lambda s_: s_.gamma, state, 1.0 + lam * (state.gamma - 1.0))
+            sol = solve_bvp(mdl.mechanics(t, st), LobattoIIIA(), Guess(mesh, z), throw=False)
+            return sol.values, None
+
+        lams = lam0 + (1.0 - lam0) * jnp.linspace(0.0, 1.0, self.homotopy_steps)
+        z, _ = jax.lax.scan(step, z0, lams)
+        return Guess(mesh, z)
+
+    def fields(self, state: MorphoState, solution: Solution) -> RodFields:
+        """The [`jaxrod.RodFields`][] on the state grid at `state` and its equilibrium."""
+        grid = self.grid
+        lower, upper = self.domain(state)
+        u = jnp.clip((grid - lower) / (upper - lower), 0.0, 1.0)
+        c = cumulative_integral(state.gamma)
+        c_lower = _hermite(grid, c, state.gamma, lower)
+        active = ((grid >= lower) & (grid <= upper)).astype(grid.dtype)
+        return RodFields(
+            s0=grid, gamma=state.gamma, age=state.age, s=c - c_lower,
+            length=self.length(state), z=solution.evaluate(u), active=active,
+            boundary=state.boundary,
+        )
+
+    def profiles(self, state: MorphoState, solution: Solution) -> Float[Array, "points 6"]:
+        """The rod state `z` on the state grid (collocation cubic; clamped to the domain's
+        ends outside it)."""
+        return self.fields(state, solution).z
+
+    def rates(self, t, state, solution):
+        fields = self.fields(state, solution)
+        z, grid = fields.z, self.grid
+        gdot = self.growth.rate(t, fields)
+        fdot = jax.vmap(self.foundation.rate)(grid, z[:, :2], state.foundation)
+        # Outside the (sloughing) domain `z` is held at the domain's ends, so these rates stay
+        # continuous in time as points leave it (the values there are never used again).
+        fdot = jnp.reshape(fdot, state.foundation.shape)
+        eb = self.bending(grid, fields.s, fields.length)
+        kdot = self.chi * z[:, M] / eb
+        adot = self.ageing_rate - gdot / state.gamma * state.age
+        if isinstance(self.sloughing, NoSloughing):
+            ldot = jnp.zeros_like(state.boundary)
+        else:
+            lower, upper = self.domain(state)
+            bounds = jnp.stack([lower, upper])
+            cg = cumulative_integral(gdot)
+            ends = _hermite(grid, cg, gdot, bounds)
+            outside = ends[0] + (cg[-1] - ends[1])
+            mu_dot = self.sloughing.rate(t, fields)
+            g_ends = smooth_interp(bounds, grid, state.gamma)
+            ldot = -(mu_dot - outside) / (g_ends[0] + g_ends[1])
+        return MorphoState(gamma=gdot, foundation=fdot, kappa=kdot, age=adot, boundary=ldot)
+
+    def terminate(self, t, state, values):
+        """Stop (cleanly) when the rod is about to touch itself: two points more than
+        `4 contact_gap` apart along the rod closer than `contact_gap` (node polyline); or
+        when sloughing has shortened it to within `min_excess` of the gap (`l - 1 <
+        min_excess`), where the buckled state flattens out and ceases to exist."""
+        flat = self.length(state) - 1.0 < self.min_excess
+        return near_contact(values[:, X], values[:, Y], self.contact_gap) | flat
+
+    def check(self, state):
+        gamma = state.gamma
+        for law in (self.growth, self.sloughing, self.bending):
+            for bad, message in law.errors():
+                gamma = eqx.error_if(gamma, bad, message)
+        checked = self.foundation.check()
+        for leaf in jax.tree_util.tree_leaves(checked):
+            gamma = gamma + 0.0 * jnp.sum(leaf)
+        gamma = eqx.error_if(
+            gamma, ~(self.length(state) > 1.0),
+            "GrowingRod2D: the rod must be longer than the gap (int gamma dS0 > 1) at the start, "
+            "or there is no buckled equilibrium; start at t0 > 0 (gamma = 1 + t0).",
+        )
+        gamma = eqx.error_if(gamma, jnp.any(gamma <= 0), "GrowingRod2D: gamma must be > 0.")
+        gamma = eqx.error_if(
+            gamma, ~(self.chi >= 0) | ~(self.ageing_rate >= 0),
+            "GrowingRod2D: need chi >= 0 and ageing_rate >= 0.",
+        )
+        boundary = eqx.error_if(
+            state.boundary, ~((state.boundary > 0.5) & (state.boundary <= 1.0)),
+            "GrowingRod2D: the sloughing boundary L_mu must be in (1/2, 1].",
+        )
+        return eqx.tree_at(lambda s_: (s_.gamma, s_.boundary), state, (gamma, boundary))
+
+
+@eqx.filter_jit
+def _auto_guess(model, t, state):
+    return model._auto_guess(t, state)
+
+
+def near_contact(x: Float[Array, " nodes"], y: Float[Array, " nodes"],
+                 gap: Scalar) -> Bool[Array, ""]:
+    """Whether the polyline through `(x, y)` comes within `gap` of itself (some node and
+    some segment, more than `4 gap` apart along the polyline and not touching, closer than
+    `gap`) or crosses itself (two non-adjacent segments intersect). Pure JAX, `O(nodes^2)`."""
+    p = jnp.stack([x, y], axis=1)
+    a, b = p[:-1], p[1:]
+    d = b - a
+    seg = jnp.sqrt(jnp.sum(d**2, axis=1))
+    s = jnp.concatenate([jnp.zeros((1,), x.dtype), jnp.cumsum(seg)])
+    rel = p[:, None, :] - a[None, :, :]
+    lam = jnp.clip(jnp.sum(rel * d[None], axis=-1) / jnp.maximum(seg**2, 1e-300)[None], 0, 1)
+    dist = jnp.sqrt(jnp.sum((rel - lam[..., None] * d[None]) ** 2, axis=-1))
+    along = jnp.minimum(jnp.abs(s[:, None] - s[None, :-1]), jnp.abs(s[:, None] - s[None, 1:]))
+    i = jnp.arange(p.shape[0])[:, None]
+    j = jnp.arange(a.shape[0])[None, :]
+    far = (along > 4 * gap) & (i != j) & (i != j + 1)
+    close = jnp.any(far & (dist < gap))
+    # A step can carry the rod from clear of itself to crossed: test segment crossings too.
+    def orient(o, q, r):
+        return (q[..., 0] - o[..., 0]) * (r[..., 1] - o[..., 1]) - (
+            q[..., 1] - o[..., 1]) * (r[..., 0] - o[..., 0])
+
+    ai, bi, aj, bj = a[:, None], b[:, None], a[None, :], b[None, :]
+    o1, o2 = orient(ai, bi, aj), orient(ai, bi, bj)
+    o3, o4 = orient(aj, bj, ai), orient(aj, bj, bi)
+    k = jnp.arange(a.shape[0])
+    apart = jnp.abs(k[:, None] - k[None, :]) > 1
+    crossed = jnp.any(apart & (o1 * o2 < 0) & (o3 * o4 < 0))
+    return close | crossed
+
+
+class MorphogenesisError(RuntimeError):
+    """Raised by [`jaxrod.grow`][] (with `throw=True`) when a run fails; `.result` holds the
+    [`jaxrod.GrowResult`][] computed so far (valid up to `result.t_final`)."""
+
+    def __init__(self, message: str, result: "GrowResult"):
+        super().__init__(message)
+        self.result = result
+
+
+class GrowResult(eqx.Module):
+    """Output of [`jaxrod.grow`][].
+
+    - `ts`: the save times; `states`: [`jaxrod.MorphoState`][] with a time axis;
+    - `measures`: time series of [`jaxrod.MorphoMeasures`][] (NaN after `t_final`);
+    - `evolution`: the [`jaxrod.QuasiStaticSolution`][] (`evolution.mechanics` are the
+      equilibria);
+    - `result`, `t_final`, `valid` (save times reached), `successful` (ran to `t1`),
+      `stopped` (stopped cleanly before self-contact).
+    """
+
+    ts: Float[Array, " saves"]
+    states: MorphoState
+    measures: "MorphoMeasures"  # noqa: F821
+    evolution: QuasiStaticSolution
+
+    @property
+    def successful(self):
+        return self.evolution.successful
+
+    @property
+    def result(self):
+        return self.evolution.result
+
+    @property
+    def stopped(self):
+        return self.evolution.result == QS_RESULTS.stopped
+
+    @property
+    def t_final(self):
+        return self.evolution.t_final
+
+    @property
+    def valid(self):
+        return self.evolution.valid
+
+
+def grow(
+    model: GrowingRod2D,
+    t1: ArrayLike,
+    saveat_times: Float[ArrayLike, " saves"],
+    *,
+    t0: ArrayLike = 0.01,
+    state0: MorphoState | None = None,
+    solver: diffrax.AbstractSolver | None = None,
+    rtol: float = 1e-6,
+    atol: float = 1e-8,
+    dt0: float | None = None,
+    max_steps: int = 4096,
+    adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
+    progress=None,
+    throw: bool = True,
+) -> GrowResult:
+    """Grow the Chapter 3 rod from `t0` to `t1` with [`jaxrod.evolve`][].
+
+    **Arguments:**
+
+    - `model`: a [`jaxrod.GrowingRod2D`][].
+    - `t1`: final time (`> t0`); `saveat_times`: 1-D times in `[t0, t1]`.
+    - `t0`: start time (default 0.01: at `t = 0`, `gamma = 1`, the rod exactly spans the gap
+      and the buckled branch starts there, so the evolution starts just after it).
+    - `state0`: the slow state at `t0` (default `model.initial_state(t0)`). To continue a run,
+      pass its last state and set `model.start` to its last equilibrium.
+    - `solver`: a diffrax solver (default `Tsit5`, adaptive; `diffrax.Euler()` with `dt0` is
+      the thesis's fixed-step forward Euler).
+    - `rtol`, `atol`, `dt0`, `max_steps`, `adjoint`, `progress`: passed to `evolve`.
+      If `model.growth.jump_times()` is not `None` (e.g. `UniformGrowth(stop=T)`), the
+      adaptive controller is given those `jump_ts`.
+    - `throw`: on failure raise a [`jaxrod.MorphogenesisError`][] that says when and why and
+      carries the trajectory computed so far (`.result`); with `throw=False` (needed under
+      `vmap`/`grad`) inspect `result`. A clean stop before self-contact never raises.
+
+    **Returns:** a [`jaxrod.GrowResult`][]. Differentiable with respect to the model's array
+    fields (e.g. `rho`, `nu`, `k`, `chi`, `sigma_w`); pass them as JAX arrays.
+    """
+    from .measures import morpho_series
+
+    if not isinstance(model, GrowingRod2D):
+        raise ValueError(f"model must be a GrowingRod2D, got {type(model).__name__}")
+    saves = _f(saveat_times)
+    if saves.ndim != 1 or saves.shape[0] < 1:
+        raise ValueError(f"saveat_times must be a 1-D array of times, got shape {saves.shape}")
+    ft0, ft1 = _concrete_float(t0), _concrete_float(t1)
+    if ft0 is not None and ft1 is not None and not ft1 > ft0:
+        raise ValueError(f"need t1 > t0, got t0 = {ft0}, t1 = {ft1}")
+    if state0 is None:
+        state0 = model.initial_state(t0)
+    controller = None
+    if not isinstance(solver, diffrax.Euler):
+        # Step exactly to the growth law's jumps (an adaptive step across one fails at tight
+        # tolerances); otherwise the same controller as `evolve`'s default. Without jumps a
+        # dummy one after t1 keeps the controller's structure, so runs with and without a
+        # growth arrest share one compiled simulation.
+        span = _f(t1) - _f(t0)
+        jumps = model.growth.jump_times()
+        jumps = jnp.reshape(_f(t1) + span + 1.0, (1,)) if jumps is None else _f(jumps)
+        controller = diffrax.PIDController(rtol=_f(rtol), atol=_f(atol), dtmin=1e-8 * span,
+                                           force_dtmin=False, jump_ts=jumps)
+    evo = evolve(model, state0, t0, t1, saveat=saves, solver=solver, rtol=rtol, atol=atol,
+                 dt0=dt0, max_steps=max_steps, adjoint=adjoint, progress=progress,
+                 throw=False, stepsize_controller=controller)
+    out = GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
+                     evolution=evo)
+    if throw:
+        failed = (evo.result != QS_RESULTS.successful) & (evo.result != QS_RESULTS.stopped)
+        try:
+            failed = bool(failed)
+        except jax.errors.ConcretizationTypeError:  # traced (jit/grad/vmap): a runtime error
+            return evo.result.error_if(out, failed)
+        if failed:
+            reason = QS_RESULTS[evo.result]
+            raise MorphogenesisError(
+                f"grow: the run failed at t = {float(evo.t_final):.6g} (of t1 = {ft1}): "
+                f"{reason} The trajectory computed so far is in this error's `.result` (save "
+                f"times up to t_final are valid).",
+                out,
+            )
+    return out

@@ -97,7 +97,7 @@ from ._evolution.quasistatic import (  # noqa: E402
     StderrProgressMeter as StderrProgressMeter,
     evolve as evolve,
 )
-from ._geometry import self_intersection as self_intersection  # noqa: E402
+from ._geometry import near_contact as near_contact, self_intersection as self_intersection  # noqa: E402
 from ._inverse.fit import (  # noqa: E402
     BranchCheck as BranchCheck,
     BSplineProfile as BSplineProfile,
@@ -123,6 +123,11 @@ from ._morphogenesis.foundations import (  # noqa: E402
     RemodellingFoundation as RemodellingFoundation,
     ViscoelasticFoundation as ViscoelasticFoundation,
 )
+from ._morphogenesis.grow import (  # noqa: E402
+    GrowResult as GrowResult,
+    MorphogenesisError as MorphogenesisError,
+    grow as grow,
+)
 from ._morphogenesis.laws import (  # noqa: E402
     AbstractGrowth as AbstractGrowth,
     AbstractSloughing as AbstractSloughing,
@@ -145,12 +150,8 @@ from ._morphogenesis.measures import (  # noqa: E402
 )
 from ._morphogenesis.rod import (  # noqa: E402
     GrowingRod2D as GrowingRod2D,
-    GrowResult as GrowResult,
-    MorphogenesisError as MorphogenesisError,
     MorphoMechanics as MorphoMechanics,
     MorphoState as MorphoState,
-    grow as grow,
-    near_contact as near_contact,
 )
 from ._plots.homeostasis import (  # noqa: E402
     plot_homeostasis_contours as plot_homeostasis_contours,

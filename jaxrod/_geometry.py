@@ -1,6 +1,9 @@
-"""Planar-curve geometry: self-intersection of a rod's centreline."""
+"""Planar-curve geometry: self-intersection and near-contact of a rod's centreline."""
 
+import jax.numpy as jnp
 import numpy as np
+
+from ._custom_types import Array, Bool, Float, Scalar
 
 
 def self_intersection(x, y, *, skip: int = 1):
@@ -46,3 +49,37 @@ def self_intersection(x, y, *, skip: int = 1):
         return False, None
     hits = np.argwhere(cross)
     return True, (int(hits[0, 0]), int(hits[0, 1]))
+
+
+def near_contact(x: Float[Array, " nodes"], y: Float[Array, " nodes"],
+                 gap: Scalar) -> Bool[Array, ""]:
+    """Whether the polyline through `(x, y)` comes within `gap` of itself (some node and
+    some segment, more than `4 gap` apart along the polyline and not touching, closer than
+    `gap`) or crosses itself (two non-adjacent segments intersect). Pure JAX, `O(nodes^2)`."""
+    p = jnp.stack([x, y], axis=1)
+    a, b = p[:-1], p[1:]
+    d = b - a
+    seg = jnp.sqrt(jnp.sum(d**2, axis=1))
+    s = jnp.concatenate([jnp.zeros((1,), x.dtype), jnp.cumsum(seg)])
+    rel = p[:, None, :] - a[None, :, :]
+    lam = jnp.clip(jnp.sum(rel * d[None], axis=-1) / jnp.maximum(seg**2, 1e-300)[None], 0, 1)
+    dist = jnp.sqrt(jnp.sum((rel - lam[..., None] * d[None]) ** 2, axis=-1))
+    along = jnp.minimum(jnp.abs(s[:, None] - s[None, :-1]), jnp.abs(s[:, None] - s[None, 1:]))
+    i = jnp.arange(p.shape[0])[:, None]
+    j = jnp.arange(a.shape[0])[None, :]
+    far = (along > 4 * gap) & (i != j) & (i != j + 1)
+    close = jnp.any(far & (dist < gap))
+    # A step can carry the rod from clear of itself to crossed: test segment crossings too.
+    def orient(o, q, r):
+        return (q[..., 0] - o[..., 0]) * (r[..., 1] - o[..., 1]) - (
+            q[..., 1] - o[..., 1]) * (r[..., 0] - o[..., 0])
+
+    ai, bi, aj, bj = a[:, None], b[:, None], a[None, :], b[None, :]
+    o1, o2 = orient(ai, bi, aj), orient(ai, bi, bj)
+    o3, o4 = orient(aj, bj, ai), orient(aj, bj, bi)
+    k = jnp.arange(a.shape[0])
+    apart = jnp.abs(k[:, None] - k[None, :]) > 1
+    crossed = jnp.any(apart & (o1 * o2 < 0) & (o3 * o4 < 0))
+    return close | crossed
+
+

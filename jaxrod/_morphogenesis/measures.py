@@ -9,7 +9,7 @@ from .._bvp.solution import Solution
 from .._custom_types import Array, ArrayLike, Float
 from .._evolution.quasistatic import QuasiStaticSolution
 from .._interpolation import smooth_interp
-from .rod import NX, NY, THETA, GrowingRod2D, GrowResult, MorphoState, X, Y
+from .rod import NX, NY, THETA, GrowingRod2D, MorphoState, X, Y
 
 __all__ = [
     "MorphoMeasures",
@@ -108,7 +108,7 @@ def shape_difference(a: Solution, b: Solution, num: int = 401) -> Float[Array, "
     return jnp.sqrt(jnp.sum(0.5 * (sq[1:] + sq[:-1])) / (int(num) - 1))
 
 
-def tracked_points(model: GrowingRod2D, result: GrowResult,
+def tracked_points(model: GrowingRod2D, result: "GrowResult",  # noqa: F821
                    s0: Float[ArrayLike, " points"]) -> Float[Array, "saves points 2"]:
     """Current positions `(x, y)` of the material points `s0` at every save time of a run
     (Fig. 3.16's migrating points); NaN once a point has been sloughed (it lies outside

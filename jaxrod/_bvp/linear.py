@@ -235,7 +235,7 @@ class BlockBandedOperator(lx.AbstractLinearOperator):
         return dense.T if self.transposed else dense
 
     def transpose(self):
-        return eqx.tree_at(lambda op: op.transposed, self, not self.transposed)
+        return BlockBandedOperator(self.a, self.b, self.ca, self.cb, not self.transposed)
 
     def _x_structure(self):
         return jax.ShapeDtypeStruct((self.num_intervals + 1, self.block_size), self.a.dtype)

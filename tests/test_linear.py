@@ -224,3 +224,18 @@ def test_bad_input_is_refused():
         linear.native_factorise(a.astype(jnp.float32), a, a[0], a[0])
     with pytest.raises(ValueError, match="BlockBandedOperator"):
         BlockBanded().init(lx.MatrixLinearOperator(jnp.eye(3)), {})
+
+
+def test_without_a_compiler_the_pure_jax_solver_is_used(monkeypatch, tmp_path):
+    """No packaged library and no compiler: one warning, then the pure-JAX backend."""
+    native = linear._native
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setattr(native, "_HERE", str(tmp_path))  # no packaged library there
+    monkeypatch.setenv("JAXROD_NATIVE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    with pytest.warns(RuntimeWarning, match="pure-JAX solver"):
+        assert native.load() is None
+    monkeypatch.setattr(linear, "_native_ok", lambda: native.available())
+    assert linear.resolve_backend("auto") == "jax"
+    with pytest.raises(RuntimeError, match="backend='jax'"):
+        linear.resolve_backend("native")

@@ -95,7 +95,10 @@ def _check_blocks(a, b, ca, cb):
 
 
 def native_factorise(
-    a: Float[Array, "N m m"], b: Float[Array, "N m m"], ca: Float[Array, "m m"], cb: Float[Array, "m m"]
+    a: Float[Array, "N m m"],
+    b: Float[Array, "N m m"],
+    ca: Float[Array, "m m"],
+    cb: Float[Array, "m m"],
 ) -> NativeFactorisation:
     """Factorise the block system with the native kernel (one launch; batches under `vmap`)."""
     _require_native()

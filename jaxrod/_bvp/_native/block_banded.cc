@@ -161,9 +161,11 @@ struct Factor {
 
 // Factorises one problem. `out` pointers may be null (determinant only): then `work` supplies
 // the final block and pivots.
-void factor_one(int64_t num, int64_t m, const double* a, const double* b, const double* ca,
+template <int M>
+void factor_one(int64_t num, int64_t m_dyn, const double* a, const double* b, const double* ca,
                 const double* cb, const Factor* out, double* logdet_out, double* sign_out,
                 std::vector<double>& work, std::vector<int32_t>& iwork) {
+  const int64_t m = M > 0 ? M : m_dyn;
   const int64_t mm = m * m, r2 = 2 * m, c3 = 3 * m;
   work.resize(static_cast<size_t>(r2 * c3 + 2 * mm + r2 * r2));
   iwork.resize(static_cast<size_t>(r2));
@@ -276,7 +278,9 @@ struct FactorIn {
   const int32_t* piv;
 };
 
-void apply_reflectors(int64_t m, const double* v, const double* beta, double* x, bool reverse) {
+template <int M>
+void apply_reflectors(int64_t m_dyn, const double* v, const double* beta, double* x, bool reverse) {
+  const int64_t m = M > 0 ? M : m_dyn;
   const int64_t r2 = 2 * m;
   for (int64_t jj = 0; jj < m; ++jj) {
     int64_t j = reverse ? m - 1 - jj : jj;
@@ -288,8 +292,10 @@ void apply_reflectors(int64_t m, const double* v, const double* beta, double* x,
   }
 }
 
-void solve_one(int64_t num, int64_t m, const FactorIn& f, const double* r, const double* rbc,
+template <int M>
+void solve_one(int64_t num, int64_t m_dyn, const FactorIn& f, const double* r, const double* rbc,
                double* x, std::vector<double>& work) {
+  const int64_t m = M > 0 ? M : m_dyn;
   const int64_t mm = m * m, r2 = 2 * m;
   work.resize(static_cast<size_t>(2 * r2));
   double* w = work.data();
@@ -298,7 +304,7 @@ void solve_one(int64_t num, int64_t m, const FactorIn& f, const double* r, const
   for (int64_t k = 1; k < num; ++k) {
     std::memcpy(w, w + m, sizeof(double) * m);
     std::memcpy(w + m, r + k * m, sizeof(double) * m);
-    apply_reflectors(m, f.refl + (k - 1) * m * r2, f.beta + (k - 1) * m, w, false);
+    apply_reflectors<M>(m, f.refl + (k - 1) * m * r2, f.beta + (k - 1) * m, w, false);
     std::memcpy(x + k * m, w, sizeof(double) * m);
   }
   std::memcpy(y, w + m, sizeof(double) * m);
@@ -328,8 +334,10 @@ void solve_one(int64_t num, int64_t m, const FactorIn& f, const double* r, const
 }
 
 // Solves M^T y = c; c has N + 1 node blocks, y is (r part: N blocks, boundary part: 1 block).
-void solve_t_one(int64_t num, int64_t m, const FactorIn& f, const double* c, double* yr,
+template <int M>
+void solve_t_one(int64_t num, int64_t m_dyn, const FactorIn& f, const double* c, double* yr,
                  double* ybc, std::vector<double>& work) {
+  const int64_t m = M > 0 ? M : m_dyn;
   const int64_t mm = m * m, r2 = 2 * m;
   work.resize(static_cast<size_t>(2 * r2));
   double* z = work.data();
@@ -371,9 +379,53 @@ void solve_t_one(int64_t num, int64_t m, const FactorIn& f, const double* c, dou
     double* pair = z;
     std::memcpy(pair, yr + (k - 1) * m, sizeof(double) * m);
     std::memcpy(pair + m, yr + k * m, sizeof(double) * m);
-    apply_reflectors(m, f.refl + (k - 1) * m * r2, f.beta + (k - 1) * m, pair, true);
+    apply_reflectors<M>(m, f.refl + (k - 1) * m * r2, f.beta + (k - 1) * m, pair, true);
     std::memcpy(yr + (k - 1) * m, pair, sizeof(double) * m);
     std::memcpy(yr + k * m, pair + m, sizeof(double) * m);
+  }
+}
+
+// Block sizes known at compile time let the compiler unroll and vectorise the small loops.
+#define JAXROD_BB_CASES(F) \
+  F(1) F(2) F(3) F(4) F(5) F(6) F(7) F(8) F(9) F(10) F(11) F(12) F(13) F(14) F(15) F(16)
+
+using FactorFn = decltype(&factor_one<0>);
+using SolveFn = decltype(&solve_one<0>);
+using SolveTFn = decltype(&solve_t_one<0>);
+
+FactorFn pick_factor(int64_t m) {
+  switch (m) {
+#define JAXROD_CASE(K) \
+  case K:              \
+    return &factor_one<K>;
+    JAXROD_BB_CASES(JAXROD_CASE)
+#undef JAXROD_CASE
+    default:
+      return &factor_one<0>;
+  }
+}
+
+SolveFn pick_solve(int64_t m) {
+  switch (m) {
+#define JAXROD_CASE(K) \
+  case K:              \
+    return &solve_one<K>;
+    JAXROD_BB_CASES(JAXROD_CASE)
+#undef JAXROD_CASE
+    default:
+      return &solve_one<0>;
+  }
+}
+
+SolveTFn pick_solve_t(int64_t m) {
+  switch (m) {
+#define JAXROD_CASE(K) \
+  case K:              \
+    return &solve_t_one<K>;
+    JAXROD_BB_CASES(JAXROD_CASE)
+#undef JAXROD_CASE
+    default:
+      return &solve_t_one<0>;
   }
 }
 
@@ -394,6 +446,7 @@ ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 refl, RF64 beta, RF6
     return bad("operand batch shapes do not broadcast");
   if (num < 1 || m < 1) return bad("need N >= 1 and m >= 1");
   const int64_t steps = num - 1, mm = m * m, r2 = 2 * m;
+  const FactorFn factor = pick_factor(m);
   std::vector<double> work;
   std::vector<int32_t> iwork;
   const int64_t total = count(batch);
@@ -402,7 +455,7 @@ ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 refl, RF64 beta, RF6
                rmat->typed_data() + p * steps * mm,     gp->typed_data() + p * steps * mm,
                fp->typed_data() + p * steps * mm,       flu->typed_data() + p * r2 * r2,
                piv->typed_data() + p * r2};
-    factor_one(num, m, a.typed_data() + offset(oa, batch, p),
+    factor(num, m, a.typed_data() + offset(oa, batch, p),
                b.typed_data() + offset(ob, batch, p), ca.typed_data() + offset(oca, batch, p),
                cb.typed_data() + offset(ocb, batch, p), &out, logdet->typed_data() + p,
                sign->typed_data() + p, work, iwork);
@@ -420,11 +473,12 @@ ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {
       !make_operand(ca.dimensions(), 2, batch, oca) ||
       !make_operand(cb.dimensions(), 2, batch, ocb))
     return bad("operand batch shapes do not broadcast");
+  const FactorFn factor = pick_factor(m);
   std::vector<double> work;
   std::vector<int32_t> iwork;
   const int64_t total = count(batch);
   for (int64_t p = 0; p < total; ++p)
-    factor_one(num, m, a.typed_data() + offset(oa, batch, p),
+    factor(num, m, a.typed_data() + offset(oa, batch, p),
                b.typed_data() + offset(ob, batch, p), ca.typed_data() + offset(oca, batch, p),
                cb.typed_data() + offset(ocb, batch, p), nullptr, logdet->typed_data() + p,
                sign->typed_data() + p, work, iwork);
@@ -470,10 +524,11 @@ ffi::Error SolveImpl(F64 refl, F64 beta, F64 rmat, F64 gp, F64 fp, F64 flu, I32 
     return bad("operand batch shapes do not broadcast");
   if (o.flu.core != 4 * m * m || o.rmat.core != (num - 1) * m * m)
     return bad("factorisation and right-hand side sizes differ");
+  const SolveFn solve = pick_solve(m);
   std::vector<double> work;
   const int64_t total = count(batch);
   for (int64_t p = 0; p < total; ++p)
-    solve_one(num, m, factor_at(refl, beta, rmat, gp, fp, flu, piv, o, batch, p),
+    solve(num, m, factor_at(refl, beta, rmat, gp, fp, flu, piv, o, batch, p),
               r.typed_data() + offset(orr, batch, p), rbc.typed_data() + offset(obc, batch, p),
               x->typed_data() + p * (num + 1) * m, work);
   return ffi::Error::Success();
@@ -492,10 +547,11 @@ ffi::Error SolveTImpl(F64 refl, F64 beta, F64 rmat, F64 gp, F64 fp, F64 flu, I32
     return bad("operand batch shapes do not broadcast");
   if (num < 1 || o.flu.core != 4 * m * m || o.rmat.core != (num - 1) * m * m)
     return bad("factorisation and right-hand side sizes differ");
+  const SolveTFn solve_t = pick_solve_t(m);
   std::vector<double> work;
   const int64_t total = count(batch);
   for (int64_t p = 0; p < total; ++p)
-    solve_t_one(num, m, factor_at(refl, beta, rmat, gp, fp, flu, piv, o, batch, p),
+    solve_t(num, m, factor_at(refl, beta, rmat, gp, fp, flu, piv, o, batch, p),
                 c.typed_data() + offset(oc, batch, p), yr->typed_data() + p * num * m,
                 ybc->typed_data() + p * m, work);
   return ffi::Error::Success();

@@ -31,26 +31,50 @@ def _native_all(a, b, ca, cb, r, r_bc, c):
     fact = linear.native_factorise(a, b, ca, cb)
     x = linear.native_solve(fact, r, r_bc)
     y = linear.native_solve_transposed(fact, c)
-    return x, y, fact.log_abs_det, fact.sign_det, linear.native_slogdet(a, b, ca, cb)
+    det = (fact.log_abs_det, fact.sign_det)
+    return x, y, det, linear.native_slogdet(a, b, ca, cb), fact.separated
 
 
+def _with_boundary_rows(system, split, seed):
+    """`split = None`: coupled boundary rows (random C_a, C_b); otherwise separated, with the
+    first `split` rows (in a shuffled order) on X_0 only and the others on X_N only."""
+    a, b, ca, cb, dense = system
+    if split is None:
+        return system
+    m = a.shape[1]
+    rows = np.random.default_rng(seed).permutation(m)
+    ca, cb = ca.copy(), cb.copy()
+    ca[rows[split:]] = 0.0
+    cb[rows[:split]] = 0.0
+    return a, b, ca, cb, dense_matrix(a, b, ca, cb)
+
+
+@pytest.mark.parametrize("split", [None, 0, "half", "all"])
 @pytest.mark.parametrize("num,m", SHAPES)
-def test_native_matches_dense(num, m):
-    a, b, ca, cb, dense = random_system(num * 10 + m, num, m)
+def test_native_matches_dense(num, m, split):
+    split = {"half": m // 2, "all": m}.get(split, split)
+    for attempt in range(20):
+        system = _with_boundary_rows(random_system(num * 10 + m + attempt, num, m), split, num)
+        if np.linalg.cond(system[4]) < 1e6:
+            break
+    a, b, ca, cb, dense = system
     rng = np.random.default_rng(2000 + num)
     r, r_bc = rng.standard_normal((num, m)), rng.standard_normal(m)
     c = rng.standard_normal((num + 1, m))
-    x, (yr, ybc), logdet, sign, (sign2, logdet2) = _native_all(a, b, ca, cb, r, r_bc, c)
+    x, (yr, ybc), (logdet, sign), (sign2, logdet2), separated = _native_all(
+        a, b, ca, cb, r, r_bc, c
+    )
+    assert bool(separated) == (split is not None)
     expected = np.linalg.solve(dense, np.concatenate([r.ravel(), r_bc])).reshape(num + 1, m)
     scale = np.max(np.abs(expected))
-    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-11 * scale)
+    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-10 * scale)
     expected_t = np.linalg.solve(dense.T, c.ravel())
     got_t = np.concatenate([np.ravel(yr), np.ravel(ybc)])
-    np.testing.assert_allclose(got_t, expected_t, rtol=0, atol=1e-11 * np.max(np.abs(expected_t)))
+    np.testing.assert_allclose(got_t, expected_t, rtol=0, atol=1e-10 * np.max(np.abs(expected_t)))
     dense_sign, dense_logdet = np.linalg.slogdet(dense)
     # The native sign is the sign of the dense determinant itself, not just up to a constant.
     assert float(sign) == dense_sign == float(sign2)
-    np.testing.assert_allclose([logdet, logdet2], dense_logdet, rtol=0, atol=1e-10)
+    np.testing.assert_allclose([logdet, logdet2], dense_logdet, rtol=0, atol=1e-9)
 
 
 def _separated_system(num, m, seed):

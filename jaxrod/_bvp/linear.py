@@ -51,25 +51,29 @@ BACKENDS = ("auto", "native", "jax")
 # ---------------------------------------------------------------------------------------------
 
 
+def _data_size(num: int, m: int) -> int:
+    # As `data_size` / `ints_size` in block_banded.cc: room for either elimination.
+    return max((num - 1) * (5 * m * m + m) + 4 * m * m, num * 4 * m * m + m * m)
+
+
+def _ints_size(num: int, m: int) -> int:
+    return max(1 + 2 * m, 2 + m + num * m + m)
+
+
 class NativeFactorisation(eqx.Module):
-    """The factorisation computed by the native kernel (see the module docstring).
+    """The factorisation computed by the native kernel (see the module docstring), stored flat:
+    `data` and `ints` hold either elimination (`ints[0]` says which). `log_abs_det` and
+    `sign_det` are those of the whole `(N + 1) m` square system."""
 
-    `log_abs_det` and `sign_det` are those of the whole `(N + 1) m` square system.
-    """
-
-    refl: Float[Array, "steps m 2m"]
-    beta: Float[Array, "steps m"]
-    rmat: Float[Array, "steps m m"]
-    gp: Float[Array, "steps m m"]
-    fp: Float[Array, "steps m m"]
-    flu: Float[Array, "2m 2m"]
-    piv: Array
+    data: Float[Array, " size"]
+    ints: Array
     log_abs_det: Float[Array, ""]
     sign_det: Float[Array, ""]
 
     @property
-    def num_intervals(self) -> int:
-        return self.rmat.shape[-3] + 1
+    def separated(self):
+        """Whether the boundary rows were separated (the cheaper row-pivoted elimination)."""
+        return self.ints[..., 0] == 1
 
 
 def _require_native():
@@ -104,18 +108,11 @@ def native_factorise(
     _require_native()
     a, b, ca, cb = _check_blocks(a, b, ca, cb)
     num, m = a.shape[0], a.shape[1]
-    f64 = jnp.float64
-    steps = num - 1
     shapes = (
-        jax.ShapeDtypeStruct((steps, m, 2 * m), f64),
-        jax.ShapeDtypeStruct((steps, m), f64),
-        jax.ShapeDtypeStruct((steps, m, m), f64),
-        jax.ShapeDtypeStruct((steps, m, m), f64),
-        jax.ShapeDtypeStruct((steps, m, m), f64),
-        jax.ShapeDtypeStruct((2 * m, 2 * m), f64),
-        jax.ShapeDtypeStruct((2 * m,), jnp.int32),
-        jax.ShapeDtypeStruct((), f64),
-        jax.ShapeDtypeStruct((), f64),
+        jax.ShapeDtypeStruct((_data_size(num, m),), jnp.float64),
+        jax.ShapeDtypeStruct((_ints_size(num, m),), jnp.int32),
+        jax.ShapeDtypeStruct((), jnp.float64),
+        jax.ShapeDtypeStruct((), jnp.float64),
     )
     out = jax.ffi.ffi_call("jaxrod_bb_factorise", shapes, vmap_method="expand_dims")(a, b, ca, cb)
     return NativeFactorisation(*out)
@@ -133,7 +130,7 @@ def native_slogdet(a, b, ca, cb) -> tuple[Float[Array, ""], Float[Array, ""]]:
 
 
 def _factor_args(fact: NativeFactorisation):
-    return (fact.refl, fact.beta, fact.rmat, fact.gp, fact.fp, fact.flu, fact.piv)
+    return (fact.data, fact.ints)
 
 
 def native_solve(

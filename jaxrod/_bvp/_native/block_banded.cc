@@ -385,175 +385,425 @@ void solve_t_one(int64_t num, int64_t m_dyn, const FactorIn& f, const double* c,
   }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Separated boundary rows: the COLSYS/COLNEW almost-block-diagonal elimination.
+//
+// When every boundary row involves only X_0 (k_a rows, set S_a) or only X_N (the other m - k_a),
+// the rows are reordered as [S_a rows; interval 0; ...; interval N-1; S_b rows]. The matrix is
+// then almost block diagonal and Gaussian elimination with row pivoting inside each block
+// (de Boor & Weiss, SOLVEBLOK, used by COLSYS/COLNEW) needs no fill: step k eliminates X_k from
+// the (k_a + m) x 2m panel [E_k, 0; A_k, B_k], where E_k are the k_a rows left over on X_k, and
+// leaves k_a rows on X_{k+1}. The last m x m block [E_N; D_b] is factorised by pivoted LU.
+// This is about six times cheaper than the orthogonal elimination above.
+// ---------------------------------------------------------------------------------------------
+
+bool separated(int64_t m, const double* ca, const double* cb, int32_t* order, int64_t& ka) {
+  std::vector<int32_t> rest;
+  ka = 0;
+  for (int64_t i = 0; i < m; ++i) {
+    bool a_zero = true, b_zero = true;
+    for (int64_t c = 0; c < m; ++c) {
+      a_zero = a_zero && ca[i * m + c] == 0.0;
+      b_zero = b_zero && cb[i * m + c] == 0.0;
+    }
+    if (!a_zero && !b_zero) return false;
+    if (b_zero)
+      order[ka++] = static_cast<int32_t>(i);
+    else
+      rest.push_back(static_cast<int32_t>(i));
+  }
+  for (size_t i = 0; i < rest.size(); ++i) order[ka + i] = rest[i];
+  return true;
+}
+
+// Pivoted elimination of the first m columns of a `rows x cols` panel (row stride `ld`).
+template <int M>
+void panel_lu(int64_t m_dyn, int64_t rows, int64_t cols, int64_t ld, double* w, int32_t* piv,
+              double& logdet, double& sign) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  for (int64_t j = 0; j < m; ++j) {
+    int64_t p = j;
+    double best = std::fabs(w[j * ld + j]);
+    for (int64_t i = j + 1; i < rows; ++i) {
+      double v = std::fabs(w[i * ld + j]);
+      if (v > best) best = v, p = i;
+    }
+    piv[j] = static_cast<int32_t>(p);
+    if (p != j) {
+      for (int64_t c = 0; c < cols; ++c) std::swap(w[j * ld + c], w[p * ld + c]);
+      sign = -sign;
+    }
+    double d = w[j * ld + j];
+    if (d == 0.0) {
+      logdet = -std::numeric_limits<double>::infinity();
+      sign = 0.0;
+      continue;
+    }
+    logdet += std::log(std::fabs(d));
+    if (d < 0) sign = -sign;
+    const double inv = 1.0 / d;
+    for (int64_t i = j + 1; i < rows; ++i) {
+      double l = w[i * ld + j] * inv;
+      w[i * ld + j] = l;
+      if (l != 0.0)
+        for (int64_t c = j + 1; c < cols; ++c) w[i * ld + c] -= l * w[j * ld + c];
+    }
+  }
+}
+
+// Forward transform of a panel right-hand side: the row interchanges (stored LAPACK-style, whole
+// rows swapped), then the unit lower trapezoidal factor.
+void panel_forward(int64_t m, int64_t rows, int64_t ld, const double* w, const int32_t* piv,
+                   double* v) {
+  for (int64_t j = 0; j < m; ++j)
+    if (piv[j] != j) std::swap(v[j], v[piv[j]]);
+  for (int64_t j = 0; j < m; ++j) {
+    const double vj = v[j];
+    if (vj != 0.0)
+      for (int64_t i = j + 1; i < rows; ++i) v[i] -= w[i * ld + j] * vj;
+  }
+}
+
+// Its transpose.
+void panel_backward_t(int64_t m, int64_t rows, int64_t ld, const double* w, const int32_t* piv,
+                      double* v) {
+  for (int64_t j = m; j-- > 0;) {
+    double s = v[j];
+    for (int64_t i = j + 1; i < rows; ++i) s -= w[i * ld + j] * v[i];
+    v[j] = s;
+  }
+  for (int64_t j = m; j-- > 0;)
+    if (piv[j] != j) std::swap(v[j], v[piv[j]]);
+}
+
+// Flat storage: data = [panels (N, 2m, 2m) | final (m, m)], ints = [mode, k_a, order (m),
+// panel pivots (N, m), final pivots (m)].
+struct AbdLayout {
+  int64_t panels, final_, order, ppiv, fpiv;
+};
+AbdLayout abd_layout(int64_t num, int64_t m) {
+  return AbdLayout{0, num * 4 * m * m, 2, 2 + m, 2 + m + num * m};
+}
+
+template <int M>
+void abd_factor(int64_t num, int64_t m_dyn, const double* a, const double* b, const double* ca,
+                const double* cb, int64_t ka, double* data, int32_t* ints, double& logdet,
+                double& sign, std::vector<double>& work) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t mm = m * m, ld = 2 * m, rows = ka + m;
+  const AbdLayout L = abd_layout(num, m);
+  const int32_t* order = ints + L.order;
+  // Parity of the row reordering: S_a rows in front of the N m interval rows, and the stable
+  // partition of the boundary rows into S_a, S_b.
+  int64_t inversions = 0;
+  for (int64_t i = 0; i < m; ++i)
+    for (int64_t j = i + 1; j < m; ++j)
+      if (order[i] > order[j]) ++inversions;
+  if ((inversions + ka * num * m) % 2 == 1) sign = -sign;
+  work.resize(static_cast<size_t>(mm));
+  double* e = work.data();  // k_a x m rows left over on the current node
+  for (int64_t i = 0; i < ka; ++i)
+    for (int64_t c = 0; c < m; ++c) e[i * m + c] = ca[order[i] * m + c];
+  for (int64_t k = 0; k < num; ++k) {
+    double* w = data + L.panels + k * ld * ld;
+    for (int64_t i = 0; i < ka; ++i)
+      for (int64_t c = 0; c < m; ++c) {
+        w[i * ld + c] = e[i * m + c];
+        w[i * ld + m + c] = 0.0;
+      }
+    const double* ak = a + k * mm;
+    const double* bk = b + k * mm;
+    for (int64_t i = 0; i < m; ++i)
+      for (int64_t c = 0; c < m; ++c) {
+        w[(ka + i) * ld + c] = ak[i * m + c];
+        w[(ka + i) * ld + m + c] = bk[i * m + c];
+      }
+    panel_lu<M>(m, rows, 2 * m, ld, w, ints + L.ppiv + k * m, logdet, sign);
+    for (int64_t i = 0; i < ka; ++i)
+      for (int64_t c = 0; c < m; ++c) e[i * m + c] = w[(m + i) * ld + m + c];
+  }
+  double* f = data + L.final_;
+  for (int64_t i = 0; i < ka; ++i)
+    for (int64_t c = 0; c < m; ++c) f[i * m + c] = e[i * m + c];
+  for (int64_t i = ka; i < m; ++i)
+    for (int64_t c = 0; c < m; ++c) f[i * m + c] = cb[order[i] * m + c];
+  lu_factor(m, f, ints + L.fpiv, logdet, sign);
+}
+
+template <int M>
+void abd_solve(int64_t num, int64_t m_dyn, const double* data, const int32_t* ints,
+               const double* r, const double* rbc, double* x, std::vector<double>& work) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t ld = 2 * m, ka = ints[1], rows = ka + m;
+  const AbdLayout L = abd_layout(num, m);
+  const int32_t* order = ints + L.order;
+  work.resize(static_cast<size_t>(2 * m));
+  double* v = work.data();
+  for (int64_t i = 0; i < ka; ++i) v[i] = rbc[order[i]];
+  for (int64_t k = 0; k < num; ++k) {
+    const double* w = data + L.panels + k * ld * ld;
+    for (int64_t i = 0; i < m; ++i) v[ka + i] = r[k * m + i];
+    panel_forward(m, rows, ld, w, ints + L.ppiv + k * m, v);
+    std::memcpy(x + k * m, v, sizeof(double) * m);
+    for (int64_t i = 0; i < ka; ++i) v[i] = v[m + i];
+  }
+  double* xn = x + num * m;
+  for (int64_t i = 0; i < ka; ++i) xn[i] = v[i];
+  for (int64_t i = ka; i < m; ++i) xn[i] = rbc[order[i]];
+  lu_solve(m, data + L.final_, ints + L.fpiv, xn);
+  for (int64_t k = num - 1; k >= 0; --k) {
+    const double* w = data + L.panels + k * ld * ld;
+    double* xk = x + k * m;
+    const double* xnext = x + (k + 1) * m;
+    for (int64_t i = m; i-- > 0;) {
+      double s = xk[i];
+      for (int64_t c = 0; c < m; ++c) s -= w[i * ld + m + c] * xnext[c];
+      for (int64_t c = i + 1; c < m; ++c) s -= w[i * ld + c] * xk[c];
+      xk[i] = s / w[i * ld + i];
+    }
+  }
+}
+
+template <int M>
+void abd_solve_t(int64_t num, int64_t m_dyn, const double* data, const int32_t* ints,
+                 const double* c, double* yr, double* ybc, std::vector<double>& work) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t ld = 2 * m, ka = ints[1], rows = ka + m;
+  const AbdLayout L = abd_layout(num, m);
+  const int32_t* order = ints + L.order;
+  // z lives in the reordered row space: positions [S_a (k_a) | intervals (N m) | S_b].
+  const int64_t total = (num + 1) * m;
+  work.resize(static_cast<size_t>(total));
+  double* z = work.data();
+  // U^T w = c, block by block; w_k (the pivot rows of panel k) sits at z[k m .. k m + m).
+  for (int64_t k = 0; k < num; ++k) {
+    const double* w = data + L.panels + k * ld * ld;
+    double* wk = z + k * m;
+    for (int64_t i = 0; i < m; ++i) wk[i] = c[k * m + i];
+    if (k >= 1) {
+      const double* wp = data + L.panels + (k - 1) * ld * ld;
+      const double* prev = z + (k - 1) * m;
+      for (int64_t i = 0; i < m; ++i)
+        for (int64_t cc = 0; cc < m; ++cc) wk[cc] -= wp[i * ld + m + cc] * prev[i];
+    }
+    for (int64_t i = 0; i < m; ++i) {
+      double s = wk[i];
+      for (int64_t cc = 0; cc < i; ++cc) s -= w[cc * ld + i] * wk[cc];
+      wk[i] = s / w[i * ld + i];
+    }
+  }
+  double* wn = z + num * m;
+  for (int64_t i = 0; i < m; ++i) wn[i] = c[num * m + i];
+  {
+    const double* wp = data + L.panels + (num - 1) * ld * ld;
+    const double* prev = z + (num - 1) * m;
+    for (int64_t i = 0; i < m; ++i)
+      for (int64_t cc = 0; cc < m; ++cc) wn[cc] -= wp[i * ld + m + cc] * prev[i];
+  }
+  lu_solve_t(m, data + L.final_, ints + L.fpiv, wn);
+  // Undo the panel transforms, last first: panel k acts on positions [k m, k m + k_a + m).
+  for (int64_t k = num - 1; k >= 0; --k) {
+    const double* w = data + L.panels + k * ld * ld;
+    panel_backward_t(m, rows, ld, w, ints + L.ppiv + k * m, z + k * m);
+  }
+  // Back to the natural row order: S_a rows, then intervals, then S_b rows.
+  for (int64_t i = 0; i < ka; ++i) ybc[order[i]] = z[i];
+  std::memcpy(yr, z + ka, sizeof(double) * num * m);
+  for (int64_t i = ka; i < m; ++i) ybc[order[i]] = z[num * m + i];
+}
+
+// ---------------------------------------------------------------------------------------------
+// One flat factorisation per problem: data (f64) and ints (int32); ints[0] is the method.
+// QR layout: data = [refl (S, m, 2m) | beta (S, m) | rmat | gp | fp (S, m, m) | flu (2m, 2m)],
+//            ints = [0, piv (2m)].
+// ---------------------------------------------------------------------------------------------
+
+int64_t qr_data_size(int64_t num, int64_t m) { return (num - 1) * (5 * m * m + m) + 4 * m * m; }
+int64_t abd_data_size(int64_t num, int64_t m) { return num * 4 * m * m + m * m; }
+int64_t data_size(int64_t num, int64_t m) {
+  return std::max(qr_data_size(num, m), abd_data_size(num, m));
+}
+int64_t ints_size(int64_t num, int64_t m) { return std::max(1 + 2 * m, 2 + m + num * m + m); }
+
+Factor qr_pointers(int64_t num, int64_t m, double* data, int32_t* ints) {
+  const int64_t s = num - 1, mm = m * m;
+  double* refl = data;
+  double* beta = refl + s * m * 2 * m;
+  double* rmat = beta + s * m;
+  double* gp = rmat + s * mm;
+  double* fp = gp + s * mm;
+  double* flu = fp + s * mm;
+  return Factor{refl, beta, rmat, gp, fp, flu, ints + 1};
+}
+
+FactorIn qr_in(int64_t num, int64_t m, const double* data, const int32_t* ints) {
+  Factor f = qr_pointers(num, m, const_cast<double*>(data), const_cast<int32_t*>(ints));
+  return FactorIn{f.refl, f.beta, f.rmat, f.gp, f.fp, f.flu, f.piv};
+}
+
+template <int M>
+void factor_problem(int64_t num, int64_t m, const double* a, const double* b, const double* ca,
+                    const double* cb, double* data, int32_t* ints, double* logdet,
+                    double* sign, bool store, std::vector<double>& work,
+                    std::vector<int32_t>& iwork) {
+  int64_t ka = 0;
+  if (separated(m, ca, cb, ints + 2, ka)) {
+    ints[0] = 1;
+    ints[1] = static_cast<int32_t>(ka);
+    double ld = 0.0, sg = 1.0;
+    abd_factor<M>(num, m, a, b, ca, cb, ka, data, ints, ld, sg, work);
+    *logdet = ld;
+    *sign = sg;
+    return;
+  }
+  ints[0] = 0;
+  Factor f = qr_pointers(num, m, data, ints);
+  factor_one<M>(num, m, a, b, ca, cb, store ? &f : nullptr, logdet, sign, work, iwork);
+}
+
+template <int M>
+void solve_problem(int64_t num, int64_t m, const double* data, const int32_t* ints,
+                   const double* r, const double* rbc, double* x, std::vector<double>& work) {
+  if (ints[0] == 1)
+    abd_solve<M>(num, m, data, ints, r, rbc, x, work);
+  else
+    solve_one<M>(num, m, qr_in(num, m, data, ints), r, rbc, x, work);
+}
+
+template <int M>
+void solve_t_problem(int64_t num, int64_t m, const double* data, const int32_t* ints,
+                     const double* c, double* yr, double* ybc, std::vector<double>& work) {
+  if (ints[0] == 1)
+    abd_solve_t<M>(num, m, data, ints, c, yr, ybc, work);
+  else
+    solve_t_one<M>(num, m, qr_in(num, m, data, ints), c, yr, ybc, work);
+}
+
 // Block sizes known at compile time let the compiler unroll and vectorise the small loops.
 #define JAXROD_BB_CASES(F) \
   F(1) F(2) F(3) F(4) F(5) F(6) F(7) F(8) F(9) F(10) F(11) F(12) F(13) F(14) F(15) F(16)
 
-using FactorFn = decltype(&factor_one<0>);
-using SolveFn = decltype(&solve_one<0>);
-using SolveTFn = decltype(&solve_t_one<0>);
+using FactorFn = decltype(&factor_problem<0>);
+using SolveFn = decltype(&solve_problem<0>);
+using SolveTFn = decltype(&solve_t_problem<0>);
 
-FactorFn pick_factor(int64_t m) {
-  switch (m) {
-#define JAXROD_CASE(K) \
-  case K:              \
-    return &factor_one<K>;
-    JAXROD_BB_CASES(JAXROD_CASE)
-#undef JAXROD_CASE
-    default:
-      return &factor_one<0>;
+#define JAXROD_PICK(NAME, TYPE, FN)   \
+  TYPE NAME(int64_t m) {              \
+    switch (m) {                      \
+      JAXROD_BB_CASES(JAXROD_CASE_##FN) \
+      default:                        \
+        return &FN<0>;                \
+    }                                 \
   }
-}
-
-SolveFn pick_solve(int64_t m) {
-  switch (m) {
-#define JAXROD_CASE(K) \
-  case K:              \
-    return &solve_one<K>;
-    JAXROD_BB_CASES(JAXROD_CASE)
-#undef JAXROD_CASE
-    default:
-      return &solve_one<0>;
-  }
-}
-
-SolveTFn pick_solve_t(int64_t m) {
-  switch (m) {
-#define JAXROD_CASE(K) \
-  case K:              \
-    return &solve_t_one<K>;
-    JAXROD_BB_CASES(JAXROD_CASE)
-#undef JAXROD_CASE
-    default:
-      return &solve_t_one<0>;
-  }
-}
+#define JAXROD_CASE_factor_problem(K) \
+  case K:                             \
+    return &factor_problem<K>;
+#define JAXROD_CASE_solve_problem(K) \
+  case K:                            \
+    return &solve_problem<K>;
+#define JAXROD_CASE_solve_t_problem(K) \
+  case K:                              \
+    return &solve_t_problem<K>;
+JAXROD_PICK(pick_factor, FactorFn, factor_problem)
+JAXROD_PICK(pick_solve, SolveFn, solve_problem)
+JAXROD_PICK(pick_solve_t, SolveTFn, solve_t_problem)
 
 ffi::Error bad(const std::string& what) {
   return ffi::Error::InvalidArgument("jaxrod block-banded kernel: " + what);
 }
 
-ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 refl, RF64 beta, RF64 rmat, RF64 gp,
-                         RF64 fp, RF64 flu, RI32 piv, RF64 logdet, RF64 sign) {
+ffi::Error factorise_batch(F64& a, F64& b, F64& ca, F64& cb, double* data, int32_t* ints,
+                           double* logdet, double* sign, const std::vector<int64_t>& batch,
+                           bool store) {
   auto da = a.dimensions();
   if (da.size() < 3) return bad("a must have shape (..., N, m, m)");
   const int64_t num = da[da.size() - 3], m = da[da.size() - 1];
-  std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
+  if (num < 1 || m < 1) return bad("need N >= 1 and m >= 1");
   Operand oa, ob, oca, ocb;
   if (!make_operand(da, 3, batch, oa) || !make_operand(b.dimensions(), 3, batch, ob) ||
       !make_operand(ca.dimensions(), 2, batch, oca) ||
       !make_operand(cb.dimensions(), 2, batch, ocb))
     return bad("operand batch shapes do not broadcast");
-  if (num < 1 || m < 1) return bad("need N >= 1 and m >= 1");
-  const int64_t steps = num - 1, mm = m * m, r2 = 2 * m;
   const FactorFn factor = pick_factor(m);
-  std::vector<double> work;
-  std::vector<int32_t> iwork;
+  const int64_t dsize = data_size(num, m), isize = ints_size(num, m);
+  std::vector<double> work, scratch;
+  std::vector<int32_t> iwork, iscratch;
+  if (!store) {
+    scratch.resize(static_cast<size_t>(dsize));
+    iscratch.resize(static_cast<size_t>(isize));
+  }
   const int64_t total = count(batch);
   for (int64_t p = 0; p < total; ++p) {
-    Factor out{refl->typed_data() + p * steps * m * r2, beta->typed_data() + p * steps * m,
-               rmat->typed_data() + p * steps * mm,     gp->typed_data() + p * steps * mm,
-               fp->typed_data() + p * steps * mm,       flu->typed_data() + p * r2 * r2,
-               piv->typed_data() + p * r2};
-    factor(num, m, a.typed_data() + offset(oa, batch, p),
-               b.typed_data() + offset(ob, batch, p), ca.typed_data() + offset(oca, batch, p),
-               cb.typed_data() + offset(ocb, batch, p), &out, logdet->typed_data() + p,
-               sign->typed_data() + p, work, iwork);
+    double* dp = store ? data + p * dsize : scratch.data();
+    int32_t* ip = store ? ints + p * isize : iscratch.data();
+    factor(num, m, a.typed_data() + offset(oa, batch, p), b.typed_data() + offset(ob, batch, p),
+           ca.typed_data() + offset(oca, batch, p), cb.typed_data() + offset(ocb, batch, p), dp,
+           ip, logdet + p, sign + p, store, work, iwork);
   }
   return ffi::Error::Success();
 }
 
-ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {
-  auto da = a.dimensions();
-  if (da.size() < 3) return bad("a must have shape (..., N, m, m)");
-  const int64_t num = da[da.size() - 3], m = da[da.size() - 1];
+ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 data, RI32 ints, RF64 logdet,
+                         RF64 sign) {
   std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
-  Operand oa, ob, oca, ocb;
-  if (!make_operand(da, 3, batch, oa) || !make_operand(b.dimensions(), 3, batch, ob) ||
-      !make_operand(ca.dimensions(), 2, batch, oca) ||
-      !make_operand(cb.dimensions(), 2, batch, ocb))
-    return bad("operand batch shapes do not broadcast");
-  const FactorFn factor = pick_factor(m);
-  std::vector<double> work;
-  std::vector<int32_t> iwork;
-  const int64_t total = count(batch);
-  for (int64_t p = 0; p < total; ++p)
-    factor(num, m, a.typed_data() + offset(oa, batch, p),
-               b.typed_data() + offset(ob, batch, p), ca.typed_data() + offset(oca, batch, p),
-               cb.typed_data() + offset(ocb, batch, p), nullptr, logdet->typed_data() + p,
-               sign->typed_data() + p, work, iwork);
-  return ffi::Error::Success();
+  auto da = a.dimensions();
+  if (da.size() >= 3) {
+    const int64_t num = da[da.size() - 3], m = da[da.size() - 1];
+    auto dd = data->dimensions();
+    auto di = ints->dimensions();
+    if (dd[dd.size() - 1] != data_size(num, m) || di[di.size() - 1] != ints_size(num, m))
+      return bad("factorisation buffers have the wrong size");
+  }
+  return factorise_batch(a, b, ca, cb, data->typed_data(), ints->typed_data(),
+                         logdet->typed_data(), sign->typed_data(), batch, true);
 }
 
-struct FactorOperands {
-  Operand refl, beta, rmat, gp, fp, flu, piv;
-};
-
-bool make_factor(F64& refl, F64& beta, F64& rmat, F64& gp, F64& fp, F64& flu, I32& piv,
-                 const std::vector<int64_t>& batch, FactorOperands& o) {
-  return make_operand(refl.dimensions(), 3, batch, o.refl) &&
-         make_operand(beta.dimensions(), 2, batch, o.beta) &&
-         make_operand(rmat.dimensions(), 3, batch, o.rmat) &&
-         make_operand(gp.dimensions(), 3, batch, o.gp) &&
-         make_operand(fp.dimensions(), 3, batch, o.fp) &&
-         make_operand(flu.dimensions(), 2, batch, o.flu) &&
-         make_operand(piv.dimensions(), 1, batch, o.piv);
+ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {
+  std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
+  return factorise_batch(a, b, ca, cb, nullptr, nullptr, logdet->typed_data(),
+                         sign->typed_data(), batch, false);
 }
 
-FactorIn factor_at(F64& refl, F64& beta, F64& rmat, F64& gp, F64& fp, F64& flu, I32& piv,
-                   const FactorOperands& o, const std::vector<int64_t>& batch, int64_t p) {
-  return FactorIn{refl.typed_data() + offset(o.refl, batch, p),
-                  beta.typed_data() + offset(o.beta, batch, p),
-                  rmat.typed_data() + offset(o.rmat, batch, p),
-                  gp.typed_data() + offset(o.gp, batch, p),
-                  fp.typed_data() + offset(o.fp, batch, p),
-                  flu.typed_data() + offset(o.flu, batch, p),
-                  piv.typed_data() + offset(o.piv, batch, p)};
-}
-
-ffi::Error SolveImpl(F64 refl, F64 beta, F64 rmat, F64 gp, F64 fp, F64 flu, I32 piv, F64 r,
-                     F64 rbc, RF64 x) {
+ffi::Error SolveImpl(F64 data, I32 ints, F64 r, F64 rbc, RF64 x) {
   auto dr = r.dimensions();
   if (dr.size() < 2) return bad("r must have shape (..., N, m)");
   const int64_t num = dr[dr.size() - 2], m = dr[dr.size() - 1];
   std::vector<int64_t> batch = batch_of(x->dimensions(), 2);
-  FactorOperands o;
-  Operand orr, obc;
-  if (!make_factor(refl, beta, rmat, gp, fp, flu, piv, batch, o) ||
-      !make_operand(dr, 2, batch, orr) || !make_operand(rbc.dimensions(), 1, batch, obc))
+  Operand od, oi, orr, obc;
+  if (!make_operand(data.dimensions(), 1, batch, od) ||
+      !make_operand(ints.dimensions(), 1, batch, oi) || !make_operand(dr, 2, batch, orr) ||
+      !make_operand(rbc.dimensions(), 1, batch, obc))
     return bad("operand batch shapes do not broadcast");
-  if (o.flu.core != 4 * m * m || o.rmat.core != (num - 1) * m * m)
+  if (num < 1 || od.core != data_size(num, m) || oi.core != ints_size(num, m))
     return bad("factorisation and right-hand side sizes differ");
   const SolveFn solve = pick_solve(m);
   std::vector<double> work;
   const int64_t total = count(batch);
   for (int64_t p = 0; p < total; ++p)
-    solve(num, m, factor_at(refl, beta, rmat, gp, fp, flu, piv, o, batch, p),
-              r.typed_data() + offset(orr, batch, p), rbc.typed_data() + offset(obc, batch, p),
-              x->typed_data() + p * (num + 1) * m, work);
+    solve(num, m, data.typed_data() + offset(od, batch, p),
+          ints.typed_data() + offset(oi, batch, p), r.typed_data() + offset(orr, batch, p),
+          rbc.typed_data() + offset(obc, batch, p), x->typed_data() + p * (num + 1) * m, work);
   return ffi::Error::Success();
 }
 
-ffi::Error SolveTImpl(F64 refl, F64 beta, F64 rmat, F64 gp, F64 fp, F64 flu, I32 piv, F64 c,
-                      RF64 yr, RF64 ybc) {
+ffi::Error SolveTImpl(F64 data, I32 ints, F64 c, RF64 yr, RF64 ybc) {
   auto dc = c.dimensions();
   if (dc.size() < 2) return bad("c must have shape (..., N + 1, m)");
   const int64_t num = dc[dc.size() - 2] - 1, m = dc[dc.size() - 1];
   std::vector<int64_t> batch = batch_of(ybc->dimensions(), 1);
-  FactorOperands o;
-  Operand oc;
-  if (!make_factor(refl, beta, rmat, gp, fp, flu, piv, batch, o) ||
-      !make_operand(dc, 2, batch, oc))
+  Operand od, oi, oc;
+  if (!make_operand(data.dimensions(), 1, batch, od) ||
+      !make_operand(ints.dimensions(), 1, batch, oi) || !make_operand(dc, 2, batch, oc))
     return bad("operand batch shapes do not broadcast");
-  if (num < 1 || o.flu.core != 4 * m * m || o.rmat.core != (num - 1) * m * m)
+  if (num < 1 || od.core != data_size(num, m) || oi.core != ints_size(num, m))
     return bad("factorisation and right-hand side sizes differ");
   const SolveTFn solve_t = pick_solve_t(m);
   std::vector<double> work;
   const int64_t total = count(batch);
   for (int64_t p = 0; p < total; ++p)
-    solve_t(num, m, factor_at(refl, beta, rmat, gp, fp, flu, piv, o, batch, p),
-                c.typed_data() + offset(oc, batch, p), yr->typed_data() + p * num * m,
-                ybc->typed_data() + p * m, work);
+    solve_t(num, m, data.typed_data() + offset(od, batch, p),
+            ints.typed_data() + offset(oi, batch, p), c.typed_data() + offset(oc, batch, p),
+            yr->typed_data() + p * num * m, ybc->typed_data() + p * m, work);
   return ffi::Error::Success();
 }
 
@@ -565,11 +815,6 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedFactorise, FactoriseImpl,
                                   .Arg<F64>()
                                   .Arg<F64>()
                                   .Arg<F64>()
-                                  .Ret<F64>()
-                                  .Ret<F64>()
-                                  .Ret<F64>()
-                                  .Ret<F64>()
-                                  .Ret<F64>()
                                   .Ret<F64>()
                                   .Ret<I32>()
                                   .Ret<F64>()
@@ -587,11 +832,6 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedSlogdet, SlogdetImpl,
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedSolve, SolveImpl,
                               ffi::Ffi::Bind()
                                   .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
                                   .Arg<I32>()
                                   .Arg<F64>()
                                   .Arg<F64>()
@@ -599,11 +839,6 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedSolve, SolveImpl,
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedSolveTransposed, SolveTImpl,
                               ffi::Ffi::Bind()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
-                                  .Arg<F64>()
                                   .Arg<F64>()
                                   .Arg<I32>()
                                   .Arg<F64>()

@@ -59,7 +59,6 @@ from ._buckling.normal_form import (  # noqa: E402
     infinite_rod_transition as infinite_rod_transition,
     normal_form as normal_form,
     pitchfork_phase_diagram as pitchfork_phase_diagram,
-    plot_pitchfork_phase_diagram as plot_pitchfork_phase_diagram,
 )
 from ._buckling.pitchfork import Pitchfork as Pitchfork, pitchfork as pitchfork  # noqa: E402
 from ._buckling.rod import (  # noqa: E402
@@ -159,6 +158,10 @@ from ._plots.homeostasis import (  # noqa: E402
     plot_homeostasis_profiles as plot_homeostasis_profiles,
     plot_material_points as plot_material_points,
 )
+from ._plots.normal_form import (  # noqa: E402
+    plot_pitchfork_phase_diagram as plot_pitchfork_phase_diagram,
+)
+from ._plots.sweep import plot_growth_phase_diagram as plot_growth_phase_diagram  # noqa: E402
 from ._profiles import (  # noqa: E402
     AbstractProfile as AbstractProfile,
     Constant as Constant,
@@ -222,7 +225,6 @@ from ._straight.sweep import (  # noqa: E402
     default_k_values as default_k_values,
     default_mu_values as default_mu_values,
     growth_sweep as growth_sweep,
-    plot_growth_phase_diagram as plot_growth_phase_diagram,
 )
 
 __version__ = importlib.metadata.version("jaxrod")

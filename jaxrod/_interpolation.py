@@ -1,12 +1,91 @@
-"""Fields on the state grid of a rod (mesh nodes and interval midpoints of `[0, 1]`):
-cumulative integrals and smooth interpolation."""
+"""Piecewise cubic Hermite interpolation: the one home of every C^1 interpolant in jaxrod.
+
+Used for BVP solutions (node values and derivatives, [`jaxrod.Solution`][]), for the slow fields
+on the state grid of the Chapter 3 and Chapter 4 rods (finite-difference slopes), and for the
+refinement of extrema and the inversion of monotone interpolants.
+"""
 
 import jax.numpy as jnp
 
-from ._bvp.solution import hermite_evaluate
 from ._custom_types import Array, Float
 
-__all__ = ["cumulative_integral", "smooth_interp"]
+__all__ = [
+    "cumulative_integral",
+    "hermite_basis",
+    "hermite_cell",
+    "hermite_derivative_basis",
+    "hermite_evaluate",
+    "hermite_scalar",
+    "nonuniform_slopes",
+    "smooth_interp",
+    "uniform_slopes",
+]
+
+
+def hermite_basis(t):
+    """The cubic Hermite basis `(h00, h10, h01, h11)` at `t in [0, 1]` (values at the left and
+    right nodes, then slopes times the interval length)."""
+    return (1 + 2 * t) * (1 - t) ** 2, t * (1 - t) ** 2, t**2 * (3 - 2 * t), t**2 * (t - 1)
+
+
+def hermite_derivative_basis(t):
+    """`d/dt` of [`hermite_basis`][jaxrod._interpolation.hermite_basis]."""
+    dh00 = 6 * t**2 - 6 * t
+    return dh00, 3 * t**2 - 4 * t + 1, -dh00, 3 * t**2 - 2 * t
+
+
+def hermite_cell(t, y0, y1, d0, d1):
+    """The cubic on one cell at local coordinate `t`, with end values `y0, y1` and end slopes
+    `d0, d1` already multiplied by the cell length; returns `(value, d value / dt)`."""
+    h00, h10, h01, h11 = hermite_basis(t)
+    g00, g10, g01, g11 = hermite_derivative_basis(t)
+    return h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1, g00 * y0 + g10 * d0 + g01 * y1 + g11 * d1
+
+
+def hermite_evaluate(mesh, values, derivatives, u):
+    """Evaluate the piecewise cubic Hermite interpolant of `values` (`(nodes, components)`) with
+    node `derivatives` on `mesh` at `u` (scalar or array); returns `u.shape + (components,)`.
+    Outside the mesh the end cells' cubics are extended."""
+    u = jnp.asarray(u, mesh.dtype)
+    flat = jnp.ravel(u)
+    idx = jnp.clip(jnp.searchsorted(mesh, flat, side="right") - 1, 0, mesh.shape[0] - 2)
+    u0, u1 = mesh[idx], mesh[idx + 1]
+    h = u1 - u0
+    safe_h = jnp.where(h > 0, h, 1.0)
+    t = jnp.where(h > 0, (flat - u0) / safe_h, 0.0)[:, None]
+    h = h[:, None]
+    h00, h10, h01, h11 = hermite_basis(t)
+    out = (
+        h00 * values[idx]
+        + h10 * h * derivatives[idx]
+        + h01 * values[idx + 1]
+        + h11 * h * derivatives[idx + 1]
+    )
+    return out.reshape(u.shape + (values.shape[1],))
+
+
+def hermite_scalar(grid, c, dc, x):
+    """`C(x)` from the cubic Hermite interpolant of scalar values `c` and slopes `dc` on
+    `grid`."""
+    return hermite_evaluate(grid, c[:, None], dc[:, None], x)[..., 0]
+
+
+def uniform_slopes(flat, dh):
+    """Node slopes of node values `flat` (leading axis: nodes) on a uniform grid of spacing
+    `dh`: central differences inside, second-order one-sided differences at the ends."""
+    inner = (flat[2:] - flat[:-2]) / (2 * dh)
+    first = (-3 * flat[0] + 4 * flat[1] - flat[2]) / (2 * dh)
+    last = (3 * flat[-1] - 4 * flat[-2] + flat[-3]) / (2 * dh)
+    return jnp.concatenate([first[None], inner, last[None]], axis=0)
+
+
+def nonuniform_slopes(x, y):
+    """Node slopes for C^1 interpolation of `y` on a non-uniform grid `x`: second-order
+    three-point differences inside, one-sided differences at the ends."""
+    h = jnp.diff(x)
+    d = jnp.diff(y) / h
+    inner = (h[1:] * d[:-1] + h[:-1] * d[1:]) / (h[1:] + h[:-1])
+    return jnp.concatenate([d[:1], inner, d[-1:]])
 
 
 def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points ..."]):
@@ -21,29 +100,17 @@ def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points
     flat = values.reshape(values.shape[0], -1)
     if flat.shape[1] == 0:
         return jnp.zeros(jnp.shape(x) + values.shape[1:], values.dtype)
-    slopes = _slopes(flat, grid[1] - grid[0])
+    slopes = uniform_slopes(flat, grid[1] - grid[0])
     out = hermite_evaluate(grid, flat, slopes, x)
     return out.reshape(jnp.shape(x) + values.shape[1:])
 
 
-def _slopes(flat, dh):
-    inner = (flat[2:] - flat[:-2]) / (2 * dh)
-    first = (-3 * flat[0] + 4 * flat[1] - flat[2]) / (2 * dh)
-    last = (3 * flat[-1] - 4 * flat[-2] + flat[-3]) / (2 * dh)
-    return jnp.concatenate([first[None], inner, last[None]], axis=0)
-
-
 def cumulative_integral(values: Float[Array, " points"]) -> Float[Array, " points"]:
     """`C(S0) = int_0^S0 f` at the points of a uniform grid of `[0, 1]`, the exact integral of
-    the [`smooth_interp`][] interpolant (so that, e.g., the length `int gamma` is exactly the
+    the `smooth_interp` interpolant (so that, e.g., the length `int gamma` is exactly the
     arc length of the rod the mechanics solves for): per cell,
     `dh (f_i + f_{i+1}) / 2 + dh^2 (f'_i - f'_{i+1}) / 12`."""
     dh = 1.0 / (values.shape[0] - 1)
-    d = _slopes(values, dh)
+    d = uniform_slopes(values, dh)
     cells = 0.5 * dh * (values[:-1] + values[1:]) + dh**2 / 12 * (d[:-1] - d[1:])
     return jnp.concatenate([jnp.zeros((1,), values.dtype), jnp.cumsum(cells)])
-
-
-def _hermite(grid, c, dc, x):
-    """`C(x)` from the cubic Hermite interpolant of values `c` and slopes `dc` on `grid`."""
-    return hermite_evaluate(grid, c[:, None], dc[:, None], x)[..., 0]

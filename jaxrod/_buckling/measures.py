@@ -6,6 +6,7 @@ import jax.numpy as jnp
 
 from .._bvp.solution import Solution
 from .._custom_types import Array, Float
+from .._interpolation import hermite_cell
 from .rod import NX, NY, THETA, AbstractPlanarRod
 
 
@@ -95,11 +96,7 @@ def max_abs_component(sol: Solution, index: int):
         y0, y1, d0, d1 = vals[j], vals[j + 1], ders[j] * h, ders[j + 1] * h
 
         def cubic(t):
-            h00 = (1 + 2 * t) * (1 - t) ** 2
-            h10 = t * (1 - t) ** 2
-            h01 = t**2 * (3 - 2 * t)
-            h11 = t**2 * (t - 1)
-            return h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1
+            return hermite_cell(t, y0, y1, d0, d1)[0]
 
         d1f = jax.grad(cubic)
         d2f = jax.grad(d1f)

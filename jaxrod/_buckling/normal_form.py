@@ -34,6 +34,7 @@ from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import RESULTS, Guess, Solution
 from .._custom_types import ScalarLike
+from .._misc import shard_batch
 from .critical import CriticalGrowth, _flat_values, numerical_critical_growth
 from .dispersion import buckling_mode, critical_growth, infinite_critical_growth
 from .measures import max_deflection
@@ -601,15 +602,6 @@ class PhaseDiagram(eqx.Module):
         return out
 
 
-def _sharded(fn, *arrays):
-    devices = jax.devices()
-    if len(devices) > 1 and arrays[0].shape[0] % len(devices) == 0:
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("grid",))
-        spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("grid"))
-        arrays = [jax.device_put(a, spec) for a in arrays]
-    return fn(*arrays)
-
-
 @eqx.filter_jit
 def _grid_gamma2(k, length, num_intervals, solver):
     nf = jax.vmap(lambda a, b: _homogeneous_normal_form(a, b, num_intervals, solver))(k, length)
@@ -647,8 +639,8 @@ def pitchfork_phase_diagram(
         pad = batch - kb.shape[0]
         kb = np.concatenate([kb, np.full(pad, kb[-1])])
         lb = np.concatenate([lb, np.full(pad, lb[-1])])
-        out = _sharded(lambda a, b: _grid_gamma2(a, b, num_intervals, solver),
-                       jnp.asarray(kb), jnp.asarray(lb))
+        (kb, lb), _ = shard_batch(jnp.asarray(kb), jnp.asarray(lb), axis_name="grid")
+        out = _grid_gamma2(kb, lb, num_intervals, solver)
         g2.append(np.asarray(out[0])[: batch - pad])
         gs.append(np.asarray(out[1])[: batch - pad])
         ok.append(np.asarray(out[2])[: batch - pad])
@@ -658,23 +650,3 @@ def pitchfork_phase_diagram(
         critical_growth=np.concatenate(gs).reshape(shape),
         converged=np.concatenate(ok).reshape(shape),
     )
-
-
-def plot_pitchfork_phase_diagram(diagram: PhaseDiagram, ax=None, *, infinite_transition=0.38196):
-    """Plot Fig. 2.3: supercritical (orange dots) and subcritical (blue crosses) over
-    `(L0, k)`, with the infinite-rod transition as a dashed line. Returns the axes."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(6, 4.5))
-    ll, kk = np.meshgrid(diagram.length, diagram.k)
-    sup = diagram.supercritical & diagram.converged
-    sub = ~diagram.supercritical & diagram.converged
-    ax.scatter(ll[sup], kk[sup], s=6, c="tab:orange", marker="o", label="supercritical")
-    ax.scatter(ll[sub], kk[sub], s=8, c="navy", marker="x", linewidths=0.6, label="subcritical")
-    if infinite_transition is not None:
-        ax.axhline(infinite_transition, ls="--", c="k", lw=1, label="infinite rod")
-    ax.set_xlabel("$L_0$")
-    ax.set_ylabel("$k$")
-    ax.legend(loc="upper right", fontsize=8)
-    return ax

@@ -1,4 +1,4 @@
-"""The Chapter 2 rod: a planar, growing rod on a Winkler foundation (MODEL.md section 1)."""
+"""The Chapter 2 rod: a planar, growing rod on a Winkler foundation (thesis Section 2.2)."""
 
 import abc
 

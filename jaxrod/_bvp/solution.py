@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, Float, Int, Mesh, NodeValues, ParameterVector
+from .._interpolation import hermite_evaluate
 
 
 class RESULTS(eqxi.Enumeration):
@@ -31,29 +32,6 @@ class RESULTS(eqxi.Enumeration):
         "The requested tolerance was not reached before `max_nodes`: raise `max_nodes` or loosen "
         "`tol`."
     )
-
-
-def hermite_evaluate(mesh, values, derivatives, u):
-    """Evaluate the piecewise cubic Hermite interpolant at `u` (scalar or array)."""
-    u = jnp.asarray(u, mesh.dtype)
-    flat = jnp.ravel(u)
-    idx = jnp.clip(jnp.searchsorted(mesh, flat, side="right") - 1, 0, mesh.shape[0] - 2)
-    u0, u1 = mesh[idx], mesh[idx + 1]
-    h = u1 - u0
-    safe_h = jnp.where(h > 0, h, 1.0)
-    t = jnp.where(h > 0, (flat - u0) / safe_h, 0.0)[:, None]
-    h = h[:, None]
-    h00 = (1 + 2 * t) * (1 - t) ** 2
-    h10 = t * (1 - t) ** 2
-    h01 = t**2 * (3 - 2 * t)
-    h11 = t**2 * (t - 1)
-    out = (
-        h00 * values[idx]
-        + h10 * h * derivatives[idx]
-        + h01 * values[idx + 1]
-        + h11 * h * derivatives[idx + 1]
-    )
-    return out.reshape(u.shape + (values.shape[1],))
 
 
 class Guess(eqx.Module):

@@ -34,7 +34,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "grow",
         help="Chapter 3 morphogenesis: the growing inextensible rod on an evolving foundation",
         description=(
-            "Grow the Chapter 3 rod (MODEL.md section 2) from t = 0.01 to --t, solving the "
+            "Grow the Chapter 3 rod (thesis Section 3.3) from t = 0.01 to --t, solving the "
             "equilibrium quasi-statically, and report the morphology (depth D_a, peak P_a, "
             "width W_a, aspect A_a) and the net axial / foundation stresses as time series. "
             "Stops cleanly, with the reason, if the rod is about to touch itself."
@@ -44,7 +44,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="foundation law (default remodelling)")
     p.add_argument("--k", type=_number("--k", low=0.0), default=868.0,
                    help="foundation stiffness k >= 0 (default 868, the thesis's Chapter 3 "
-                        "value as read in MODEL.md)")
+                        "value, k_f L0^4 / I)")
     p.add_argument("--rho", type=_number("--rho", low=0.0), default=10.0,
                    help="remodelling rate rho >= 0 (default 10)")
     p.add_argument("--nu", type=_number("--nu", low=0.0), default=0.1,

@@ -2,7 +2,7 @@
 
 Solves (4.53)-(4.57) for one `(k, rho)` and reports `g(0)`, `n(1)`, `v(1)`, the sloughing rate
 (4.76), the numerical bimodality classification and the prediction of (4.60)-(4.61). Defaults:
-`mu = 10, n* = -0.5, n(0) = -0.55` (MODEL.md / thesis Section 4.4) and `k = 200, rho = 35`, the
+`mu = 10, n* = -0.5, n(0) = -0.55` (thesis Section 4.4) and `k = 200, rho = 35`, the
 common point of the thesis's Figs. 4.14 (`rho = 35`, varying `k`) and 4.15 (`k = 200`, varying
 `rho`). Wire it into a parser with `add_parser(subparsers)` and dispatch to `run(ns)`.
 """

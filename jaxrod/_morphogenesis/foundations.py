@@ -1,4 +1,4 @@
-"""Evolving foundations of the Chapter 3 growing rod (MODEL.md section 2, (3.12)-(3.21)).
+"""Evolving foundations of the Chapter 3 growing rod (thesis Section 3.3.1, (3.12)-(3.21)).
 
 A foundation ties each material point `S0` of the rod (current position `r = (x, y)`) to an
 attachment point `p(S0)` by a spring. Each foundation is a small, composable piece carrying its
@@ -22,6 +22,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float, Scalar
+from .._misc import as_float as _f, concrete_float as _concrete
 
 __all__ = [
     "AbstractFoundation",
@@ -31,15 +32,10 @@ __all__ = [
 ]
 
 
-def _f(x) -> Float[Array, "..."]:
-    return jnp.asarray(x, dtype=jnp.float64)
-
-
 def _check_positive(name: str, value, strict: bool = False):
     """Raise a `ValueError` for a concrete non-finite or negative (or zero) value."""
-    try:
-        v = float(value)
-    except Exception:  # a tracer: checked at run time by `check`
+    v = _concrete(value)
+    if v is None:  # a tracer: checked at run time by `check`
         return
     ok = v > 0 if strict else v >= 0
     if not (ok and math.isfinite(v)):
@@ -92,7 +88,7 @@ class AbstractFoundation(eqx.Module):
 class ElasticFoundation(AbstractFoundation):
     """Linear elastic springs to fixed attachments: `sigma = k Delta`, `p = (S0, 0)`.
 
-    No evolving state. **Field:** `k >= 0` (default 868, MODEL.md section 2).
+    No evolving state. **Field:** `k >= 0` (default 868 = k_f L0^4 / I, thesis Section 3.4).
     """
 
     k: Float[Array, ""]

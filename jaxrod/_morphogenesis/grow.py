@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float
 from .._evolution.quasistatic import QS_RESULTS, QuasiStaticSolution, evolve
-from .laws import _concrete as _concrete_float, _f
+from .._misc import as_float as _f, concrete_float as _concrete_float
 from .measures import MorphoMeasures, morpho_series
 from .rod import GrowingRod2D, MorphoState
 

@@ -1,4 +1,5 @@
-"""Growth, stiffness and sloughing laws of the Chapter 3 growing rod (MODEL.md section 2).
+"""Growth, stiffness and sloughing laws of the Chapter 3 growing rod (thesis Section 3.3,
+(3.26)-(3.40)).
 
 Each law is a small `eqx.Module` of parameters with one pure method, evaluated on the rod's
 state grid (mesh nodes and interval midpoints of `S0 in [0, 1]`):
@@ -24,6 +25,7 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float, Scalar
 from .._interpolation import smooth_interp
+from .._misc import as_float as _f, concrete_float as _concrete
 
 __all__ = [
     "AbstractGrowth",
@@ -40,17 +42,6 @@ __all__ = [
 ]
 
 FRAMES = ("lagrangian", "eulerian")
-
-
-def _f(x) -> Float[Array, "..."]:
-    return jnp.asarray(x, dtype=jnp.float64)
-
-
-def _concrete(x):
-    try:
-        return float(x)
-    except Exception:
-        return None
 
 
 def _require(name: str, value, *, low=None, high=None, strict_low=False, strict_high=False):

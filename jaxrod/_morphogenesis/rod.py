@@ -1,4 +1,4 @@
-"""The Chapter 3 growing inextensible rod: quasi-static morphogenesis (MODEL.md section 2).
+"""The Chapter 3 growing inextensible rod: quasi-static morphogenesis (thesis Sections 3.2-3.3).
 
 The reference domain is `S0 in [1 - L_mu, L_mu]` (`L_mu = 1`, the whole `[0, 1]`, without
 sloughing), mapped onto the BVP coordinate `u in [0, 1]` by `S0 = 1 - L_mu + (2 L_mu - 1) u`.
@@ -37,7 +37,8 @@ from .._evolution.quasistatic import (
     AbstractQuasiStaticModel,
 )
 from .._geometry import near_contact
-from .._interpolation import _hermite, cumulative_integral, smooth_interp
+from .._interpolation import cumulative_integral, hermite_scalar as _hermite, smooth_interp
+from .._misc import as_float as _f, concrete_float as _concrete_float
 from .foundations import AbstractFoundation, ElasticFoundation
 from .laws import (
     AbstractGrowth,
@@ -47,8 +48,6 @@ from .laws import (
     NoSloughing,
     RodFields,
     UniformGrowth,
-    _concrete as _concrete_float,
-    _f,
 )
 
 __all__ = [

@@ -33,7 +33,7 @@ reverse-mode gradients through the kink step then lose accuracy (~1e-5 relative)
 integrates in two smooth phases: up to the crossing, located by a diffrax `Event` root find, and
 from it to `s = 1` with the feedback off. The solution is C^1 in `s` and in the parameters.
 
-Beyond the profiles (MODEL.md, thesis (4.62)-(4.77)):
+Beyond the profiles (thesis Section 4.4, (4.62)-(4.77)):
 
 - growth in homeostasis, `gamma(s, t) = gamma0 exp(g(0) t + I(s))` with the growth exponent
   `I(s) = int_0^s (g(0) - g(s')) / v(s') ds'` (integrated along with the profiles; the
@@ -60,7 +60,9 @@ import numpy as np
 import optimistix as optx
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
-from .laws import _f, heaviside, wnt
+from .._interpolation import hermite_cell
+from .._misc import as_float as _f, is_concrete as _is_concrete, shard_batch
+from .laws import heaviside, wnt
 
 __all__ = [
     "HOMEOSTASIS_STATUS",
@@ -183,10 +185,6 @@ class HomeostasisSolution(eqx.Module):
     s_end: Float[Array, ""]
     status: Int[Array, ""]
     success: Bool[Array, ""]
-
-
-def _is_concrete(*xs) -> bool:
-    return not any(isinstance(x, jax.core.Tracer) for x in xs)
 
 
 def _parameter_checks(k, rho, mu, n_star, n0, sigma_w):
@@ -454,7 +452,7 @@ def bimodality_threshold(mu, n_star, n0, rho, sigma_w=0.16):
         k_c = -W''(0) / (mu H(n* - n0)) * (rho / g0 + 1),   W''(0) = -2 / sigma_W^2,
         g0 = g(0) = W(0) + mu (n0 - n*) H(n* - n0).
 
-    With the feedback on at the base (`n0 < n*`) this is MODEL.md's (4.61)
+    With the feedback on at the base (`n0 < n*`) this is the thesis's (4.61)
     `2 / (sigma_W^2 mu) * (rho / (1 + mu (n0 - n*)) + 1)`: the analytic phase boundary `k(rho)`
     of Fig. 4.13. If `n0 >= n*` the feedback is off at the base, `g''(0) = W''(0) < 0` and
     `k_c = inf`. Needs `g0 > 0`, i.e. (4.58) `n* - 1/mu < n0`.
@@ -579,12 +577,7 @@ def material_positions(
     f0, f1, d0, d1 = f[j], f[j + 1], df[j] * h, df[j + 1] * h
 
     def hermite(x):
-        x2, x3 = x * x, x * x * x
-        val = (2 * x3 - 3 * x2 + 1) * f0 + (x3 - 2 * x2 + x) * d0
-        val = val + (-2 * x3 + 3 * x2) * f1 + (x3 - x2) * d1
-        der = (6 * x2 - 6 * x) * f0 + (3 * x2 - 4 * x + 1) * d0
-        der = der + (-6 * x2 + 6 * x) * f1 + (3 * x2 - 2 * x) * d1
-        return val, der
+        return hermite_cell(x, f0, f1, d0, d1)
 
     x = jnp.clip((target - f0) / jnp.where(f1 > f0, f1 - f0, 1.0), 0.0, 1.0)
     for _ in range(8):
@@ -806,14 +799,7 @@ def homeostasis_map(
     kk, rr = kk.ravel(), rr.ravel()
     _check_parameters(kk, rr, mu, n_star, n0, sigma_w)
     total = kk.shape[0]
-    devices = jax.devices()
-    if len(devices) > 1:
-        pad = (-total) % len(devices)
-        kk = jnp.concatenate([kk, jnp.full((pad,), kk[-1])])
-        rr = jnp.concatenate([rr, jnp.full((pad,), rr[-1])])
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("points",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("points"))
-        kk, rr = jax.device_put(kk, sharding), jax.device_put(rr, sharding)
+    (kk, rr), _ = shard_batch(kk, rr, axis_name="points")
     out = _map_batch(
         kk,
         rr,

@@ -1,4 +1,4 @@
-"""Mechanochemical growth of a straight 1D rod (thesis chapter 4, MODEL.md section 3).
+"""Mechanochemical growth of a straight 1D rod (thesis Chapter 4, (4.11)-(4.23)).
 
 Contents:
 
@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float, Int
+from .._misc import as_float as _f
 
 __all__ = [
     "PROFILE_CLASSES",
@@ -37,10 +38,6 @@ __all__ = [
     "rigid_growth_threshold",
     "wnt",
 ]
-
-
-def _f(x: ArrayLike) -> Float[Array, "..."]:
-    return jnp.asarray(x, dtype=jnp.float64)
 
 
 def wnt(s: ArrayLike, sigma_w: ArrayLike = 0.16) -> Float[Array, "..."]:
@@ -245,7 +242,7 @@ def classify_profile(
 ) -> Int[Array, ""]:
     """Classify an incremental-growth profile `g(s)` sampled on an increasing grid `s`.
 
-    Returns an int32 code, an index into `PROFILE_CLASSES` (MODEL.md section 3):
+    Returns an int32 code, an index into `PROFILE_CLASSES` (thesis Section 4.3, Figs. 4.11-4.12):
 
     - `0`, `wnt_driven_monotone`: maximal at the base `s = s[0]` and monotone non-increasing;
     - `1`, `non_monotone_max_at_base`: maximal at the base, but increasing somewhere;

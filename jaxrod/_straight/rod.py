@@ -1,4 +1,4 @@
-"""The time-dependent growing 1D rod of thesis chapter 4 (MODEL.md section 3).
+"""The time-dependent growing 1D rod of thesis chapter 4 (thesis Sections 4.2-4.3).
 
 On the material coordinate `S0 in [0, 1]` the unknowns are the current position `s` and the
 stress `n`; the slow states are the growth stretch `gamma(S0, t)` and the foundation
@@ -34,6 +34,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._custom_types import Array, ArrayLike, Float, Int
 from .._evolution.quasistatic import AbstractQuasiStaticModel, QuasiStaticSolution, evolve
+from .._misc import as_float as _f, is_concrete as _concrete
 from .laws import (
     PROFILE_CLASSES,
     AbstractGrowthLaw,
@@ -61,14 +62,6 @@ FRAMES = ("eulerian", "lagrangian")
 
 LAW_KINDS = ("wnt", "everpresent", "threshold")
 """Growth-law names accepted by `make_growth_law` (and the CLI)."""
-
-
-def _f(x) -> Float[Array, "..."]:
-    return jnp.asarray(x, dtype=jnp.float64)
-
-
-def _concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
 
 
 def make_growth_law(
@@ -319,7 +312,7 @@ def grow1d(
     progress=None,
     throw: bool = True,
 ) -> Grow1DResult:
-    """Simulate the growing 1D rod (MODEL.md section 3) from `t = 0` to `t1`.
+    """Simulate the growing 1D rod (thesis Sections 4.2-4.3) from `t = 0` to `t1`.
 
     **Arguments:**
 

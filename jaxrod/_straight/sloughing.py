@@ -1,4 +1,5 @@
-"""Beyond the thesis: the time-dependent 1D rod with sloughing at the top (issue item 6).
+"""Beyond the thesis: the time-dependent 1D rod with sloughing at the top (thesis Section 4.4:
+the sloughing flow of the homeostatic state, here reached by a time-dependent simulation).
 
 Chapter 4's fixed-domain rod (both ends clamped, no material leaves) ends with growth arrested
 everywhere; the thesis's homeostasis (section 4.4) is posed directly as a steady Eulerian state
@@ -50,13 +51,11 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess
 from .._custom_types import Array, ArrayLike, Float
 from .._evolution.quasistatic import AbstractQuasiStaticModel, QuasiStaticSolution, evolve
+from .._interpolation import hermite_scalar, nonuniform_slopes
+from .._misc import as_float as _f
 from .homeostasis import homeostasis_growth, solve_homeostasis
 
 __all__ = ["SloughComparison", "SloughingRod1D", "compare_slough_homeostasis", "simulate_slough"]
-
-
-def _f(x):
-    return jnp.asarray(x, dtype=jnp.float64)
 
 
 class _SloughState(eqx.Module):
@@ -64,24 +63,10 @@ class _SloughState(eqx.Module):
     p: Float[Array, " points"]
 
 
-def _slopes(x, y):
-    """Node slopes for C1 cubic Hermite interpolation on a non-uniform grid (second-order
-    accurate three-point differences inside, one-sided differences at the ends)."""
-    h = jnp.diff(x)
-    d = jnp.diff(y) / h
-    inner = (h[1:] * d[:-1] + h[:-1] * d[1:]) / (h[1:] + h[:-1])
-    return jnp.concatenate([d[:1], inner, d[-1:]])
-
-
 def _hermite(x, xp, yp, dp):
-    """Cubic Hermite interpolant through `(xp, yp)` with slopes `dp`, at `x` (clipped to the
-    grid): continuous with a continuous derivative, third order in the spacing."""
-    i = jnp.clip(jnp.searchsorted(xp, x, side="right") - 1, 0, xp.shape[0] - 2)
-    h = xp[i + 1] - xp[i]
-    t = jnp.clip((x - xp[i]) / h, 0.0, 1.0)
-    t2, t3 = t * t, t * t * t
-    return ((2 * t3 - 3 * t2 + 1) * yp[i] + (t3 - 2 * t2 + t) * h * dp[i]
-            + (3 * t2 - 2 * t3) * yp[i + 1] + (t3 - t2) * h * dp[i + 1])
+    """The C^1 cubic Hermite interpolant through `(xp, yp)` with slopes `dp`, at `x` clipped
+    to the grid."""
+    return hermite_scalar(xp, yp, dp, jnp.clip(x, xp[0], xp[-1]))
 
 
 class _SloughMechanics(AbstractBVP):
@@ -135,8 +120,9 @@ class SloughingRod1D(AbstractQuasiStaticModel):
 
     def mechanics(self, t, state):
         grid = self.grid
-        return _SloughMechanics(grid, state.log_gamma, state.p, _slopes(grid, state.log_gamma),
-                                _slopes(grid, state.p), self.k)
+        return _SloughMechanics(grid, state.log_gamma, state.p,
+                                nonuniform_slopes(grid, state.log_gamma),
+                                nonuniform_slopes(grid, state.p), self.k)
 
     def guess(self, t, state):
         """The unstressed rod `s = S0`, `n = 0`, `L = 1` (exact at `t = 0`)."""
@@ -239,7 +225,7 @@ def compare_slough_homeostasis(model: SloughingRod1D, evo: QuasiStaticSolution,
         u = jnp.linspace(0.0, 1.0, 4 * model.num_intervals + 1)
         z = sol.evaluate(u)
         s, n = z[:, 0], z[:, 1]
-        p_mat = _hermite(length * u, model.grid, state.p, _slopes(model.grid, state.p))
+        p_mat = _hermite(length * u, model.grid, state.p, nonuniform_slopes(model.grid, state.p))
         g = model.growth(s, n)
         n_e = jnp.interp(s_h, s, n)
         g_e = jnp.interp(s_h, s, g)

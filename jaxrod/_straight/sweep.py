@@ -2,8 +2,9 @@
 
 `growth_sweep` runs [`jaxrod.grow1d`][] for every point of a `(k, mu)` grid in one batched
 (`jax.vmap`) call, sharded over the devices when there are several, and classifies the final
-incremental-growth profile (`classify_profile`); `plot_growth_phase_diagram` draws the result
-like the thesis's Figs. 4.11 (ever-present feedback) and 4.12 (threshold feedback, `n* = -0.4`).
+incremental-growth profile (`classify_profile`); [`jaxrod.plot_growth_phase_diagram`][] draws
+the result like the thesis's Figs. 4.11 (ever-present feedback) and 4.12 (threshold feedback,
+`n* = -0.4`).
 """
 
 from typing import Literal
@@ -11,14 +12,12 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
-from .laws import PROFILE_CLASSES
+from .._misc import shard_batch
 from .rod import LAW_KINDS, _canonical, grow1d, make_growth_law
 
-__all__ = ["GrowthSweep", "default_k_values", "default_mu_values", "growth_sweep",
-           "plot_growth_phase_diagram"]
+__all__ = ["GrowthSweep", "default_k_values", "default_mu_values", "growth_sweep"]
 
 
 def default_k_values(num: int = 24) -> Float[Array, " num"]:
@@ -82,8 +81,8 @@ def growth_sweep(
     - `law_kind`: `"everpresent"` (4.14), `"threshold"` (4.23) or `"wnt"` (4.11).
     - `k_values`, `mu_values`: 1-D positive grids (default: `default_k_values()` =
       `logspace(0, 4, 24)` and `default_mu_values()` = `logspace(-1, 2, 24)`).
-    - `t`, `n_star`, `rho`, `sigma_w`: final time and model parameters (defaults of MODEL.md
-      section 3: `t = 5`, `n* = -0.4`, `rho = 10`, `sigma_W = 0.16`).
+    - `t`, `n_star`, `rho`, `sigma_w`: final time and model parameters (defaults of thesis
+      Section 4.3: `t = 5`, `n* = -0.4`, `rho = 10`, `sigma_W = 0.16`).
     - `num_intervals`, `grading`, `method`, `dt`, `rtol`, `atol`, `classify_rtol`,
       `smoothing`, `max_steps`: numerics, passed to [`jaxrod.grow1d`][]. The defaults are
       chosen so that the classification is right (an under-resolved run classified the
@@ -123,16 +122,7 @@ def growth_sweep(
     # parameters: one compilation serves all laws, grids of the same size and parameter values.
     law = _canonical(make_growth_law(law_kind, 1.0, n_star, smoothing))
 
-    devices = jax.devices()
-    size = ks.shape[0]
-    k_in = ks
-    if len(devices) > 1:
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        pad = (-size) % len(devices)
-        k_in = jnp.concatenate([ks, jnp.full((pad,), ks[-1])])
-        sharding = NamedSharding(Mesh(np.array(devices), ("grid",)), PartitionSpec("grid"))
-        k_in = jax.device_put(k_in, sharding)
+    (k_in,), size = shard_batch(ks, axis_name="grid")
 
     out = _run_sweep(
         law, k_in, mus, rho, sigma_w, t, jnp.asarray(grading, float),
@@ -164,78 +154,3 @@ def _run_sweep(law, k_in, mus, rho, sigma_w, t, grading, *, num_intervals, metho
         return (jnp.where(ok, r.regime, -1), r.s[-1], r.incremental_growth[-1], r.s_argmax, ok)
 
     return jax.lax.map(lambda mu: jax.vmap(lambda k: one(k, mu))(k_in), mus)
-
-
-_STYLE = {0: ("o", "tab:green"), 1: ("^", "tab:orange"), 2: ("s", "tab:purple")}
-
-
-def plot_growth_phase_diagram(sweep: GrowthSweep, ax=None, insets="auto", inset_size=0.22):
-    """Phase diagram of a [`jaxrod.GrowthSweep`][] in the style of Figs. 4.11-4.12.
-
-    Markers on log-log `(k, mu)` axes: green circles `wnt_driven_monotone`, orange triangles
-    `non_monotone_max_at_base`, purple squares `maximal_away_from_base` (red crosses: failed
-    simulations).
-
-    **Arguments:**
-
-    - `sweep`: the sweep.
-    - `ax`: a matplotlib axes (default: a new figure).
-    - `insets`: `"auto"` (one inset per regime present, at a representative grid point),
-      `None` (no insets), or a list of `(k, mu)` pairs (the nearest grid points are used).
-      Each inset shows the even extension `g(|s|)` of the final incremental-growth profile on
-      `s in [-1, 1]` (the base `s = 0` dotted), as in the thesis.
-    - `inset_size`: inset width/height as a fraction of the axes.
-
-    Returns the axes.
-    """
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        _, ax = plt.subplots(figsize=(6, 5))
-    ks, mus = np.asarray(sweep.k_values), np.asarray(sweep.mu_values)
-    regime = np.asarray(sweep.regime)
-    kk, mm = np.meshgrid(ks, mus, indexing="ij")
-    for code, (marker, color) in _STYLE.items():
-        sel = regime == code
-        if sel.any():
-            ax.scatter(kk[sel], mm[sel], marker=marker, color=color, s=22,
-                       label=PROFILE_CLASSES[code].replace("_", " "))
-    bad = regime < 0
-    if bad.any():
-        ax.scatter(kk[bad], mm[bad], marker="x", color="tab:red", s=22, label="failed")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(r"foundation stiffness $k$")
-    ax.set_ylabel(r"feedback strength $\mu$")
-    name = {"everpresent": "ever-present feedback (4.14)",
-            "threshold": rf"threshold feedback (4.23), $n^*$ = {float(sweep.n_star):g}",
-            "wnt": "Wnt only (4.11)"}[sweep.law_kind]
-    ax.set_title(rf"{name}, $t$ = {float(sweep.t):g}", fontsize=10)
-    ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
-    if insets is None:
-        return ax
-    if insets == "auto":
-        points = []
-        for code in _STYLE:
-            idx = np.argwhere(regime == code)
-            if len(idx):
-                points.append(tuple(idx[len(idx) // 2]))
-    else:
-        points = [(int(np.argmin(np.abs(np.log(ks) - np.log(k)))),
-                   int(np.argmin(np.abs(np.log(mus) - np.log(mu))))) for k, mu in insets]
-    corners = [(0.05, 0.72), (0.40, 0.72), (0.74, 0.72), (0.74, 0.40)]
-    for (i, j), (x0, y0) in zip(points, corners):
-        s = np.asarray(sweep.s[i, j])
-        g = np.asarray(sweep.incremental_growth[i, j])
-        inset = ax.inset_axes([x0, y0, inset_size, inset_size])
-        marker, color = _STYLE.get(int(regime[i, j]), ("x", "tab:red"))
-        inset.plot(np.concatenate([-s[::-1], s]), np.concatenate([g[::-1], g]), color=color,
-                   lw=1.2)
-        inset.axvline(0.0, ls=":", color="k", lw=0.7)
-        inset.set_xticks([])
-        inset.set_yticks([])
-        inset.set_title(rf"$k$={ks[i]:.3g}, $\mu$={mus[j]:.3g}", fontsize=6)
-        ax.annotate("", xy=(ks[i], mus[j]), xycoords="data",
-                    xytext=(x0 + inset_size / 2, y0), textcoords="axes fraction",
-                    arrowprops=dict(arrowstyle="-", color="0.5", lw=0.6))
-    return ax

@@ -3,7 +3,7 @@
 import jax
 import jax.numpy as jnp
 
-from ..solution import hermite_evaluate
+from ..._interpolation import hermite_derivative_basis, hermite_evaluate
 from .base import AbstractBVPSolver
 
 # Interior Lobatto points of the 5-point rule on [0, 1] (the midpoint, where the collocation
@@ -49,10 +49,7 @@ class LobattoIIIA(AbstractBVPSolver):
             # Derivative of the cubic Hermite interpolant on each interval, in closed form.
             z0, z1 = values[:-1], values[1:]
             f0, f1 = derivatives[:-1], derivatives[1:]
-            dh00 = 6 * t**2 - 6 * t
-            dh10 = 3 * t**2 - 4 * t + 1
-            dh01 = -dh00
-            dh11 = 3 * t**2 - 2 * t
+            dh00, dh10, dh01, dh11 = hermite_derivative_basis(t)
             ds = (dh00 * z0 + dh01 * z1) / safe_h[:, None] + dh10 * f0 + dh11 * f1
             f = jax.vmap(lambda uu, zz: model.vector_field(uu, zz, q, args))(u, s)
             rel = jnp.abs(ds - f) / (1 + jnp.abs(f))

@@ -50,7 +50,7 @@ from _scipy_rod import hermite_max_abs, make_scipy_problem
 from scipy.integrate import solve_bvp as scipy_solve_bvp
 
 import jaxrod
-from jaxrod import _block_banded, _discretise
+from jaxrod._bvp import block_banded as _block_banded, discretise as _discretise
 
 LENGTH = 20.0
 STIFFNESS = 0.15

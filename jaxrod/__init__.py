@@ -62,7 +62,6 @@ from ._buckling.normal_form import (  # noqa: E402
 )
 from ._buckling.pitchfork import Pitchfork as Pitchfork, pitchfork as pitchfork  # noqa: E402
 from ._buckling.rod import (  # noqa: E402
-    STATE_NAMES as STATE_NAMES,
     AbstractPlanarRod as AbstractPlanarRod,
     ExtensibleRod as ExtensibleRod,
     InextensibleRod as InextensibleRod,
@@ -71,11 +70,6 @@ from ._bvp._solver.base import AbstractBVPSolver as AbstractBVPSolver  # noqa: E
 from ._bvp._solver.collocation import LobattoIIIA as LobattoIIIA  # noqa: E402
 from ._bvp._solver.shooting import MultipleShooting as MultipleShooting  # noqa: E402
 from ._bvp.adaptive import solve_bvp_adaptive as solve_bvp_adaptive  # noqa: E402
-from ._bvp.block_banded import (  # noqa: E402
-    BlockFactorisation as BlockFactorisation,
-    factorise as factorise,
-    solve as solve,
-)
 from ._bvp.problem import (  # noqa: E402
     BVP as BVP,
     AbstractBVP as AbstractBVP,
@@ -93,7 +87,6 @@ from ._evolution.quasistatic import (  # noqa: E402
     QS_RESULTS as QS_RESULTS,
     AbstractQuasiStaticModel as AbstractQuasiStaticModel,
     QuasiStaticSolution as QuasiStaticSolution,
-    StderrProgressMeter as StderrProgressMeter,
     evolve as evolve,
 )
 from ._geometry import near_contact as near_contact, self_intersection as self_intersection  # noqa: E402
@@ -128,7 +121,7 @@ from ._morphogenesis.grow import (  # noqa: E402
     grow as grow,
 )
 from ._morphogenesis.laws import (  # noqa: E402
-    AbstractGrowth as AbstractGrowth,
+    AbstractGrowthLaw2D as AbstractGrowthLaw2D,
     AbstractSloughing as AbstractSloughing,
     AbstractStiffness as AbstractStiffness,
     AgeSloughing as AgeSloughing,
@@ -181,7 +174,6 @@ from ._straight.homeostasis import (  # noqa: E402
     homeostasis_gamma0 as homeostasis_gamma0,
     homeostasis_growth as homeostasis_growth,
     homeostasis_map as homeostasis_map,
-    homeostasis_rhs as homeostasis_rhs,
     homeostasis_series as homeostasis_series,
     is_bimodal as is_bimodal,
     material_label as material_label,
@@ -205,8 +197,6 @@ from ._straight.laws import (  # noqa: E402
     wnt as wnt,
 )
 from ._straight.rod import (  # noqa: E402
-    FRAMES as FRAMES,
-    LAW_KINDS as LAW_KINDS,
     Grow1DResult as Grow1DResult,
     Grow1DState as Grow1DState,
     GrowingRod1D as GrowingRod1D,
@@ -228,3 +218,30 @@ from ._straight.sweep import (  # noqa: E402
 )
 
 __version__ = importlib.metadata.version("jaxrod")
+
+# Names that left the public face; still importable, with a warning, for one release.
+_DEPRECATED = {
+    "AbstractGrowth": ("._morphogenesis.laws", "AbstractGrowthLaw2D", "jaxrod.AbstractGrowthLaw2D"),
+    "FRAMES": ("._misc", "FRAMES", "the strings 'eulerian' / 'lagrangian'"),
+    "LAW_KINDS": ("._straight.rod", "LAW_KINDS", "jaxrod.make_growth_law's documented kinds"),
+    "STATE_NAMES": ("._buckling.rod", "STATE_NAMES", "Solution.components"),
+    "homeostasis_rhs": ("._straight.homeostasis", "homeostasis_rhs", "jaxrod.solve_homeostasis"),
+    "StderrProgressMeter": (
+        "._evolution.quasistatic", "StderrProgressMeter", "jaxrod.internal.StderrProgressMeter"
+    ),
+}
+
+
+def __getattr__(name):
+    if name in _DEPRECATED:
+        import importlib
+        import warnings
+
+        module, attr, instead = _DEPRECATED[name]
+        warnings.warn(
+            f"jaxrod.{name} is deprecated and will be removed; use {instead} instead.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module(module, __name__), attr)
+    raise AttributeError(f"module 'jaxrod' has no attribute {name!r}")

@@ -7,7 +7,20 @@ import numpy as np
 
 from ._custom_types import Array, Float
 
-__all__ = ["as_float", "concrete_float", "is_concrete", "shard_batch"]
+__all__ = [
+    "FRAMES",
+    "as_float",
+    "concrete_float",
+    "frame_flag",
+    "frame_name",
+    "is_concrete",
+    "shard_batch",
+]
+
+FRAMES = ("eulerian", "lagrangian")
+"""The frames a signal or stiffness profile can be attached to: `"eulerian"` (fixed in space, a
+function of the current arc length `s`) or `"lagrangian"` (fixed to the material, a function of
+the reference arc length `S0`); thesis Sections 3.3.3 and 4.3."""
 
 
 def as_float(x) -> Float[Array, "..."]:
@@ -48,3 +61,20 @@ def shard_batch(*arrays, axis_name: str = "batch"):
     mesh = jax.sharding.Mesh(np.asarray(devices), (axis_name,))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(axis_name))
     return [jax.device_put(a, sharding) for a in padded], size
+
+
+def frame_flag(frame: str) -> Float[Array, ""]:
+    """The frame as a number, `1.0` for `"eulerian"` and `0.0` for `"lagrangian"`, so that models
+    in either frame share one compiled program. Raises `ValueError` for any other name."""
+    if frame not in FRAMES:
+        raise ValueError(
+            f"frame must be 'eulerian' (current arc length s) or 'lagrangian' (material "
+            f"coordinate S0), got {frame!r}"
+        )
+    return as_float(1.0 if frame == "eulerian" else 0.0)
+
+
+def frame_name(eulerian) -> str:
+    """The name of a [`frame_flag`][jaxrod._misc.frame_flag] (`"traced"` under a transform)."""
+    v = concrete_float(eulerian)
+    return "traced" if v is None else ("eulerian" if v == 1.0 else "lagrangian")

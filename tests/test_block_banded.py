@@ -1,4 +1,5 @@
-"""The block-bidiagonal factorisation `jaxrod.factorise` / `jaxrod.solve` against dense algebra.
+"""The block-bidiagonal factorisation `jaxrod.internal.factorise` / `jaxrod.internal.solve` against
+dense algebra.
 
 The system is `A_i X_i + B_i X_{i+1} = r_i` (i = 0..N-1) closed by `C_a X_0 + C_b X_N = r_bc`;
 `dense_matrix` assembles it as an `((N+1) m, (N+1) m)` matrix with the unknowns ordered node by
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 import jaxrod
+import jaxrod.internal
 
 
 def dense_matrix(a, b, ca, cb):
@@ -40,8 +42,8 @@ def random_system(seed, num, m, max_cond=1e4):
 
 @jax.jit
 def factorise_and_solve(a, b, ca, cb, r, r_bc):
-    fact = jaxrod.factorise(a, b, ca, cb)
-    return jaxrod.solve(fact, r, r_bc), fact.log_abs_det, fact.sign_det
+    fact = jaxrod.internal.factorise(a, b, ca, cb)
+    return jaxrod.internal.solve(fact, r, r_bc), fact.log_abs_det, fact.sign_det
 
 
 # N = 1 (no reduction level), a power of two, and sizes that are padded to one (4, 8, 16); block
@@ -89,7 +91,7 @@ def test_sign_det_tracks_dense_sign_along_path():
     @jax.jit
     @jax.vmap
     def slogdet_blocks(a, b, ca, cb):
-        fact = jaxrod.factorise(a, b, ca, cb)
+        fact = jaxrod.internal.factorise(a, b, ca, cb)
         return fact.sign_det, fact.log_abs_det
 
     sign, logdet = map(np.asarray, slogdet_blocks(*path))
@@ -112,8 +114,8 @@ def test_linear_transpose_is_dense_transposed_solve():
 
     @jax.jit
     def transposed_solve(a, b, ca, cb, cot):
-        fact = jaxrod.factorise(a, b, ca, cb)
-        solve = lambda r, r_bc: jaxrod.solve(fact, r, r_bc)
+        fact = jaxrod.internal.factorise(a, b, ca, cb)
+        solve = lambda r, r_bc: jaxrod.internal.solve(fact, r, r_bc)
         return jax.linear_transpose(solve, jnp.zeros((num, m)), jnp.zeros(m))(cot)
 
     cot = np.random.default_rng(4).standard_normal((num + 1, m))

@@ -4,7 +4,7 @@
 Each law is a small `eqx.Module` of parameters with one pure method, evaluated on the rod's
 state grid (mesh nodes and interval midpoints of `S0 in [0, 1]`):
 
-- an [`jaxrod.AbstractGrowth`][] gives `gamma_dot` from the [`jaxrod.RodFields`][] (material
+- an [`jaxrod.AbstractGrowthLaw2D`][] gives `gamma_dot` from the [`jaxrod.RodFields`][] (material
   point `S0`, current arc length `s`, total length `l`, growth `gamma`, age `A`, rod state);
 - an [`jaxrod.AbstractStiffness`][] gives the bending stiffness `E_b(S0, s, l)`, pointwise, in
   the material (Lagrangian, `S0`) or current (Eulerian, `s`) frame (3.26), (3.37);
@@ -25,10 +25,10 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float, Scalar
 from .._interpolation import smooth_interp
-from .._misc import as_float as _f, concrete_float as _concrete
+from .._misc import as_float as _f, concrete_float as _concrete, frame_flag, frame_name
 
 __all__ = [
-    "AbstractGrowth",
+    "AbstractGrowthLaw2D",
     "AbstractSloughing",
     "AbstractStiffness",
     "AgeSloughing",
@@ -41,7 +41,6 @@ __all__ = [
     "WntSignalGrowth",
 ]
 
-FRAMES = ("lagrangian", "eulerian")
 
 
 def _require(name: str, value, *, low=None, high=None, strict_low=False, strict_high=False):
@@ -59,19 +58,6 @@ def _require(name: str, value, *, low=None, high=None, strict_low=False, strict_
         hi = "" if high is None else f"{'<' if strict_high else '<='} {high}"
         allowed = " and ".join(p for p in (lo, hi) if p)
         raise ValueError(f"{name} must be finite{' and ' + allowed if allowed else ''}, got {v}")
-
-
-def _frame(frame: str) -> Float[Array, ""]:
-    """The frame as a number (1: Eulerian, 0: Lagrangian), so that both frames share one
-    compiled simulation."""
-    if frame not in FRAMES:
-        raise ValueError(f"frame must be 'lagrangian' (S0) or 'eulerian' (s), got {frame!r}")
-    return _f(1.0 if frame == "eulerian" else 0.0)
-
-
-def _frame_name(eulerian) -> str:
-    v = _concrete(eulerian)
-    return "traced" if v is None else ("eulerian" if v == 1.0 else "lagrangian")
 
 
 def _gaussian(q, centre, width):
@@ -103,8 +89,11 @@ class RodFields(eqx.Module):
 # ------------------------------------------------------------------------------------ growth
 
 
-class AbstractGrowth(eqx.Module):
-    """A growth law: `gamma_dot` on the state grid.
+class AbstractGrowthLaw2D(eqx.Module):
+    """A growth law of the Chapter 3 rod: `gamma_dot` on the state grid (thesis (3.37)).
+
+    The planar (2D) counterpart of the straight rod's [`jaxrod.AbstractGrowthLaw`][]; the
+    former name `AbstractGrowth` is a deprecated alias.
 
     Subclasses implement `rate(t, fields) -> (points,)`, where `fields` is a
     [`jaxrod.RodFields`][]; optionally `initial(t0, s0)` (default `gamma = 1`), `jump_times()`
@@ -128,7 +117,7 @@ class AbstractGrowth(eqx.Module):
         return ()
 
 
-class UniformGrowth(AbstractGrowth):
+class UniformGrowth(AbstractGrowthLaw2D):
     """Homogeneous growth `gamma_dot = rate` (default 1, the thesis's) until the time `stop`
     (default `inf`) and `gamma_dot = 0` after it, so `gamma = 1 + rate min(t, stop)`.
 
@@ -164,7 +153,7 @@ class UniformGrowth(AbstractGrowth):
         return ((~(self.rate_value >= 0), "UniformGrowth: the growth rate must be >= 0."),)
 
 
-class WntSignalGrowth(AbstractGrowth):
+class WntSignalGrowth(AbstractGrowthLaw2D):
     """Wnt-driven growth (3.25), (3.37): `gamma_dot / gamma = rate W`, with the Gaussian signal
 
         W(S0) = exp(-((S0 - 1/2) / sigma_w)^2)        (frame="lagrangian": fixed to material)
@@ -189,12 +178,12 @@ class WntSignalGrowth(AbstractGrowth):
         if v is not None and not v >= 0:
             raise ValueError(f"WntSignalGrowth: stop must be >= 0 (or inf), got {v}")
         self.sigma_w, self.rate_value, self.stop = _f(sigma_w), _f(rate), _f(stop)
-        self.eulerian = _frame(frame)
+        self.eulerian = frame_flag(frame)
 
     @property
     def frame(self) -> str:
         """`"lagrangian"` or `"eulerian"` (stored as the number `eulerian`, 0 or 1)."""
-        return _frame_name(self.eulerian)
+        return frame_name(self.eulerian)
 
     def signal(self, fields: RodFields) -> Float[Array, " points"]:
         """The signal `W` at every grid point."""
@@ -276,12 +265,12 @@ class GaussianStiffness(AbstractStiffness):
         _require("GaussianStiffness: b", b, low=0.0, high=1.0, strict_high=True)
         _require("GaussianStiffness: sigma_b", sigma_b, low=0.0, strict_low=True)
         self.b, self.sigma_b = _f(b), _f(sigma_b)
-        self.eulerian = _frame(frame)
+        self.eulerian = frame_flag(frame)
 
     @property
     def frame(self) -> str:
         """`"lagrangian"` or `"eulerian"` (stored as the number `eulerian`, 0 or 1)."""
-        return _frame_name(self.eulerian)
+        return frame_name(self.eulerian)
 
     def __call__(self, s0, s, length):
         lagrangian = _gaussian(s0, 0.5, self.sigma_b)

@@ -13,7 +13,7 @@ The unknowns are `z = (x, y, theta, n_x, n_y, m)`:
 `E_b(S0, s, l)` ([`jaxrod.AbstractStiffness`][]). The slow state ([`jaxrod.MorphoState`][], on
 the `2 N + 1` mesh nodes and interval midpoints of `[0, 1]`) evolves by
 
-    gamma_dot = growth law ([`jaxrod.AbstractGrowth`][]; default uniform, gamma_dot = 1),
+    gamma_dot = growth law ([`jaxrod.AbstractGrowthLaw2D`][]; default uniform, gamma_dot = 1),
     kappa_hat_dot = chi (theta' / gamma - kappa_hat) = chi m / E_b                    (3.23)
     A_dot = a - (gamma_dot / gamma) A                                                 (3.29)
     L_mu_dot = -(mu_dot - int_outside gamma_dot) / (gamma(1 - L_mu) + gamma(L_mu))    (3.28)
@@ -41,7 +41,7 @@ from .._interpolation import cumulative_integral, hermite_scalar as _hermite, sm
 from .._misc import as_float as _f, concrete_float as _concrete_float
 from .foundations import AbstractFoundation, ElasticFoundation
 from .laws import (
-    AbstractGrowth,
+    AbstractGrowthLaw2D,
     AbstractSloughing,
     AbstractStiffness,
     ConstantStiffness,
@@ -115,7 +115,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     - `foundation`: an [`jaxrod.AbstractFoundation`][] (default
       `ElasticFoundation(k=868)`).
-    - `growth`: an [`jaxrod.AbstractGrowth`][] (default `UniformGrowth(1.0)`, `gamma_dot = 1`).
+    - `growth`: an [`jaxrod.AbstractGrowthLaw2D`][] (default `UniformGrowth(1.0)`, `gamma_dot = 1`).
     - `chi`: curvature relaxation rate (3.23), `>= 0` (default 0: no relaxation).
     - `bending`: the bending stiffness, a number `> 0` (default 1) or an
       [`jaxrod.AbstractStiffness`][] (e.g. [`jaxrod.GaussianStiffness`][], (3.26)).
@@ -137,7 +137,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     """
 
     foundation: AbstractFoundation
-    growth: AbstractGrowth
+    growth: AbstractGrowthLaw2D
     sloughing: AbstractSloughing
     bending: AbstractStiffness
     chi: Float[Array, ""]
@@ -159,8 +159,8 @@ class GrowingRod2D(AbstractQuasiStaticModel):
             raise ValueError(
                 f"foundation must be an AbstractFoundation, got {type(foundation).__name__}"
             )
-        if not isinstance(growth, AbstractGrowth):
-            raise ValueError(f"growth must be an AbstractGrowth, got {type(growth).__name__}")
+        if not isinstance(growth, AbstractGrowthLaw2D):
+            raise ValueError(f"growth must be an AbstractGrowthLaw2D, got {type(growth).__name__}")
         if not isinstance(sloughing, AbstractSloughing):
             raise ValueError(
                 f"sloughing must be an AbstractSloughing, got {type(sloughing).__name__}"

@@ -57,7 +57,8 @@ def heaviside(x: ArrayLike) -> Float[Array, "..."]:
 
 
 class AbstractGrowthLaw(eqx.Module):
-    """A mechanochemical growth law `gamma_dot / gamma = G(W, n)` (4.10).
+    """A mechanochemical growth law of the straight (1D) rod, `gamma_dot / gamma = G(W, n)`
+    (thesis (4.10)). The Chapter 3 rod's laws derive from [`jaxrod.AbstractGrowthLaw2D`][].
 
     Subclasses implement `rate(w, n)`: the incremental growth rate at Wnt level `w` and rod
     stress `n`.

@@ -34,7 +34,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._custom_types import Array, ArrayLike, Float, Int
 from .._evolution.quasistatic import AbstractQuasiStaticModel, QuasiStaticSolution, evolve
-from .._misc import as_float as _f, is_concrete as _concrete
+from .._misc import as_float as _f, frame_flag, frame_name, is_concrete as _concrete
 from .laws import (
     PROFILE_CLASSES,
     AbstractGrowthLaw,
@@ -47,7 +47,6 @@ from .laws import (
 )
 
 __all__ = [
-    "FRAMES",
     "LAW_KINDS",
     "Grow1DResult",
     "Grow1DState",
@@ -57,7 +56,6 @@ __all__ = [
     "make_growth_law",
 ]
 
-FRAMES = ("eulerian", "lagrangian")
 """Where the Wnt signal is evaluated: at the current position `s` or the material point `S0`."""
 
 LAW_KINDS = ("wnt", "everpresent", "threshold")
@@ -150,17 +148,17 @@ class GrowingRod1D(AbstractQuasiStaticModel):
     """The chapter 4 growing rod as an [`jaxrod.AbstractQuasiStaticModel`][].
 
     **Fields:** `law` (an `AbstractGrowthLaw`), foundation stiffness `k >= 0`, remodelling rate
-    `rho > 0`, Wnt width `sigma_w > 0`, `lagrangian` (`1.0`: `W` at the material point `S0`,
-    `0.0`: at the current position `s`), mesh `grading >= 1` (0-d float64 arrays; switching
-    frame or grading does not recompile) and `num_intervals` (static). The constructor takes
-    `frame="eulerian"` / `"lagrangian"`.
+    `rho > 0`, Wnt width `sigma_w > 0`, `eulerian` (`1.0`: `W` at the current position `s`,
+    `0.0`: at the material point `S0`; the same flag as the Chapter 3 laws), mesh
+    `grading >= 1` (0-d float64 arrays; switching frame or grading does not recompile) and
+    `num_intervals` (static). The constructor takes `frame="eulerian"` / `"lagrangian"`.
     """
 
     law: AbstractGrowthLaw
     k: Float[Array, ""]
     rho: Float[Array, ""]
     sigma_w: Float[Array, ""]
-    lagrangian: Float[Array, ""]
+    eulerian: Float[Array, ""]
     grading: Float[Array, ""]
     num_intervals: int = eqx.field(static=True)
 
@@ -168,17 +166,21 @@ class GrowingRod1D(AbstractQuasiStaticModel):
                  frame="eulerian", grading=1.0):
         if not isinstance(law, AbstractGrowthLaw):
             raise ValueError(f"law must be an AbstractGrowthLaw, got {type(law).__name__}")
-        if frame not in FRAMES:
-            raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+        eulerian = frame_flag(frame)
         if int(num_intervals) != num_intervals or int(num_intervals) < 2:
             raise ValueError(f"num_intervals must be an integer >= 2, got {num_intervals!r}")
         if _concrete(grading) and not (math.isfinite(float(grading)) and float(grading) >= 1):
             raise ValueError(f"grading must be finite and >= 1, got {float(grading)}")
         self.law = law
         self.k, self.rho, self.sigma_w = _f(k), _f(rho), _f(sigma_w)
-        self.lagrangian = _f(1.0 if frame == "lagrangian" else 0.0)
+        self.eulerian = eulerian
         self.grading = _f(grading)
         self.num_intervals = int(num_intervals)
+
+    @property
+    def frame(self) -> str:
+        """`"eulerian"` or `"lagrangian"` (`"traced"` under a transform)."""
+        return frame_name(self.eulerian)
 
     @property
     def mesh(self) -> Float[Array, " nodes"]:
@@ -222,7 +224,7 @@ class GrowingRod1D(AbstractQuasiStaticModel):
     def incremental_growth(self, state, solution: Solution) -> Float[Array, " points"]:
         """`gamma_dot / gamma = G(W, n)` on the state grid."""
         s, n = self.profiles(state, solution)
-        x = s + self.lagrangian * (self.grid - s)
+        x = s + (1.0 - self.eulerian) * (self.grid - s)
         return self.law.rate(wnt(x, self.sigma_w), n)
 
     def rates(self, t, state, solution):
@@ -353,8 +355,7 @@ def grow1d(
     and the law's parameters. Bad values raise `ValueError` (or, inside `jit`/`vmap`, a runtime
     error) saying what is allowed.
     """
-    if frame not in FRAMES:
-        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    frame_flag(frame)
     if method not in ("tsit5", "bosh3", "euler"):
         raise ValueError(f"method must be 'tsit5', 'bosh3' or 'euler', got {method!r}")
     for name, value, ok, allowed in (

@@ -39,3 +39,34 @@ def integer(name, low, high):
         return value
 
     return parse
+
+
+def save_figure(fig, out: str, name: str, dpi: int = 110) -> str:
+    """Save a matplotlib figure as `out/name` (creating `out`), close it, return the path."""
+    import os
+
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, name)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def write_json(report: dict, out: str, name: str, indent: int = 2) -> str:
+    """Write `report` as JSON to `out/name` (creating `out`), return the path."""
+    import json
+    import os
+
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, name)
+    with open(path, "w") as fh:
+        json.dump(report, fh, indent=indent)
+    return path
+
+
+def print_report(report: dict, keys=None, width: int = 18) -> None:
+    """Print `key: value` lines of a report (all keys, or `keys` in order)."""
+    for key in report if keys is None else keys:
+        print(f"{key:>{width}}: {report[key]}")

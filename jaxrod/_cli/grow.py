@@ -12,7 +12,7 @@ import math
 import os
 import sys
 
-from .args import integer, number as _number
+from .args import integer, number as _number, save_figure, write_json
 
 __all__ = ["add_parser", "run"]
 
@@ -172,8 +172,7 @@ def _plots(ns, report):
     ax.legend(fontsize=6, ncol=2)
     ax.set_title(f"{ns.foundation} foundation, {ns.growth} growth", fontsize=9)
     fig.tight_layout()
-    fig.savefig(os.path.join(ns.out, "shapes.png"), dpi=110)
-    plt.close(fig)
+    save_figure(fig, ns.out, "shapes.png")
 
     fig, axes = plt.subplots(2, 3, figsize=(10, 5.5))
     keys = ("depth", "peak", "width", "aspect", "n3_bar", "sigma_bar")
@@ -184,8 +183,7 @@ def _plots(ns, report):
         ax.set_xlabel("t")
         ax.set_ylabel(lab)
     fig.tight_layout()
-    fig.savefig(os.path.join(ns.out, "measures.png"), dpi=110)
-    plt.close(fig)
+    save_figure(fig, ns.out, "measures.png")
 
     try:
         from matplotlib.animation import FuncAnimation, PillowWriter
@@ -238,8 +236,7 @@ def run(ns: argparse.Namespace) -> int:
     report = _report(ns, res)
     if ns.out is not None:
         _plots(ns, report)
-        with open(os.path.join(ns.out, "grow.json"), "w") as fh:
-            json.dump(report, fh, indent=1)
+        write_json(report, ns.out, "grow.json", indent=1)
     if ns.json:
         print(json.dumps(report))
     else:

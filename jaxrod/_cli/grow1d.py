@@ -10,7 +10,7 @@ import json
 import os
 import sys
 
-from .args import integer, number as _number
+from .args import integer, number as _number, print_report, save_figure, write_json
 
 __all__ = ["add_parser", "run"]
 
@@ -128,16 +128,13 @@ def run(ns: argparse.Namespace) -> int:
         fig.suptitle(f"{ns.law}: k = {ns.k:g}, mu = {ns.mu:g}, n* = {ns.nstar:g}, "
                      f"rho = {ns.rho:g}", fontsize=9)
         fig.tight_layout()
-        fig.savefig(os.path.join(ns.out, "grow1d.png"), dpi=110)
-        plt.close(fig)
-        with open(os.path.join(ns.out, "grow1d.json"), "w") as fh:
-            json.dump(report, fh, indent=2)
+        save_figure(fig, ns.out, "grow1d.png")
+        write_json(report, ns.out, "grow1d.json")
     if ns.json:
         print(json.dumps(report))
     else:
-        for key in ("law", "k", "mu", "n_star", "rho", "sigma_w", "t", "successful", "regime",
-                    "s_argmax", "ode_steps"):
-            print(f"{key:>12}: {report[key]}")
+        print_report(report, ("law", "k", "mu", "n_star", "rho", "sigma_w", "t", "successful",
+                              "regime", "s_argmax", "ode_steps"), width=12)
         if ns.out is not None:
             print(f"wrote {os.path.join(ns.out, 'grow1d.png')} and grow1d.json")
     return 0 if ok else 1

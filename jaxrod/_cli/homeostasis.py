@@ -12,7 +12,7 @@ import json
 import math
 import os
 
-from .args import number
+from .args import number, save_figure, write_json
 
 __all__ = ["add_parser", "run"]
 
@@ -156,15 +156,13 @@ def run(ns) -> int:
         fig = plot_homeostasis_profiles(
             ns.k, ns.rho, mu=ns.mu, n_star=ns.nstar, n0=ns.n0, sigma_w=ns.sigma_w, num=ns.num
         )
-        fig.savefig(os.path.join(ns.out, "homeostasis_profiles.png"), dpi=110)
+        save_figure(fig, ns.out, "homeostasis_profiles.png")
         files = ["homeostasis_profiles.png"]
         if report["success"]:
-            fig = plot_material_points(sol)
-            fig.savefig(os.path.join(ns.out, "homeostasis_material_points.png"), dpi=110)
+            save_figure(plot_material_points(sol), ns.out, "homeostasis_material_points.png")
             files.append("homeostasis_material_points.png")
         report["files"] = files + ["homeostasis.json"]
-        with open(os.path.join(ns.out, "homeostasis.json"), "w") as fh:
-            json.dump(report, fh, indent=2)
+        write_json(report, ns.out, "homeostasis.json")
     if ns.json:
         print(json.dumps(report))
     else:

@@ -90,6 +90,11 @@ from ._continuation.arclength import (  # noqa: E402
     Branch as Branch,
     continue_branch as continue_branch,
 )
+from ._continuation.homotopy import (  # noqa: E402
+    Homotopy as Homotopy,
+    buckled_start as buckled_start,
+    homotopy_solve as homotopy_solve,
+)
 from ._evolution.quasistatic import (  # noqa: E402
     QS_RESULTS as QS_RESULTS,
     AbstractQuasiStaticModel as AbstractQuasiStaticModel,
@@ -99,23 +104,26 @@ from ._evolution.quasistatic import (  # noqa: E402
 )
 from ._geometry import near_contact as near_contact, self_intersection as self_intersection  # noqa: E402
 from ._inverse.fit import (  # noqa: E402
-    BranchCheck as BranchCheck,
-    BSplineProfile as BSplineProfile,
     FitProblem as FitProblem,
     FitResult as FitResult,
-    FourierProfile as FourierProfile,
-    Homotopy as Homotopy,
-    LeastSquaresResult as LeastSquaresResult,
     MultiStartResult as MultiStartResult,
-    ShapeTarget as ShapeTarget,
-    branch_jump as branch_jump,
-    buckled_start as buckled_start,
     fit_multistart as fit_multistart,
     fit_profile as fit_profile,
-    homotopy_solve as homotopy_solve,
+)
+from ._inverse.least_squares import (  # noqa: E402
+    LeastSquaresResult as LeastSquaresResult,
     least_squares as least_squares,
+)
+from ._inverse.losses import (  # noqa: E402
+    BranchCheck as BranchCheck,
+    ShapeTarget as ShapeTarget,
+    branch_jump as branch_jump,
     resample_by_arclength as resample_by_arclength,
     shape_rmse as shape_rmse,
+)
+from ._inverse.parameterisations import (  # noqa: E402
+    BSplineProfile as BSplineProfile,
+    FourierProfile as FourierProfile,
 )
 from ._morphogenesis.foundations import (  # noqa: E402
     AbstractFoundation as AbstractFoundation,

@@ -2,6 +2,8 @@
 
 The names here are what jaxrod's own studies, notebooks and benchmarks use beyond the top-level
 API: the command-line entry point and the persistent compilation cache.
+For inverse problems: `curve` and `mirror` (a rod solution's centreline, its mirror image as a
+guess), `damped_step` (the one Levenberg-Marquardt step), `homotopy_steps` and `warm_solve`.
 """
 
 from ._cache import (
@@ -9,3 +11,6 @@ from ._cache import (
     enable_compilation_cache as enable_compilation_cache,
 )
 from ._cli.main import build_parser as build_parser, main as main
+from ._continuation.homotopy import homotopy_steps as homotopy_steps, warm_solve as warm_solve
+from ._inverse.least_squares import damped_step as damped_step
+from ._inverse.losses import curve as curve, mirror as mirror

@@ -104,7 +104,9 @@ class FreeParameter(AbstractBVP):
         return jnp.concatenate([inner, extra])
 
     def check(self, args):
-        return self
+        """The wrapped model's own checks (on its parameters as given: the freed field at its
+        placeholder value), in a new `FreeParameter` around the checked model."""
+        return eqx.tree_at(lambda s: s.model, self, self.model.check(args))
 
 
 class InteriorSplit(AbstractBVP):

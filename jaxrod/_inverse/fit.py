@@ -1,23 +1,18 @@
-"""Gradient-based fitting of heterogeneity profiles to target rod shapes (thesis Fig. 2.10, A.6).
+"""Gradient-based fitting of heterogeneity profiles to target rod shapes (thesis Appendix A.6,
+Fig. 2.10).
 
-Three ingredients:
-
-- parameterisations of a profile on `[0, L0]` ([`jaxrod.BSplineProfile`][],
-  [`jaxrod.FourierProfile`][]): coefficients -> node values of an [`jaxrod.Interpolated`][]
-  profile, positive by construction (`exp` or `softplus`), with a smoothness penalty;
-- parametrisation-independent shape losses ([`jaxrod.ShapeTarget`][]): curves are compared after
-  resampling by arc length (differentiably), or by symmetric point-to-curve distances (robust to
-  noisy, unevenly sampled targets);
-- a fitting driver ([`jaxrod.fit_profile`][]): Levenberg-Marquardt (Jacobian by forward-mode
-  implicit differentiation of the BVP solve) or Adam (optax, reverse mode). Every forward solve
-  is warm-started from the previous iterate's solution so the fit stays on one branch; the first
-  solve is reached by homotopy ([`jaxrod.homotopy_solve`][]) from the homogeneous buckled rod;
-  each accepted step is checked for a branch jump ([`jaxrod.branch_jump`][]). Multi-start fits are
-  batched with `vmap` ([`jaxrod.fit_multistart`][]);
-- for a handful of scalar parameters of any differentiable simulation (the Chapter 4
-  homeostasis solve, the Chapter 3 growing rod), a small dense Levenberg-Marquardt driver
-  ([`jaxrod.least_squares`][]) that also reports the Jacobian's singular values
-  (identifiability).
+The thesis matched a foundation-heterogeneous candidate shape with rod-stiffness and growth
+heterogeneities of the form (2.39) by hand, "as the result of numerical path continuation from
+a known solution" (Appendix A.6). [`jaxrod.fit_profile`][] does it by gradient: a
+[`jaxrod.FitProblem`][] sets one heterogeneous field of a Chapter 2 rod (Section 2.4.3) from
+the coefficients of a parameterisation ([`jaxrod.FourierProfile`][],
+[`jaxrod.BSplineProfile`][]) and compares its buckled shape with a [`jaxrod.ShapeTarget`][].
+Levenberg-Marquardt ([`jaxrod.internal.damped_step`][], Jacobian by forward-mode implicit
+differentiation of the BVP solve) or Adam (optax, reverse mode) drive the fit. Every forward
+solve is warm-started from the previous iterate's solution so the fit stays on one branch; the
+first solve is reached by homotopy ([`jaxrod.homotopy_solve`][]) from the homogeneous buckled
+rod; each trial step is checked for a branch jump ([`jaxrod.branch_jump`][]). Multi-start fits
+are batched with `vmap` ([`jaxrod.fit_multistart`][]).
 """
 
 from collections.abc import Callable
@@ -30,417 +25,25 @@ import optax
 
 from .._buckling.rod import AbstractPlanarRod
 from .._bvp._solver.collocation import LobattoIIIA
-from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
-from .._continuation.arclength import continue_branch
-from .._profiles import Interpolated
+from .._continuation.homotopy import (
+    homotopy_solve,
+    homotopy_steps as _homotopy_steps,
+    warm_solve,
+)
+from .least_squares import damped_step, update_damping
+from .losses import ShapeTarget, branch_jump
+from .parameterisations import _BasisProfile
+
+__all__ = ["FitProblem", "FitResult", "MultiStartResult", "fit_multistart", "fit_profile"]
 
 FIELDS = ("foundation_stiffness", "stiffness", "growth_profile")
 _SOLVER = LobattoIIIA()
+_solve = warm_solve
 
-
-# --------------------------------------------------------------------------------------------
-# (a) parameterisations
-
-
-def _positive(kind, v):
-    if kind == "exp":
-        return jnp.exp(v)
-    if kind == "softplus":
-        return jax.nn.softplus(v)
-    return v
-
-
-def _inv_positive(kind, v):
-    v = np.asarray(v, float)
-    if kind == "exp":
-        return np.log(v)
-    if kind == "softplus":
-        return np.log(np.expm1(v))
-    return v
-
-
-def _bspline_basis(num_coefficients, u, degree=3):
-    """Clamped uniform B-spline basis (Cox-de Boor) on [0, 1], shape (len(u), n)."""
-    n = num_coefficients
-    inner = np.linspace(0.0, 1.0, n - degree + 1)
-    t = np.concatenate([np.zeros(degree), inner, np.ones(degree)])
-    u = np.clip(np.asarray(u, float), 0.0, 1.0)
-    b = np.zeros((u.size, len(t) - 1))
-    for i in range(len(t) - 1):
-        b[:, i] = (t[i] <= u) & (u < t[i + 1])
-    last = np.nonzero(t[:-1] < t[1:])[0][-1]
-    b[u >= 1.0, :] = 0.0
-    b[u >= 1.0, last] = 1.0
-    for p in range(1, degree + 1):
-        nb = np.zeros((u.size, len(t) - 1 - p))
-        for i in range(len(t) - 1 - p):
-            d1, d2 = t[i + p] - t[i], t[i + p + 1] - t[i + 1]
-            a = (u - t[i]) / d1 * b[:, i] if d1 > 0 else 0.0
-            c = (t[i + p + 1] - u) / d2 * b[:, i + 1] if d2 > 0 else 0.0
-            nb[:, i] = a + c
-        b = nb
-    return b
-
-
-class _BasisProfile(eqx.Module):
-    """Shared machinery: `values(c) = scale * positive(basis @ c)` at `num_nodes` nodes."""
-
-    basis: jax.Array
-    scale: float = eqx.field(static=True)
-    positivity: str = eqx.field(static=True)
-
-    @property
-    def num_coefficients(self) -> int:
-        return self.basis.shape[1]
-
-    @property
-    def num_nodes(self) -> int:
-        return self.basis.shape[0]
-
-    def values(self, c):
-        """Node values on the uniform grid of `num_nodes` points over `[0, L0]`."""
-        return self.scale * _positive(self.positivity, self.basis @ c)
-
-    def profile(self, c) -> Interpolated:
-        """The [`jaxrod.Interpolated`][] profile of coefficients `c`."""
-        return Interpolated(self.values(c))
-
-    def fit_values(self, values):
-        """Least-squares coefficients whose profile approximates node `values` (numpy)."""
-        v = _inv_positive(self.positivity, np.asarray(values, float) / self.scale)
-        return jnp.asarray(np.linalg.lstsq(np.asarray(self.basis), v, rcond=None)[0])
-
-    def constant(self, value=None):
-        """Coefficients of the constant profile `value` (default `scale`)."""
-        value = self.scale if value is None else value
-        return self.fit_values(np.full(self.num_nodes, float(value)))
-
-    def smoothness(self, c):
-        """Residuals whose squared sum is `int_0^1 (v'')^2 du` (finite differences), `v` the
-        profile before the positivity transform (e.g. `log(k / scale)`) as a function of
-        `u = S0 / L0`: about 450 for `log(1 + 0.75 cos(2 pi u))`."""
-        v = self.basis @ c
-        h = 1.0 / (self.num_nodes - 1)
-        return jnp.diff(v, 2) * h ** -1.5
-
-
-class BSplineProfile(_BasisProfile):
-    """A profile from `num_coefficients` clamped cubic B-spline coefficients.
-
-    `values(c) = scale * positive(B c)` on `num_nodes` uniform nodes of `[0, L0]`, with
-    `positivity` in `{"exp", "softplus", "none"}`. Since the B-splines sum to one, `c = 0` with
-    `exp` is the constant profile `scale`.
-    """
-
-    def __init__(self, num_coefficients: int = 12, *, scale: float = 1.0, positivity="exp",
-                 num_nodes: int = 129):
-        if num_coefficients < 4:
-            raise ValueError(f"need num_coefficients >= 4 for cubic B-splines, got "
-                             f"{num_coefficients}.")
-        _check_positivity(positivity)
-        u = np.linspace(0.0, 1.0, num_nodes)
-        self.basis = jnp.asarray(_bspline_basis(int(num_coefficients), u))
-        self.scale = float(scale)
-        self.positivity = positivity
-
-
-class FourierProfile(_BasisProfile):
-    """A profile from a Fourier series in `S0 / L0`: coefficients `[a0, a1..aM, b1..bM]` of
-    `a0 + sum_j a_j cos(2 pi j S0/L0) + b_j sin(2 pi j S0/L0)` (`symmetric=True`: cosines only,
-    profiles symmetric about the mid-point), then `scale * positive(.)`.
-
-    `constant=False` drops `a0`: a pure *shape* (zero-mean before the positivity transform),
-    whose overall level is `scale`. Use it when the level is fitted separately, e.g. the
-    relative growth profile together with the net growth `gamma0` (`FitProblem(...,
-    field="growth_profile", fit_growth=True)`), where `a0` and `log gamma0` would be the same
-    parameter (`gamma = gamma0 exp(a0 + ...)`) and the least-squares problem singular.
-    """
-
-    def __init__(self, num_modes: int = 4, *, scale: float = 1.0, positivity="exp",
-                 symmetric: bool = False, constant: bool = True, num_nodes: int = 129):
-        if num_modes < 0:
-            raise ValueError(f"num_modes must be >= 0, got {num_modes}.")
-        if not constant and num_modes == 0:
-            raise ValueError("constant=False needs num_modes >= 1 (no coefficients left).")
-        _check_positivity(positivity)
-        u = np.linspace(0.0, 1.0, num_nodes)
-        cols = [np.ones_like(u)] if constant else []
-        cols += [np.cos(2 * np.pi * j * u) for j in range(1, num_modes + 1)]
-        if not symmetric:
-            cols += [np.sin(2 * np.pi * j * u) for j in range(1, num_modes + 1)]
-        self.basis = jnp.asarray(np.stack(cols, axis=1))
-        self.scale = float(scale)
-        self.positivity = positivity
-
-
-def _check_positivity(kind):
-    if kind not in ("exp", "softplus", "none"):
-        raise ValueError(f"positivity must be 'exp', 'softplus' or 'none', got {kind!r}.")
-
-
-# --------------------------------------------------------------------------------------------
-# (b) shape losses
-
-
-def curve(sol: Solution, num: int | None = None):
-    """The centreline `(x, y)` of a rod solution at `num` uniform `u` (default 4 per interval),
-    from the Hermite interpolant (differentiable)."""
-    num = 4 * (sol.mesh.shape[0] - 1) + 1 if num is None else num
-    z = sol.evaluate(jnp.linspace(0.0, 1.0, num))
-    return z[:, 0], z[:, 1]
-
-
-def resample_by_arclength(x, y, num: int):
-    """Resample the polyline `(x, y)` at `num` points equally spaced in arc length.
-
-    Differentiable in `x, y` (linear interpolation in the cumulative chord length). Returns
-    `(xs, ys, total_length)`."""
-    seg = jnp.sqrt(jnp.diff(x) ** 2 + jnp.diff(y) ** 2 + 1e-30)
-    s = jnp.concatenate([jnp.zeros(1), jnp.cumsum(seg)])
-    total = s[-1]
-    t = jnp.linspace(0.0, 1.0, num) * total
-    return jnp.interp(t, s, x), jnp.interp(t, s, y), total
-
-
-def _point_to_polyline(px, py, x, y):
-    """Distances of the points `(px, py)` to the polyline `(x, y)` (exact, per segment)."""
-    ax, ay, bx, by = x[:-1], y[:-1], x[1:], y[1:]
-    dx, dy = bx - ax, by - ay
-    ll = dx**2 + dy**2 + 1e-30
-    t = jnp.clip(((px[:, None] - ax) * dx + (py[:, None] - ay) * dy) / ll, 0.0, 1.0)
-    qx, qy = ax + t * dx, ay + t * dy
-    d2 = (px[:, None] - qx) ** 2 + (py[:, None] - qy) ** 2
-    return jnp.sqrt(jnp.min(d2, axis=1) + 1e-30)
-
-
-class ShapeTarget(eqx.Module):
-    """A target centreline, validated and prepared for parametrisation-independent comparison.
-
-    Build it with [`jaxrod.ShapeTarget.from_points`][]. `kind = "arclength"` compares the two
-    curves point by point after resampling both at `num_samples` points equally spaced in arc
-    length; `kind = "distance"` uses symmetric point-to-curve distances (target points to the
-    model curve and model samples to the target polyline), which does not assume that the
-    target points are evenly spaced or noise-free.
-    """
-
-    points: jax.Array
-    samples: jax.Array
-    length: float = eqx.field(static=True)
-    kind: str = eqx.field(static=True)
-    curve_points: int = eqx.field(static=True, default=401)
-
-    @classmethod
-    def from_points(cls, points, length, *, num_samples: int = 200, kind: str = "arclength",
-                    rel_tol: float = 0.05, min_points: int = 8, curve_points: int = 401
-                    ) -> "ShapeTarget":
-        """Validate target `points` (shape `(P, 2)`, ordered from `S0 = 0` to `L0`) against a
-        rod of reference length `length`: raises `ValueError` on NaN/inf, fewer than
-        `min_points` points, or end points farther than `rel_tol * length` from the clamped
-        ends `(0, 0)` and `(L0, 0)`. Model curves are sampled at `curve_points` points (the
-        polyline's chord error is part of the loss floor)."""
-        if kind not in ("arclength", "distance"):
-            raise ValueError(f"kind must be 'arclength' or 'distance', got {kind!r}.")
-        p = np.asarray(points, float)
-        if p.ndim != 2 or p.shape[1] != 2:
-            raise ValueError(f"target points must have shape (P, 2), got {p.shape}.")
-        if not np.all(np.isfinite(p)):
-            raise ValueError("target points contain NaN or inf.")
-        if p.shape[0] < min_points:
-            raise ValueError(f"target needs at least {min_points} points, got {p.shape[0]}.")
-        length = float(length)
-        if not length > 0:
-            raise ValueError(f"rod length must be > 0, got {length}.")
-        ends = np.array([[0.0, 0.0], [length, 0.0]])
-        gap = np.max(np.linalg.norm(p[[0, -1]] - ends, axis=1))
-        if gap > rel_tol * length:
-            raise ValueError(
-                f"target end points {p[0].tolist()} .. {p[-1].tolist()} are inconsistent with a "
-                f"clamped rod of length L0 = {length:g} (ends at (0, 0) and (L0, 0); off by "
-                f"{gap:.3g} > {rel_tol:g} L0): wrong length or units?")
-        xs, ys, _ = resample_by_arclength(jnp.asarray(p[:, 0]), jnp.asarray(p[:, 1]),
-                                          num_samples)
-        return cls(points=jnp.asarray(p), samples=jnp.stack([xs, ys], axis=1), length=length,
-                   kind=kind, curve_points=int(curve_points))
-
-    @classmethod
-    def from_solution(cls, sol: Solution, length, *, num: int = 401, noise: float = 0.0,
-                      seed: int = 0, **kw) -> "ShapeTarget":
-        """A target from a rod solution's centreline at `num` points, plus Gaussian noise of
-        standard deviation `noise` (in units of length) on both coordinates."""
-        x, y = curve(sol, num)
-        p = np.stack([np.asarray(x), np.asarray(y)], axis=1)
-        if noise > 0:
-            p = p + noise * np.random.default_rng(seed).standard_normal(p.shape)
-        return cls.from_points(p, length, curve_points=num, **kw)
-
-    def residuals(self, sol: Solution):
-        """Residual vector whose squared sum is the mean squared shape mismatch."""
-        x, y = curve(sol, self.curve_points)
-        if self.kind == "arclength":
-            n = self.samples.shape[0]
-            xs, ys, _ = resample_by_arclength(x, y, n)
-            return jnp.concatenate([xs - self.samples[:, 0], ys - self.samples[:, 1]]) / np.sqrt(n)
-        px, py = self.points[:, 0], self.points[:, 1]
-        d1 = _point_to_polyline(px, py, x, y)
-        d2 = _point_to_polyline(x, y, px, py)
-        return jnp.concatenate([d1 / np.sqrt(2 * d1.size), d2 / np.sqrt(2 * d2.size)])
-
-
-def shape_rmse(sol: Solution, reference, num: int = 400):
-    """RMS distance between the arc-length resamplings of `sol`'s centreline and `reference`
-    (a Solution or `(P, 2)` points)."""
-    x, y = curve(sol, 401)
-    xs, ys, _ = resample_by_arclength(x, y, num)
-    if isinstance(reference, Solution):
-        rx, ry = curve(reference, 401)
-    else:
-        r = jnp.asarray(reference)
-        rx, ry = r[:, 0], r[:, 1]
-    rxs, rys, _ = resample_by_arclength(rx, ry, num)
-    return jnp.sqrt(jnp.mean((xs - rxs) ** 2 + (ys - rys) ** 2))
-
-
-class BranchCheck(eqx.Module):
-    """Result of [`jaxrod.branch_jump`][]: `jumped` (bool), `shape_change` (RMS change of the
-    arc-length-resampled centreline, relative to the reference's max |y|), `correlation`
-    (`int y y_ref / int y_ref^2`; about -1 for the mirror branch)."""
-
-    jumped: jax.Array
-    shape_change: jax.Array
-    correlation: jax.Array
-
-
-def branch_jump(reference: Solution, sol: Solution, threshold: float = 0.5) -> BranchCheck:
-    """Whether `sol` left the branch of `reference`: the relative shape change exceeds
-    `threshold`, the deflection anti-correlates (`correlation < 0`: e.g. the mirror branch
-    `y -> -y`), or `sol` did not converge."""
-    yr = reference.values[:, 1]
-    y = sol.values[:, 1]
-    corr = jnp.sum(y * yr) / (jnp.sum(yr * yr) + 1e-30)
-    amp = jnp.max(jnp.abs(yr)) + 1e-30
-    change = shape_rmse(sol, reference, 200) / amp
-    jumped = (change > threshold) | (corr < 0) | ~sol.converged | ~jnp.isfinite(change)
-    return BranchCheck(jumped=jumped, shape_change=change, correlation=corr)
-
-
-def mirror(sol: Solution) -> Guess:
-    """The mirror image `y -> -y` of a rod solution (theta, n_y, m change sign) as a guess."""
-    s = jnp.asarray([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
-    return Guess(sol.mesh, sol.values * s, sol.parameters)
-
-
-# --------------------------------------------------------------------------------------------
-# starting points and homotopy
-
-
-def buckled_start(rod: AbstractPlanarRod, num_intervals: int = 64, *, amplitude: float = 1.0,
-                  offset: float = 0.03, steps: int = 12, direction: int = 1) -> Solution:
-    """A buckled solution of a *homogeneous* extensible `rod` at `rod.growth` on the primary
-    branch (`direction = +1`: positive mid deflection; `-1` its mirror), cheaply: the analytic
-    mode (2.24) at amplitude `amplitude` is corrected at `gamma* + offset`, then the growth is
-    stepped to `rod.growth` in `steps` warm-started solves (one compiled solve). Raises
-    `RuntimeError` if a solve fails or the rod falls back to the flat state."""
-    from .._buckling.dispersion import buckling_mode, critical_growth
-
-    k = float(rod.foundation_stiffness(0.0, rod.length))
-    length, target = float(rod.length), float(rod.growth)
-    gs = float(critical_growth(k, length))
-    if not target > gs + offset:
-        raise ValueError(f"growth {target} is not above gamma* + offset = {gs + offset:.6g}.")
-    mode = buckling_mode(k, length, gs)
-    u = np.linspace(0.0, 1.0, num_intervals + 1)
-    s0 = u * length
-    y, dy, d2y, _ = (np.asarray(a) for a in mode.derivatives(s0))
-    a = direction * amplitude
-    g1 = gs + offset
-    vals = np.stack([s0, a * y, np.arctan(a * dy), np.full_like(s0, 1 / g1 - 1), 0 * s0,
-                     a * d2y / g1], axis=1)
-    sol = Guess(u, vals)
-    for g in np.linspace(g1, target, steps + 1):
-        sol = _solve(rod.with_growth(jnp.asarray(g)), Guess(sol.mesh, sol.values))
-        if not bool(sol.converged):
-            raise RuntimeError(f"buckled_start: the solve at growth {g:.6g} failed.")
-    if not float(jnp.max(jnp.abs(sol.values[:, 1]))) > 1e-3 * length:
-        raise RuntimeError("buckled_start: fell back to the flat state; raise amplitude/offset.")
-    return sol
-
-
-
-class Homotopy(AbstractBVP):
-    """The BVP of `(1 - t) a + t b` for two models `a`, `b` of the same pytree structure
-    (every floating-point leaf interpolated linearly): `t = 0` is `a`, `t = 1` is `b`."""
-
-    a: AbstractBVP
-    b: AbstractBVP
-    t: jax.Array
-
-    def model(self):
-        da, static = eqx.partition(self.a, eqx.is_inexact_array)
-        db, _ = eqx.partition(self.b, eqx.is_inexact_array)
-        mix = jax.tree_util.tree_map(lambda p, q: (1 - self.t) * p + self.t * q, da, db)
-        return eqx.combine(mix, static)
-
-    def vector_field(self, u, z, q, args):
-        return self.model().vector_field(u, z, q, args)
-
-    def boundary_residual(self, za, zb, q, args):
-        return self.model().boundary_residual(za, zb, q, args)
-
-    def check(self, args):
-        return self
-
-
-@eqx.filter_jit
-def _solve(model, guess):
-    return solve_bvp(model, _SOLVER, guess, throw=False)
-
-
-def homotopy_solve(a: AbstractBVP, b: AbstractBVP, start: Solution, *, method="arclength",
-                   steps: int = 10, step: float = 0.5, max_points: int = 400) -> Solution:
-    """Carry the solution `start` of model `a` over to model `b` along `(1 - t) a + t b`.
-
-    `method = "arclength"`: pseudo-arclength continuation in `t` ([`jaxrod.continue_branch`][],
-    passes folds), then a solve of `b` from the point nearest `t = 1`; `"steps"`: `steps`
-    warm-started solves at `t = 1/steps, ..., 1` (jit/vmap friendly). Raises `RuntimeError` if
-    `t = 1` is not reached by a converged solve.
-    """
-    if method == "steps":
-        sol = _homotopy_steps(a, b, start, steps)
-        if not bool(jnp.all(sol.converged)):
-            raise RuntimeError("homotopy_solve: a warm-started step failed; use more steps or "
-                               "method='arclength'.")
-        return sol
-    h = Homotopy(a, b, jnp.asarray(0.0))
-    br = continue_branch(h, lambda m: m.t, start, step=step, max_step=8 * step,
-                         max_points=max_points, bounds=(-0.5, 1.0),
-                         measure=lambda s: float(jnp.max(jnp.abs(s.values[:, 1]))))
-    i = int(np.argmin(np.abs(br.parameter - 1.0)))
-    if not br.parameter.max() >= 1.0 - 1e-9 and abs(br.parameter[i] - 1) > 0.05:
-        raise RuntimeError(f"homotopy_solve: continuation stopped at t = {br.parameter[i]:.4g} "
-                           f"({br.reason}).")
-    sol = _solve(b, Guess(br.mesh, br.values[i]))
-    if not bool(sol.converged):
-        raise RuntimeError("homotopy_solve: the final solve at t = 1 failed.")
-    return sol
-
-
-def _homotopy_steps_impl(a, b, start, steps):
-    def body(sol, t):
-        new = solve_bvp(Homotopy(a, b, t), _SOLVER, Guess(sol.mesh, sol.values), throw=False)
-        return new, new.converged
-
-    ts = jnp.linspace(0.0, 1.0, steps + 1)[1:]
-    sol, ok = jax.lax.scan(body, start, ts)
-    return sol
-
-
-_homotopy_steps = eqx.filter_jit(_homotopy_steps_impl)
-
-
-# --------------------------------------------------------------------------------------------
-# (c) fitting
+#: Largest change of a coefficient in one Levenberg-Marquardt step of a profile fit.
+MAX_STEP = 2.0
 
 
 class FitProblem(eqx.Module):
@@ -579,16 +182,15 @@ class _LMState(eqx.Module):
 
 
 def _lm_step(problem, state: _LMState, threshold, reference):
-    """One Levenberg-Marquardt step with accept/reject (pure; vmap-able)."""
+    """One Levenberg-Marquardt trial ([`jaxrod.internal.damped_step`][]) with accept/reject
+    (pure; vmap-able): the trial is rejected if its profile is non-finite or beyond
+    `exp(+-10)` of the scale, if its solve fails, jumps branch (against `reference`, default
+    the current solution) or does not lower the loss. Why not optimistix's
+    Levenberg-Marquardt: see `jaxrod._inverse.least_squares`."""
     r, jac, _ = _residual_and_jacobian(problem, state.theta, state.sol)
-    jtj = jac.T @ jac
-    g = jac.T @ r
-    d = jnp.diag(jtj) + 1e-12 * jnp.max(jnp.diag(jtj)) + 1e-14
-    dtheta = -jnp.linalg.solve(jtj + state.lam * jnp.diag(d), g)
-    # Cap the step (a crude trust region: a profile changing by more than e^2 in one step is
-    # never trusted) and never hand the solver a non-finite or absurd profile.
-    big = jnp.max(jnp.abs(dtheta))
-    dtheta = jnp.where(big > 2.0, dtheta * 2.0 / big, dtheta)
+    # The step is capped (a crude trust region: a profile changing by more than e^2 in one
+    # step is never trusted), and the solver is never handed a non-finite or absurd profile.
+    dtheta = damped_step(r, jac, state.lam, MAX_STEP)
     trial = state.theta + dtheta
     c_trial, g_trial = problem.split(trial)
     raw = problem.parameterisation.basis @ c_trial
@@ -603,7 +205,7 @@ def _lm_step(problem, state: _LMState, threshold, reference):
         theta=jnp.where(ok, trial, state.theta),
         sol=sel(new_sol, state.sol),
         loss=jnp.where(ok, new_loss, state.loss),
-        lam=jnp.where(ok, state.lam / 3, state.lam * 4),
+        lam=update_damping(ok, state.lam),
         jumps=state.jumps + (check.jumped & jnp.isfinite(new_loss)).astype(int),
     ), jnp.linalg.norm(dtheta)
 
@@ -730,7 +332,7 @@ def _batched_lm(problem, states, threshold):
 
 @eqx.filter_jit
 def _batched_steps(a_models, b_models, start, steps):
-    return jax.vmap(lambda a, b: _homotopy_steps_impl(a, b, start, steps))(
+    return jax.vmap(lambda a, b: _homotopy_steps(a, b, start, steps))(
         a_models, b_models)
 
 
@@ -776,106 +378,3 @@ def fit_multistart(problem: FitProblem, thetas, start: Solution,
     best = int(jnp.argmin(states.loss))
     return MultiStartResult(theta=states.theta, loss=states.loss, history=np.stack(hist),
                             branch_jumps=states.jumps, solutions=states.sol, best=best)
-
-
-# --------------------------------------------------------------------------------------------
-# small dense least-squares problems (a few scalar parameters)
-
-
-class LeastSquaresResult(eqx.Module):
-    """Outcome of [`jaxrod.least_squares`][]: `x` (fitted parameters), `residuals` at `x`,
-    `loss` (`sum residuals^2`), `history` (loss after each iteration, first entry at `x0`),
-    `jacobian` at `x`, `singular_values` of the Jacobian (largest first: a tiny ratio
-    `s_min / s_max` means a direction in parameter space that the data do not determine),
-    `iterations`, and `converged` (the loss reached `tol` or the relative decrease stalled with
-    a finite loss)."""
-
-    x: jax.Array
-    residuals: jax.Array
-    loss: float
-    history: np.ndarray
-    jacobian: jax.Array
-    singular_values: np.ndarray
-    iterations: int
-    converged: bool
-
-
-def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: float = 1e-28,
-                  lam: float = 1e-3, max_step: float = 1.0, jacobian: str = "fwd",
-                  progress: bool = False) -> LeastSquaresResult:
-    """Minimise `sum(fun(x)^2)` for a small parameter vector `x` by Levenberg-Marquardt.
-
-    `fun` maps `x` (1-D, float64) to a residual vector: `fun(x)`, or `fun(x, args)` when
-    `args` is given (a pytree passed through `jit` as an argument, so its arrays are traced
-    rather than baked in as constants: pass the simulation's model there). The Jacobian is
-    `jax.jacfwd(fun)` (`jacobian="fwd"`, one tangent per parameter: cheap for a handful of
-    parameters whatever the number of residuals; needs forward-mode-differentiable code,
-    e.g. diffrax with `adjoint=diffrax.ForwardMode()`) or `jax.jacrev(fun)` (`"rev"`, one
-    cotangent per residual, batched; for code with a custom VJP such as diffrax's default
-    `RecursiveCheckpointAdjoint`). Parameterise `x` so that its components are of order one
-    (e.g. logs of positive parameters): the damping is Marquardt's (`diag(J^T J)`) and each
-    step is capped at `max_step` in the max norm. A trial step whose residuals are not finite
-    is rejected (the damping grows). Stops after `max_iter` iterations, when the loss is
-    below `tol`, when no step lowers it (damping above `1e10`), or when it stalls (relative
-    decrease below
-    `1e-10` four times in a row).
-    """
-    if jacobian not in ("fwd", "rev"):
-        raise ValueError(f"least_squares: jacobian must be 'fwd' or 'rev', got {jacobian!r}.")
-    x = jnp.asarray(x0, jnp.float64)
-    if x.ndim != 1:
-        raise ValueError(f"least_squares: x0 must be a 1-D array, got shape {x.shape}.")
-
-    call = (lambda x_, a_: fun(x_)) if args is None else fun
-
-    @eqx.filter_jit
-    def lin(x, a):
-        f = lambda x_: call(x_, a)
-        if jacobian == "fwd":
-            r, tangent = jax.linearize(f, x)
-            return r, jax.vmap(tangent, out_axes=1)(jnp.eye(x.shape[0], dtype=x.dtype))
-        r, cotangent = jax.vjp(f, x)
-        return r, jax.vmap(lambda e: cotangent(e)[0])(jnp.eye(r.shape[0], dtype=r.dtype))
-
-    f_jit = eqx.filter_jit(call)
-    r, jac = lin(x, args)
-    loss = float(jnp.sum(r**2))
-    if not np.isfinite(loss):
-        raise RuntimeError("least_squares: the residuals at x0 are not finite.")
-    history = [loss]
-    stall, it = 0, 0
-    for it in range(1, max_iter + 1):
-        jtj, g = jac.T @ jac, jac.T @ r
-        d = jnp.diag(jtj) + 1e-12 * jnp.max(jnp.diag(jtj)) + 1e-300
-        while True:
-            dx = -jnp.linalg.solve(jtj + lam * jnp.diag(d), g)
-            big = float(jnp.max(jnp.abs(dx)))
-            if big > max_step:
-                dx = dx * (max_step / big)
-            r_new = f_jit(x + dx, args)
-            new = float(jnp.sum(r_new**2))
-            if np.isfinite(new) and new < loss:
-                lam = max(lam / 3, 1e-12)
-                break
-            lam *= 4
-            if lam > 1e10:
-                break
-        if lam > 1e10:
-            break
-        x = x + dx
-        r, jac = lin(x, args)
-        prev, loss = loss, float(jnp.sum(r**2))
-        history.append(loss)
-        if progress:
-            print(f"  lm {it:3d}: loss {loss:.4e} lambda {lam:.2e}")
-        if loss < tol:
-            break
-        stall = stall + 1 if prev - loss <= 1e-10 * prev else 0
-        if stall >= 4:
-            break
-    sv = np.linalg.svd(np.asarray(jac), compute_uv=False)
-    converged = np.isfinite(loss) and (loss < tol or stall >= 4 or lam > 1e10
-                                       or it < max_iter)
-    return LeastSquaresResult(x=x, residuals=r, loss=loss, history=np.asarray(history),
-                              jacobian=jac, singular_values=sv, iterations=it,
-                              converged=bool(converged))

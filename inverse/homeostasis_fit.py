@@ -59,7 +59,6 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import jaxrod
-    from jaxrod import _inverse as inv
 
     os.makedirs(ns.out, exist_ok=True)
     t0 = time.perf_counter()
@@ -83,7 +82,7 @@ def main(argv=None):
         # A failed solve (non-finite g) is a rejected step, not a silent zero residual.
         return (g - g_target) / np.sqrt(num)
 
-    res = inv.least_squares(residuals, jnp.asarray(to_x(**START)), max_iter=12 if ns.quick
+    res = jaxrod.least_squares(residuals, jnp.asarray(to_x(**START)), max_iter=12 if ns.quick
                             else 30, jacobian="rev")
     mu, n_star, sigma = (float(v) for v in from_x(res.x))
     fitted = dict(mu=mu, n_star=n_star, sigma_w=sigma)

@@ -82,7 +82,7 @@ def main(argv=None):
     import equinox as eqx
     import jax.numpy as jnp
 
-    from jaxrod import _inverse as inv
+    import jaxrod
 
     os.makedirs(ns.out, exist_ok=True)
     t0 = time.perf_counter()
@@ -94,7 +94,7 @@ def main(argv=None):
     truth, depth_t, width_t, ok = sim(TRUTH["rho"], TRUTH["k"])
     if not bool(ok):
         raise RuntimeError("the target growth simulation failed")
-    target = inv.ShapeTarget.from_solution(truth, 1.0, noise=ns.noise, seed=2,
+    target = jaxrod.ShapeTarget.from_solution(truth, 1.0, noise=ns.noise, seed=2,
                                            num_samples=100 if ns.quick else 200)
     t_target = time.perf_counter() - t0
 
@@ -105,7 +105,7 @@ def main(argv=None):
         return jnp.where(success & sol.converged, r, jnp.nan)
 
     x0 = jnp.log(jnp.asarray([START["rho"], START["k"]]))
-    res = inv.least_squares(residuals, x0, model, max_iter=8 if ns.quick else 20, max_step=1.0)
+    res = jaxrod.least_squares(residuals, x0, model, max_iter=8 if ns.quick else 20, max_step=1.0)
     rho, k = (float(v) for v in jnp.exp(res.x))
     fitted = dict(rho=rho, k=k)
     rel = {p: abs(fitted[p] - TRUTH[p]) / TRUTH[p] for p in TRUTH}
@@ -118,8 +118,8 @@ def main(argv=None):
         truth=TRUTH, start=START, fitted=fitted,
         parameter_rel_error=rel,
         profile_rel_error=float(max(rel.values())),
-        shape_rmse=float(inv.shape_rmse(fit_sol, truth)),
-        shape_rmse_start=float(inv.shape_rmse(start_sol, truth)),
+        shape_rmse=float(jaxrod.shape_rmse(fit_sol, truth)),
+        shape_rmse_start=float(jaxrod.shape_rmse(start_sol, truth)),
         shape_rmse_vs_target=float(jnp.sqrt(jnp.sum(target.residuals(fit_sol) ** 2))),
         target_depth=float(depth_t), fitted_depth=float(depth_f),
         target_width=float(width_t), fitted_width=float(width_f),
@@ -151,16 +151,16 @@ def _plot(out, truth, start, fit, target, history):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxrod import _inverse as inv
+    from jaxrod.internal import curve
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    x, y = inv.curve(truth, 401)
+    x, y = curve(truth, 401)
     ax[0].plot(x, y, "k-", lw=3, alpha=0.4, label="target (rho = 10, k = 50)")
     p = np.asarray(target.points)
     if not np.allclose(p[:, 1], np.asarray(y)):
         ax[0].plot(p[:, 0], p[:, 1], "k.", ms=2, label="target points")
     for sol, st, lab in ((start, ":", "start"), (fit, "r--", "fit")):
-        fx, fy = inv.curve(sol, 401)
+        fx, fy = curve(sol, 401)
         ax[0].plot(fx, fy, st, label=lab)
     ax[0].set(xlabel="x", ylabel="y", title="morphology at t = 1", aspect="equal")
     ax[0].legend(fontsize=7)

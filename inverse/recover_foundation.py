@@ -35,24 +35,22 @@ def build_target(num_intervals, homotopy, num_nodes=129):
     import jax.numpy as jnp
 
     import jaxrod
-    from jaxrod import _inverse as inv
 
     rod = jaxrod.ExtensibleRod(length=L0, growth=GROWTH, foundation_stiffness=K0)
-    start = inv.buckled_start(rod, num_intervals)
+    start = jaxrod.buckled_start(rod, num_intervals)
     u = np.linspace(0.0, 1.0, num_nodes)
     k_true = K0 * (1 + EPS * np.cos(2 * np.pi * u))
     rod_h = jaxrod.ExtensibleRod(length=L0, growth=GROWTH,
                                  foundation_stiffness=jaxrod.Interpolated(jnp.full(num_nodes, K0)))
     rod_t = jaxrod.ExtensibleRod(length=L0, growth=GROWTH,
                                  foundation_stiffness=jaxrod.Interpolated(jnp.asarray(k_true)))
-    truth = inv.homotopy_solve(rod_h, rod_t, start, method=homotopy, steps=12)
+    truth = jaxrod.homotopy_solve(rod_h, rod_t, start, method=homotopy, steps=12)
     return rod, start, k_true, rod_t, truth
 
 
 def main(argv=None):
     ns = parse(argv)
     import jaxrod
-    from jaxrod import _inverse as inv
 
     os.makedirs(ns.out, exist_ok=True)
     n = 32 if ns.quick else 64
@@ -60,21 +58,21 @@ def main(argv=None):
     modes = 4 if ns.quick else 6
     t0 = time.perf_counter()
     rod, start, k_true, rod_t, truth = build_target(n, "steps" if ns.quick else "arclength")
-    param = inv.FourierProfile(modes, scale=K0)
+    param = jaxrod.FourierProfile(modes, scale=K0)
     runs = []
     for sigma in noises:
         kind = "arclength" if sigma == 0 else "distance"
-        target = inv.ShapeTarget.from_solution(truth, L0, noise=sigma, seed=1, kind=kind)
-        prob = inv.FitProblem(rod, param, target, "foundation_stiffness",
+        target = jaxrod.ShapeTarget.from_solution(truth, L0, noise=sigma, seed=1, kind=kind)
+        prob = jaxrod.FitProblem(rod, param, target, "foundation_stiffness",
                               smoothness=0.0 if sigma == 0 else 0.2 * sigma**2 / 450)
         t = time.perf_counter()
-        res = inv.fit_profile(prob, prob.initial(), start, max_iter=12 if ns.quick else 30)
+        res = jaxrod.fit_profile(prob, prob.initial(), start, max_iter=12 if ns.quick else 30)
         k_fit = np.asarray(res.profile)
         runs.append(dict(
             noise=sigma,
             loss=kind,
             profile_rel_error=float(np.linalg.norm(k_fit - k_true) / np.linalg.norm(k_true)),
-            shape_rmse=float(inv.shape_rmse(res.solution, truth)),
+            shape_rmse=float(jaxrod.shape_rmse(res.solution, truth)),
             shape_rmse_vs_target=float(res.mismatch),
             iterations=int(res.iterations),
             branch_jumps=int(res.branch_jumps),
@@ -111,15 +109,15 @@ def _plot(out, truth, k_true, runs):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxrod import _inverse as inv
+    from jaxrod.internal import curve
 
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
-    x, y = inv.curve(truth, 401)
+    x, y = curve(truth, 401)
     ax[0].plot(x, y, "k-", lw=3, alpha=0.4, label="target (truth)")
     u = np.linspace(0, L0, len(k_true))
     ax[1].plot(u, k_true, "k-", lw=3, alpha=0.4, label="true k")
     for r in runs:
-        fx, fy = inv.curve(r["sol"], 401)
+        fx, fy = curve(r["sol"], 401)
         ax[0].plot(fx, fy, "--", label=f"fit, noise {r['noise']:g}")
         ax[1].plot(u, r["k_fit"], "--", label=f"noise {r['noise']:g}")
         ax[2].semilogy(r["history"], label=f"noise {r['noise']:g}")

@@ -60,14 +60,13 @@ def signatures(rod, sol, num=401):
 def main(argv=None):
     ns = parse(argv)
     import jaxrod
-    from jaxrod import _inverse as inv
 
     os.makedirs(ns.out, exist_ok=True)
     n = 32 if ns.quick else 64
     iters = 10 if ns.quick else 40
     t0 = time.perf_counter()
     rod_k, start, k_true, rod_t, truth = build_target(n, "steps" if ns.quick else "arclength")
-    target = inv.ShapeTarget.from_solution(truth, L0)
+    target = jaxrod.ShapeTarget.from_solution(truth, L0)
     sig_truth, curves_truth = signatures(rod_t, truth)
     out = dict(study="which_heterogeneity",
                parameters=dict(k0=K0, L0=L0, growth=GROWTH, num_intervals=n),
@@ -76,14 +75,14 @@ def main(argv=None):
     for name, field in (("stiffness", "stiffness"), ("growth", "growth_profile")):
         # E(S0): level and shape (the level of E is not the net growth); gamma(S0): shape only,
         # the level is gamma0 (fit_growth).
-        param = inv.FourierProfile(4, scale=1.0, symmetric=True, constant=(field == "stiffness"))
-        prob = inv.FitProblem(rod_k, param, target, field, fit_growth=True, smoothness=1e-7)
+        param = jaxrod.FourierProfile(4, scale=1.0, symmetric=True, constant=(field == "stiffness"))
+        prob = jaxrod.FitProblem(rod_k, param, target, field, fit_growth=True, smoothness=1e-7)
         t = time.perf_counter()
-        res = inv.fit_profile(prob, prob.initial(), start, max_iter=iters, jump_threshold=2.0)
+        res = jaxrod.fit_profile(prob, prob.initial(), start, max_iter=iters, jump_threshold=2.0)
         sig, curves = signatures(res.rod, res.solution)
         fits[name] = (res, curves)
         out[name] = dict(
-            shape_rmse=float(inv.shape_rmse(res.solution, truth)),
+            shape_rmse=float(jaxrod.shape_rmse(res.solution, truth)),
             net_growth=float(res.growth),
             profile_min=float(np.min(res.profile)),
             profile_max=float(np.max(res.profile)),
@@ -127,16 +126,16 @@ def _plot(out, truth, curves_truth, fits):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxrod import _inverse as inv
+    from jaxrod.internal import curve
 
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
-    x, y = inv.curve(truth, 401)
+    x, y = curve(truth, 401)
     u, n3, uf = curves_truth
     ax[0].plot(x, y, "r-", lw=2, label="k heterogeneity (target)")
     ax[1].plot(u, n3, "r-", lw=2, label="k")
     ax[2].plot(u, uf, "r-", lw=2, label="k")
     for (name, (res, (u, n3, uf))), st in zip(fits.items(), ("--", "-.")):
-        fx, fy = inv.curve(res.solution, 401)
+        fx, fy = curve(res.solution, 401)
         ax[0].plot(fx, fy, st, label=f"{name} fit")
         ax[1].plot(u, n3, st, label=name)
         ax[2].plot(u, uf, st, label=name)

@@ -2,20 +2,21 @@
 
 `jaxrod fit {recover_foundation,which_heterogeneity,homeostasis_fit,morphogenesis_fit} [--json]
 [--out DIR] [--quick]` runs the study's `main` (figures and a JSON report in DIR). The studies
-live in the repository's `inverse/` package; it is imported as `inverse.<study>` if
-importable, else loaded from the `inverse/` folder next to the `jaxrod` package. Wire it into
-a parser with `add_parser(subparsers)` and dispatch to `run(ns)`.
+live in the repository's `inverse/` folder, which the wheel ships as `jaxrod._studies`; a
+source checkout loads `inverse/` under that name, so the command works from any directory.
+Wire it into a parser with `add_parser(subparsers)` and dispatch to `run(ns)`.
 """
 
 import argparse
 import importlib
 import importlib.util
-import os
 import sys
+from pathlib import Path
 
 __all__ = ["STUDIES", "add_parser", "run"]
 
 STUDIES = ("recover_foundation", "which_heterogeneity", "homeostasis_fit", "morphogenesis_fit")
+_PACKAGE = "jaxrod._studies"
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -41,21 +42,27 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _load(study):
+    """The study module `jaxrod._studies.<study>`: shipped in the wheel (`inverse/` is
+    force-included as `jaxrod/_studies`), or, in a source checkout, the repository's
+    `inverse/` folder loaded as that package (no `sys.path` change, any working directory)."""
+    name = f"{_PACKAGE}.{study}"
     try:
-        return importlib.import_module(f"inverse.{study}")
-    except ImportError:
-        pass
-    # A source checkout (editable install) has `inverse/` next to the package; an installed
-    # package does not, so look in the working directory too (the repository root).
-    roots = [os.path.dirname(os.path.dirname(os.path.abspath(__file__))), os.getcwd()]
-    found = [r for r in roots if os.path.exists(os.path.join(r, "inverse", f"{study}.py"))]
-    if not found:
-        raise SystemExit(f"jaxrod fit: cannot find the study module inverse/{study}.py (run from "
-                         "the repository root).")
-    parent = found[0]
-    if parent not in sys.path:
-        sys.path.insert(0, parent)
-    return importlib.import_module(f"inverse.{study}")
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name not in (_PACKAGE, name):
+            raise
+    folder = Path(__file__).resolve().parents[2] / "inverse"  # next to the jaxrod package
+    if not (folder / f"{study}.py").is_file():
+        raise SystemExit(f"jaxrod fit: the study {study!r} is neither installed with jaxrod "
+                         f"(jaxrod/_studies) nor in a source checkout ({folder}); reinstall "
+                         "jaxrod.")
+    if _PACKAGE not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            _PACKAGE, folder / "__init__.py", submodule_search_locations=[str(folder)])
+        package = importlib.util.module_from_spec(spec)
+        sys.modules[_PACKAGE] = package
+        spec.loader.exec_module(package)
+    return importlib.import_module(name)
 
 
 def run(ns) -> int:

@@ -1,0 +1,88 @@
+"""`jaxrod fit` works from an installed wheel and from any working directory.
+
+The studies live in the repository's `inverse/`; the wheel ships them as `jaxrod._studies`
+(hatch force-include) and a source checkout loads `inverse/` under that name, so neither
+depends on the working directory or on `sys.path`.
+"""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import jaxrod
+from jaxrod._cli import fit as cli_fit
+
+ROOT = Path(jaxrod.__file__).resolve().parent.parent
+STUDY_FILES = {f"jaxrod/_studies/{name}.py" for name in cli_fit.STUDIES}
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wheel")
+    cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", str(ROOT), "-w",
+           str(out)]
+    if importlib.util.find_spec("hatchling") is not None:
+        cmd.insert(5, "--no-build-isolation")
+    subprocess.run(cmd, check=True, cwd=out, timeout=600)
+    (path,) = out.glob("jaxrod-*.whl")
+    return path
+
+
+def test_wheel_ships_the_studies(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert STUDY_FILES | {"jaxrod/_studies/__init__.py"} <= names
+    # the shipped studies are the repository's, byte for byte
+    with zipfile.ZipFile(wheel) as z:
+        for name in cli_fit.STUDIES:
+            shipped = z.read(f"jaxrod/_studies/{name}.py")
+            assert shipped == (ROOT / "inverse" / f"{name}.py").read_bytes()
+
+
+def test_installed_fit_runs_from_any_directory(wheel, tmp_path):
+    """Install the wheel into a bare folder and run `python -m jaxrod fit recover_foundation
+    --quick --json` with that folder (not the checkout) first on the path, from an empty
+    working directory: the study is found inside the installed package and reports a
+    recovered profile."""
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
+                    "--target", str(site), str(wheel)], check=True, timeout=300)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(site))
+    where = subprocess.run(
+        [sys.executable, "-c", "import jaxrod; from jaxrod._cli.fit import _load; "
+         "print(jaxrod.__file__); print(_load('recover_foundation').__file__)"],
+        cwd=work, env=env, capture_output=True, text=True, check=True, timeout=300)
+    package, study = where.stdout.split()
+    assert Path(package).is_relative_to(site) and Path(study).is_relative_to(site)
+    assert Path(study).parent.name == "_studies"
+    out = tmp_path / "out"
+    run = subprocess.run(
+        [sys.executable, "-m", "jaxrod", "fit", "recover_foundation", "--quick", "--json",
+         "--out", str(out)],
+        cwd=work, env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["study"] == "recover_foundation"
+    # noiseless quick fit (thesis A.6 target, 4 Fourier modes): profile to a few per cent
+    assert report["profile_rel_error"] < 0.05 and report["shape_rmse"] < 1e-2
+    assert (out / "recover_foundation.json").exists() and (out / "recover_foundation.png").exists()
+    assert not any(work.iterdir())  # nothing written to the working directory
+
+
+def test_checkout_loads_studies_without_sys_path(tmp_path, monkeypatch):
+    """In a source checkout (no `jaxrod._studies` installed) the study module comes from the
+    repository's `inverse/`, whatever the working directory, and `sys.path` is untouched."""
+    monkeypatch.chdir(tmp_path)
+    before = list(sys.path)
+    module = cli_fit._load("which_heterogeneity")  # imports recover_foundation relatively
+    assert Path(module.__file__).resolve() == ROOT / "inverse" / "which_heterogeneity.py"
+    assert module.__name__ == "jaxrod._studies.which_heterogeneity"
+    assert callable(module.main) and module.L0 == 20.0
+    assert sys.path == before

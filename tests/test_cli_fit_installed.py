@@ -44,11 +44,12 @@ def test_wheel_ships_the_studies(wheel):
             assert shipped == (ROOT / "inverse" / f"{name}.py").read_bytes()
 
 
+@pytest.mark.slow
 def test_installed_fit_runs_from_any_directory(wheel, tmp_path):
-    """Install the wheel into a bare folder and run `python -m jaxrod fit recover_foundation
-    --quick --json` with that folder (not the checkout) first on the path, from an empty
-    working directory: the study is found inside the installed package and reports a
-    recovered profile."""
+    """Install the wheel into a bare folder and, with that folder (not the checkout) first on
+    the path and an empty working directory, find `recover_foundation` inside the installed
+    package and run `python -m jaxrod fit homeostasis_fit --quick --json` (the cheapest study,
+    as in `tests/test_inverse.py`) end to end."""
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
                     "--target", str(site), str(wheel)], check=True, timeout=300)
@@ -57,22 +58,23 @@ def test_installed_fit_runs_from_any_directory(wheel, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(site))
     where = subprocess.run(
         [sys.executable, "-c", "import jaxrod; from jaxrod._cli.fit import _load; "
-         "print(jaxrod.__file__); print(_load('recover_foundation').__file__)"],
+         "print(jaxrod.__file__); print(_load('recover_foundation').__file__); "
+         "print(_load('which_heterogeneity').__file__)"],
         cwd=work, env=env, capture_output=True, text=True, check=True, timeout=300)
-    package, study = where.stdout.split()
-    assert Path(package).is_relative_to(site) and Path(study).is_relative_to(site)
-    assert Path(study).parent.name == "_studies"
+    package, *studies = where.stdout.split()
+    assert Path(package).is_relative_to(site)
+    for study in studies:
+        assert Path(study).is_relative_to(site) and Path(study).parent.name == "_studies"
     out = tmp_path / "out"
     run = subprocess.run(
-        [sys.executable, "-m", "jaxrod", "fit", "recover_foundation", "--quick", "--json",
+        [sys.executable, "-m", "jaxrod", "fit", "homeostasis_fit", "--quick", "--json",
          "--out", str(out)],
         cwd=work, env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads(run.stdout.strip().splitlines()[-1])
-    assert report["study"] == "recover_foundation"
-    # noiseless quick fit (thesis A.6 target, 4 Fourier modes): profile to a few per cent
-    assert report["profile_rel_error"] < 0.05 and report["shape_rmse"] < 1e-2
-    assert (out / "recover_foundation.json").exists() and (out / "recover_foundation.png").exists()
+    assert report["study"] == "homeostasis_fit"
+    assert report["shape_rmse"] < 1e-8 and report["profile_rel_error"] < 1e-8
+    assert (out / "homeostasis_fit.json").exists() and (out / "homeostasis_fit.png").exists()
     assert not any(work.iterdir())  # nothing written to the working directory
 
 

@@ -15,18 +15,19 @@ Both use the one Levenberg-Marquardt step of this module, [`jaxrod.internal.damp
   with every accepted step. optimistix has no way to feed the accepted step's `aux` (the
   solution) into the next evaluation, except by driving `solver.step` by hand.
 - *Acceptance is only the trust-region ratio.* `ClassicalTrustRegion` accepts a step when
-  the actual/predicted reduction is large enough; there is no problem-specific rejection (a
-  trial that jumps to another branch, [`jaxrod.branch_jump`][], or that leaves the range of
-  profiles a solve can be trusted with), short of poisoning the residuals with NaN, and no
-  count of such rejections (`FitResult.branch_jumps`).
+  the actual reduction is at least `low_cutoff` (0.01) of the predicted one; there is no
+  problem-specific rejection (a trial that jumps to another branch, [`jaxrod.branch_jump`][],
+  or that leaves the range of profiles a solve can be trusted with), short of poisoning the
+  residuals with NaN, and no count of such rejections (`FitResult.branch_jumps`).
 - *Damping and step control.* `DampedNewtonDescent` damps with `lambda I`; here the damping
   is Marquardt's `lambda diag(J^T J)` (invariant to rescaling a parameter, which matters when
   Fourier coefficients and `log gamma0` are fitted together), and every step is capped in
   the max norm (a profile that changes by a factor `e^2` in one step is never trusted).
-- *Cost per trial.* optimistix linearises `fn` at every trial point, accepted or not; here a
-  trial costs one residual evaluation (for a profile fit: one BVP solve) and the Jacobian
-  (one forward-mode tangent per parameter through the implicit BVP adjoint) is formed only
-  at accepted points.
+- *Cost per trial.* optimistix linearises `fn` at every trial point, accepted or not
+  (`jax.linearize`; with `options={"jac": "bwd"}` it materialises the whole Jacobian by
+  `jax.jacrev` there); here a trial costs one residual evaluation (for a profile fit: one BVP
+  solve) and the Jacobian (one forward-mode tangent per parameter through the implicit BVP
+  adjoint, or one cotangent per residual) is formed only at accepted points.
 - *History, progress and stopping.* The drivers record the loss after each iteration, can
   print progress from the host, and stop on a loss below `tol` or a stalled relative
   decrease; optimistix's solve is one `while_loop` with Cauchy termination on the step and

@@ -290,8 +290,13 @@ def solve(
     """Solve the factorised system for the node unknowns `X`, shape `(N + 1, m)`.
 
     Linear in `(r, r_bc)`, so it can be transposed by `jax.linear_transpose` (the adjoint solve
-    used for reverse-mode implicit differentiation).
+    used for reverse-mode implicit differentiation). Also accepts the state of a
+    [`jaxrod.BlockBanded`][] solver (native or pure JAX).
     """
+    if not isinstance(fact, BlockFactorisation):
+        from .linear import solve_state
+
+        return solve_state(fact, r, r_bc)
     num, m, length = fact.num_intervals, r.shape[1], fact.chunk_length
     chunks = -(-num // length)
     r = jnp.concatenate([r, jnp.zeros((chunks * length - num, m), r.dtype)])

@@ -8,7 +8,7 @@ Jacobian block-bidiagonal with square `m x m` blocks whatever the boundary condi
 import jax
 import jax.numpy as jnp
 
-from .block_banded import factorise
+from .linear import BlockBanded, BlockBandedOperator, Determinant
 
 
 def split(x, n):
@@ -56,7 +56,19 @@ def jacobian_blocks(solver, model, args, mesh, x, n):
     return a, b, ca, cb
 
 
-def factorise_at(solver, model, args, mesh, x, n, *, determinant_only=False):
-    """Factorised Jacobian at `x`."""
-    blocks = jacobian_blocks(solver, model, args, mesh, x, n)
-    return factorise(*blocks, determinant_only=determinant_only)
+def jacobian_operator(solver, model, args, mesh, x, n) -> BlockBandedOperator:
+    """The Jacobian of `residual` at `x` as a [`jaxrod.BlockBandedOperator`][]."""
+    return BlockBandedOperator(*jacobian_blocks(solver, model, args, mesh, x, n))
+
+
+def factorise_at(
+    solver, model, args, mesh, x, n, *, determinant_only=False, linear_solver=BlockBanded()
+):
+    """Factorised Jacobian at `x` (a [`jaxrod.BlockBanded`][] state: pass it to
+    `block_banded.solve` or `linear.solve_state`; it has `log_abs_det` and `sign_det`). With
+    `determinant_only`, only the determinant (a `linear.Determinant`)."""
+    operator = jacobian_operator(solver, model, args, mesh, x, n)
+    if determinant_only:
+        sign, logdet = linear_solver.slogdet(operator)
+        return Determinant(log_abs_det=logdet, sign_det=sign)
+    return linear_solver.init(operator, {})

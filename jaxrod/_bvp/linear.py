@@ -396,6 +396,82 @@ class BlockBanded(lx.AbstractLinearSolver):
         return True
 
 
+class Determinant(eqx.Module):
+    """`log|det|` and the sign of the determinant of a block system, without a factorisation
+    (what [`jaxrod.BlockBanded.slogdet`][] computes; cheap to batch over a parameter scan)."""
+
+    log_abs_det: Float[Array, ""]
+    sign_det: Float[Array, ""]
+
+
+class _StructureOperator(lx.AbstractLinearOperator):
+    """Shapes of a block system whose factorisation is already known. `lineax.linear_solve` needs
+    an operator; with a given state and an operator without arrays it only reads the shapes (the
+    operator can carry no tangent, so it is never multiplied)."""
+
+    num: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    transposed: bool = eqx.field(static=True, default=False)
+
+    def mv(self, vector):
+        raise NotImplementedError("a factorised block system without its blocks cannot multiply")
+
+    def as_matrix(self):
+        raise NotImplementedError("a factorised block system without its blocks cannot multiply")
+
+    def transpose(self):
+        return _StructureOperator(self.num, self.m, not self.transposed)
+
+    def _x(self):
+        return jax.ShapeDtypeStruct((self.num + 1, self.m), jnp.float64)
+
+    def _r(self):
+        return (
+            jax.ShapeDtypeStruct((self.num, self.m), jnp.float64),
+            jax.ShapeDtypeStruct((self.m,), jnp.float64),
+        )
+
+    def in_structure(self):
+        return self._r() if self.transposed else self._x()
+
+    def out_structure(self):
+        return self._x() if self.transposed else self._r()
+
+
+@lx.linearise.register(_StructureOperator)
+@lx.materialise.register(_StructureOperator)
+@lx.conj.register(_StructureOperator)
+def _(operator):
+    return operator
+
+
+for _check in (
+    lx.is_symmetric,
+    lx.is_diagonal,
+    lx.is_tridiagonal,
+    lx.has_unit_diagonal,
+    lx.is_lower_triangular,
+    lx.is_upper_triangular,
+    lx.is_positive_semidefinite,
+    lx.is_negative_semidefinite,
+):
+    _check.register(_StructureOperator)(lambda operator: False)
+
+
+def solve_state(state: BlockBandedState, r, r_bc) -> Float[Array, "N+1 m"]:
+    """Solve `J X = (r, r_bc)` with a factorised state, linear in `(r, r_bc)` and transposable by
+    JAX: reverse mode through it runs the transposed solve with the same factorisation. The
+    factorisation is a constant (what a Newton step or an implicit-function-theorem tangent
+    needs)."""
+    if state.transposed:
+        raise ValueError("solve_state takes the state of the untransposed operator")
+    r, r_bc = jnp.asarray(r, jnp.float64), jnp.asarray(r_bc, jnp.float64)
+    state = jax.lax.stop_gradient(state)
+    operator = _StructureOperator(r.shape[0], r.shape[1])
+    solver = BlockBanded(state.backend)
+    return lx.linear_solve(operator, (r, r_bc), solver, state=state, throw=False).value
+
+
 def solve_with(
     operator: BlockBandedOperator, state: BlockBandedState, r, r_bc
 ) -> Float[Array, "N+1 m"]:

@@ -1,51 +1,119 @@
-"""Damped Newton iteration on block-banded discretisations."""
+"""Damped Newton iteration with chord steps on block-banded discretisations."""
 
+import equinox as eqx
 import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
-from .block_banded import solve
-from .discretise import factorise_at, residual
+from .discretise import jacobian_operator, residual
+from .linear import BlockBanded
+from .solution import RESULTS
 
-# Status codes inside the loop (mapped to RESULTS by the caller).
-RUNNING, CONVERGED, SINGULAR, NONFINITE, MAX_STEPS = 0, 1, 2, 3, 4
 _MAX_HALVINGS = 10
+# A chord step (reusing the last factorisation) is kept while it contracts at least this fast.
+CHORD_CONTRACTION = 0.25
 
 
 def _scaled_norm(dx, x, rtol, atol):
     return jnp.max(jnp.abs(dx) / (atol + rtol * jnp.abs(x)))
 
 
-def damped_newton(solver, model, args, mesh, x0, n):
-    """Solve the discrete BVP by damped Newton.
+def _refactorise_where(factorise, need, x, state, dynamic):
+    """`factorise(x, dynamic)` where `need`, else `state`. Under `vmap` the Jacobian and its
+    factorisation are skipped for the whole batch when no lane needs them (a `vmap`ped
+    `lax.cond` would compute both branches for every lane); lanes that do not need them keep
+    their own factorisation, so every lane is exactly what it would be alone."""
+
+    @jax.custom_batching.custom_vmap
+    def pick(need, x, state, dynamic):
+        return lax.cond(need, lambda: factorise(x, dynamic), lambda: state)
+
+    @pick.def_vmap
+    def _(axis_size, in_batched, need, x, state, dynamic):
+        need_b, x_b, state_b, dynamic_b = in_batched
+        axes = jax.tree_util.tree_map(lambda b: 0 if b else None, (x_b, dynamic_b))
+
+        def batched(tree, flags):
+            return jax.tree_util.tree_map(
+                lambda v, b: v if b else jnp.broadcast_to(v, (axis_size,) + v.shape), tree, flags
+            )
+
+        need_all = need if need_b else jnp.broadcast_to(need, (axis_size,))
+
+        def fresh():
+            new = jax.vmap(factorise, in_axes=axes, axis_size=axis_size)(x, dynamic)
+            return jax.tree_util.tree_map(
+                lambda a, b: jnp.where(need_all.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                new,
+                batched(state, state_b),
+            )
+
+        out = lax.cond(jnp.any(need_all), fresh, lambda: batched(state, state_b))
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return pick(need, x, state, dynamic)
+
+
+def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded()):
+    """Solve the discrete BVP by damped Newton, reusing factorisations in chord steps.
 
     This is written here rather than taken from optimistix because the Jacobian must stay in its
     block-banded form: optimistix's `Newton` hands a (dense or matrix-free) lineax operator to a
-    generic solver, whereas every step here factorises the blocks once with
-    [`jaxrod.factorise`][] and reuses that factorisation for the step and for the line search.
+    generic solver, whereas here the blocks are factorised by `linear_solver` (a
+    [`jaxrod.BlockBanded`][]) and the factorisation is reused for the step, the line search and
+    the chord steps that follow.
 
-    The damping uses Deuflhard's affine-invariant natural monotonicity test: a trial step
-    `x + lam dx` is accepted when the simplified Newton correction `J^{-1} F(x + lam dx)` (with
-    the factorisation at `x`) is smaller than `(1 - lam/2) |dx|`; otherwise `lam` is halved. The
-    iteration stops when a Newton step, or the simplified correction after a full step, is below
-    the tolerance `max |dx| / (atol + rtol |x|) <= 1`.
+    **Newton steps.** The damping uses Deuflhard's affine-invariant natural monotonicity test: a
+    trial step `x + lam dx` is accepted when the simplified Newton correction
+    `J(x)^{-1} F(x + lam dx)` (with the factorisation at `x`) is smaller than `(1 - lam/2) |dx|`;
+    otherwise `lam` is halved.
 
-    Returns `(x, num_steps, status)`.
+    **Chord steps.** After a full (undamped) step whose simplified correction contracts by
+    `theta = |dx_next| / |dx| <= 1/4`, the next step reuses the factorisation (a chord step, as
+    in COLNEW) and is taken in full while it keeps contracting that fast; a chord step that does
+    not is discarded and the iteration refactorises at the same iterate and takes a Newton step.
+    Every lane of a `vmap` makes these decisions for itself; the Jacobian is evaluated only when
+    some lane of the batch needs it.
+
+    The iteration stops when a step is below the tolerance `max |dx| / (atol + rtol |x|) <= 1`,
+    or when the simplified correction after a full step is (it is applied before stopping).
+
+    Returns `(x, num_steps, result, num_factorisations)`, `result` a [`jaxrod.RESULTS`][]:
+    `successful`, `singular`, `nonfinite` or `max_steps_reached`; `num_steps` counts Newton and
+    chord steps alike.
     """
     rtol, atol, max_steps = solver.rtol, solver.atol, solver.max_steps
+    # Everything the Jacobian depends on travels explicitly into the batching rule below.
+    dynamic, static = eqx.partition((solver, model, args, mesh), eqx.is_array)
+
+    def factorise(x, dynamic):
+        solver_, model_, args_, mesh_ = eqx.combine(dynamic, static)
+        operator = jacobian_operator(solver_, model_, args_, mesh_, x, n)
+        return linear_solver.init(operator, {})
+
+    def lin_solve(state, r, rb):
+        return linear_solver.compute(state, (r, rb), {})[0]
+
+    def finite(*xs):
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in xs]))
 
     def cond(carry):
-        _, step, status = carry
-        return (status == RUNNING) & (step < max_steps)
+        step, stop = carry[2], carry[3]
+        return (~stop) & (step < max_steps)
 
     def body(carry):
-        x, step, _ = carry
+        x, state, step, _, chord, result, nfact = carry
+        need = ~chord
+        state = _refactorise_where(factorise, need, x, state, dynamic)
+        nfact = nfact + need.astype(nfact.dtype)
         r, rb = residual(solver, model, args, mesh, x, n)
-        fact = factorise_at(solver, model, args, mesh, x, n)
-        dx = solve(fact, -r, -rb)
+        dx = lin_solve(state, -r, -rb)
         norm_dx = _scaled_norm(dx, x, rtol, atol)
-        finite_x = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(rb))
-        singular = ~jnp.all(jnp.isfinite(dx))
+        finite_x = finite(x, r, rb)
+        singular = ~finite(dx)
+        # A step already below tolerance is taken in full without a line search.
+        small = norm_dx <= 1.0
+        skip = small | singular | ~finite_x
 
         def ls_cond(ls):
             lam, accepted, _, _ = ls
@@ -55,30 +123,43 @@ def damped_newton(solver, model, args, mesh, x0, n):
             lam, _, _, _ = ls
             xt = x + lam * dx
             rt, rbt = residual(solver, model, args, mesh, xt, n)
-            dxt = solve(fact, -rt, -rbt)
-            ok = jnp.all(jnp.isfinite(dxt)) & (
-                _scaled_norm(dxt, x, rtol, atol) <= (1 - 0.5 * lam) * norm_dx + 1.0
-            )
-            return jnp.where(ok, lam, 0.5 * lam), ok, xt, dxt
+            dxt = lin_solve(state, -rt, -rbt)
+            norm_t = _scaled_norm(dxt, x, rtol, atol)
+            ok = finite(dxt) & (norm_t <= (1 - 0.5 * lam) * norm_dx + 1.0)
+            # A chord step is tried once, in full; whether it is kept is decided below.
+            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt
 
-        # A step already below tolerance is taken in full without a line search.
-        small = norm_dx <= 1.0
-        lam0 = jnp.asarray(1.0, x.dtype)
-        skip = small | singular | ~finite_x
         lam, accepted, xt, dxt = lax.while_loop(
-            ls_cond, ls_body, (lam0, skip, x + dx, jnp.zeros_like(dx))
+            ls_cond, ls_body, (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx))
         )
-        # Deuflhard's termination: after a full step, a simplified Newton correction below
-        # tolerance means the iterate has converged; apply it and stop without refactorising.
-        done = (~skip) & accepted & (lam == 1.0) & (_scaled_norm(dxt, xt, rtol, atol) <= 1.0)
+        norm_next = _scaled_norm(dxt, xt, rtol, atol)
+        full = (~skip) & accepted & (lam == 1.0)
+        contracting = finite(dxt) & (norm_next <= CHORD_CONTRACTION * norm_dx)
+        # A chord step that does not contract is discarded: refactorise at x next time.
+        discard = chord & ~skip & ~contracting
+        # Deuflhard's termination: after a full step, a simplified correction below tolerance
+        # means the iterate has converged; apply it and stop.
+        done = full & ~discard & (norm_next <= 1.0)
         xt = jnp.where(done, xt + dxt, xt)
-        x_new = jnp.where(singular | ~finite_x, x, xt)
-        status = jnp.where(small | done, CONVERGED, RUNNING)
-        status = jnp.where(singular, SINGULAR, status)
-        status = jnp.where(~finite_x, NONFINITE, status)
-        return x_new, step + 1, status
+        x_new = jnp.where(singular | ~finite_x | discard, x, xt)
+        stop = small | done | ((singular | ~finite_x) & ~chord)
+        # A chord step that fails (singular or non-finite) is retried as a Newton step.
+        new_chord = full & ~done & contracting
+        result = RESULTS.where(singular & ~chord, RESULTS.singular, RESULTS.successful)
+        result = RESULTS.where(~finite_x & ~chord, RESULTS.nonfinite, result)
+        return x_new, state, step + 1, stop, new_chord, result, nfact
 
-    carry = (x0, jnp.asarray(0), jnp.asarray(RUNNING))
-    x, steps, status = lax.while_loop(cond, body, carry)
-    status = jnp.where(status == RUNNING, MAX_STEPS, status)
-    return jax.lax.stop_gradient(x), steps, status
+    state0 = jax.eval_shape(lambda: factorise(x0, dynamic))
+    state0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), state0)
+    carry = (
+        x0,
+        state0,
+        jnp.asarray(0),
+        jnp.asarray(False),
+        jnp.asarray(False),
+        RESULTS.successful,
+        jnp.asarray(0),
+    )
+    x, _, steps, stop, _, result, nfact = lax.while_loop(cond, body, carry)
+    result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
+    return jax.lax.stop_gradient(x), steps, result, nfact

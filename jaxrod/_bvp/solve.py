@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from ._solver.base import AbstractBVPSolver
 from .block_banded import solve
 from .discretise import factorise_at, residual
-from .newton import CONVERGED, MAX_STEPS, NONFINITE, SINGULAR, damped_newton
+from .newton import damped_newton
 from .problem import AbstractBVP
 from .solution import RESULTS, Guess, Solution
 
@@ -29,7 +29,8 @@ class ImplicitAdjoint(eqx.Module):
 
 @eqx.filter_custom_jvp
 def _root(model, args, *, solver, mesh, x0, n):
-    return damped_newton(solver, model, args, mesh, x0, n)
+    x, steps, result, _ = damped_newton(solver, model, args, mesh, x0, n)
+    return x, steps, result._value
 
 
 @_root.def_jvp
@@ -141,18 +142,15 @@ def solve_bvp(
     model = model.check(args)
     n, p = values.shape[1], params.shape[0]
     x0 = jnp.concatenate([values, jnp.broadcast_to(params, (values.shape[0], p))], axis=1)
-    x, steps, status = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    x, steps, code = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    result = eqx.tree_at(lambda r: r._value, RESULTS.successful, code)
     z, q = x[:, :n], x[0, n:]
     derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
     r, rb = residual(solver, model, args, mesh, jax.lax.stop_gradient(x), n)
     res_norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
     defect = solver.defect(model, args, mesh, z, derivs, q)
-    result = RESULTS.successful
-    result = RESULTS.where(status == MAX_STEPS, RESULTS.max_steps_reached, result)
-    result = RESULTS.where(status == SINGULAR, RESULTS.singular, result)
-    result = RESULTS.where(status == NONFINITE, RESULTS.nonfinite, result)
     result = RESULTS.where(
-        (status == CONVERGED) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
+        (result == RESULTS.successful) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
     )
     sol = Solution(
         mesh=mesh,

@@ -1,0 +1,71 @@
+"""The Newton iteration with chord steps (`jaxrod._bvp.newton.damped_newton`).
+
+Bratu's problem `y'' = -lam exp(y)`, `y(0) = y(1) = 0` on 50 intervals: chord steps must give the
+discrete solution plain Newton gives (within the Newton tolerance), with fewer factorisations,
+every lane of a `vmap` must be exactly the single solve (same iterates, steps and
+factorisations), and both linear-algebra backends must agree.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrod
+from jaxrod._bvp import newton
+from jaxrod._bvp.linear import BlockBanded
+
+BRATU = jaxrod.BVP(
+    lambda u, z, q, lam: jnp.stack([z[1], -lam * jnp.exp(z[0])]),
+    lambda za, zb, q, lam: jnp.stack([za[0], zb[0]]),
+)
+SOLVER = jaxrod.LobattoIIIA()
+MESH = jnp.linspace(0.0, 1.0, 51)
+LAMS = (0.5, 1.0, 2.0, 3.0)
+
+
+def run(lam, linear_solver=BlockBanded()):
+    x0 = jnp.zeros((51, 2))
+    return newton.damped_newton(SOLVER, BRATU, lam, MESH, x0, 2, linear_solver)
+
+
+@pytest.fixture(scope="module")
+def chord_and_newton():
+    chord = [jax.jit(run)(jnp.asarray(lam)) for lam in LAMS]
+    saved = newton.CHORD_CONTRACTION
+    newton.CHORD_CONTRACTION = 0.0  # never keep a factorisation: plain damped Newton
+    try:
+        plain = [jax.jit(lambda lam: run(lam))(jnp.asarray(lam)) for lam in LAMS]
+    finally:
+        newton.CHORD_CONTRACTION = saved
+    return chord, plain
+
+
+def test_chord_steps_save_factorisations_not_accuracy(chord_and_newton):
+    chord, plain = chord_and_newton
+    for (x, steps, result, nfact), (xp, steps_p, result_p, nfact_p) in zip(chord, plain):
+        assert result == jaxrod.RESULTS.successful and result_p == jaxrod.RESULTS.successful
+        # Plain Newton factorises at every step; the chord iteration far less often.
+        assert int(nfact_p) == int(steps_p)
+        assert int(nfact) < int(nfact_p)
+        # Both stop with a correction below tolerance (rtol = atol = 1e-10): same solution.
+        scale = 1e-10 * (1 + np.abs(np.asarray(xp)))
+        assert np.all(np.abs(np.asarray(x) - np.asarray(xp)) <= scale)
+    assert sum(int(c[3]) for c in chord) < sum(int(p[3]) for p in plain)
+
+
+def test_every_lane_is_its_own_solve(chord_and_newton):
+    chord, _ = chord_and_newton
+    lams = jnp.asarray((*LAMS, 5.0))  # lam = 5 has no solution: that lane fails alone
+    x, steps, result, nfact = jax.jit(jax.vmap(run))(lams)
+    for i, single in enumerate(chord):
+        np.testing.assert_array_equal(x[i], single[0])
+        assert int(steps[i]) == int(single[1]) and int(nfact[i]) == int(single[3])
+    assert int(result._value[-1]) == jaxrod.RESULTS.max_steps_reached._value
+
+
+def test_backends_agree():
+    lam = jnp.asarray(2.0)
+    x_native = jax.jit(lambda lam: run(lam, BlockBanded("native")))(lam)[0]
+    x_jax = jax.jit(lambda lam: run(lam, BlockBanded("jax")))(lam)[0]
+    np.testing.assert_allclose(x_native, x_jax, rtol=0, atol=1e-10)

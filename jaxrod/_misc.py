@@ -14,6 +14,7 @@ __all__ = [
     "frame_flag",
     "frame_name",
     "is_concrete",
+    "map_batches",
     "shard_batch",
 ]
 
@@ -78,3 +79,54 @@ def frame_name(eulerian) -> str:
     """The name of a [`frame_flag`][jaxrod._misc.frame_flag] (`"traced"` under a transform)."""
     v = concrete_float(eulerian)
     return "traced" if v is None else ("eulerian" if v == 1.0 else "lagrangian")
+
+
+def map_batches(fn, *xs, batch_size: int = 16):
+    """`jax.vmap(fn)(*xs)`, computed in tiles of `batch_size` lanes and spread over the devices.
+
+    Each device takes an equal share of the leading axis (`jax.shard_map` over
+    `jax.devices()`; one device: no sharding) and runs it as a `jax.lax.map` over tiles of
+    `batch_size` lanes, each tile a `jax.vmap`. Tiles keep the working set of a batched BVP
+    solve (block factorisations are ~0.3 MB per problem) in cache and let each tile's while
+    loops stop with its own slowest lane instead of the whole batch's; `batch_size=1` is a
+    plain sequential loop. The batch is padded by repeating its last element (so every padded
+    lane is a valid problem) and the padding is removed from the outputs.
+
+    **Arguments:**
+
+    - `fn`: maps one element of each of `xs` to a pytree of arrays.
+    - `xs`: arrays with a common leading batch axis.
+    - `batch_size`: lanes per tile.
+
+    Works inside `jit`; `fn` may close over other (replicated) values.
+    """
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    xs = [jnp.asarray(x) for x in xs]
+    size = xs[0].shape[0]
+    if any(x.shape[:1] != (size,) for x in xs):
+        shapes = [x.shape for x in xs]
+        raise ValueError(f"all inputs need the same leading batch size, got {shapes}")
+    devices = jax.devices()
+    count = len(devices)
+    local = -(-size // count)
+    tile = min(batch_size, max(local, 1))
+    tiles = -(-local // tile)
+    total = count * tiles * tile
+    if total != size:
+        xs = [jnp.concatenate([x, jnp.repeat(x[-1:], total - size, axis=0)]) for x in xs]
+
+    def run(*local_xs):
+        shaped = [x.reshape((tiles, tile) + x.shape[1:]) for x in local_xs]
+        out = jax.lax.map(lambda args: jax.vmap(fn)(*args), shaped)
+        return jax.tree_util.tree_map(lambda y: y.reshape((tiles * tile,) + y.shape[2:]), out)
+
+    if count == 1:
+        out = run(*xs)
+    else:
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+        spec = jax.sharding.PartitionSpec("batch")
+        # Each device runs its share independently: no collectives, so no replication checks.
+        sharded = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+        out = sharded(*xs)
+    return jax.tree_util.tree_map(lambda y: y[:size], out)

@@ -98,18 +98,22 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in xs]))
 
     def cond(carry):
-        step, stop = carry[2], carry[3]
+        step, stop = carry[3], carry[4]
         return (~stop) & (step < max_steps)
 
     def body(carry):
-        x, state, step, _, chord, result, nfact = carry
+        x, state, dx_next, step, _, chord, result, nfact = carry
         need = ~chord
         state = _refactorise_where(factorise, need, x, state, dynamic)
         nfact = nfact + need.astype(nfact.dtype)
-        r, rb = residual(solver, model, args, mesh, x, n)
-        dx = lin_solve(state, -r, -rb)
+
+        def newton_direction():
+            r, rb = residual(solver, model, args, mesh, x, n)
+            return lin_solve(state, -r, -rb), finite(x, r, rb)
+
+        # A chord step is the simplified correction already computed at this iterate.
+        dx, finite_x = lax.cond(chord, lambda: (dx_next, jnp.asarray(True)), newton_direction)
         norm_dx = _scaled_norm(dx, x, rtol, atol)
-        finite_x = finite(x, r, rb)
         singular = ~finite(dx)
         # A step already below tolerance is taken in full without a line search.
         small = norm_dx <= 1.0
@@ -147,19 +151,20 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         new_chord = full & ~done & contracting
         result = RESULTS.where(singular & ~chord, RESULTS.singular, RESULTS.successful)
         result = RESULTS.where(~finite_x & ~chord, RESULTS.nonfinite, result)
-        return x_new, state, step + 1, stop, new_chord, result, nfact
+        return x_new, state, dxt, step + 1, stop, new_chord, result, nfact
 
     state0 = jax.eval_shape(lambda: factorise(x0, dynamic))
     state0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), state0)
     carry = (
         x0,
         state0,
+        jnp.zeros_like(x0),
         jnp.asarray(0),
         jnp.asarray(False),
         jnp.asarray(False),
         RESULTS.successful,
         jnp.asarray(0),
     )
-    x, _, steps, stop, _, result, nfact = lax.while_loop(cond, body, carry)
+    x, _, _, steps, stop, _, result, nfact = lax.while_loop(cond, body, carry)
     result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
     return jax.lax.stop_gradient(x), steps, result, nfact

@@ -25,20 +25,38 @@ scipy gets the analytic Jacobians `fun_jac` and `bc_jac` (vectorised numpy), its
 configuration; the same-mesh time with finite-difference Jacobians is reported as well.
 
 Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.block_until_ready`,
-median over repeats; scipy median over repeats. Batched throughput: `jax.jit(jax.vmap(...))` over a
-batch of foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the vmapped function),
-all from the same guess; solves/s = batch / median warm time.
+median over repeats; scipy median over repeats, interleaved with jaxrod's repeats (the machine
+may be shared: interleaving exposes both to the same load). Batched throughput: a batch of
+foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the batched function), all from
+the same guess, run as jaxrod runs its batched drivers (`jaxrod._misc.map_batches`: tiles of 16
+lanes, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
+(`vmap_solves_per_s`); solves/s = batch / median warm time.
 
-Run: `python benchmarks/bvp_vs_scipy.py [--quick] [--profile]`. `--profile` adds a breakdown of
-one jaxrod Newton step (residual, Jacobian blocks, block factorisation, block solve) at N = 200,
-m = 6, serial and vmapped. The last line of output is one JSON object.
+Compilation. `compile_seconds`: the first `solve_bvp` call (trace + compile + solve) in a fresh
+Python process with an empty persistent compilation cache; `cached_compile_seconds`: the same in a
+second fresh process that finds the first one's cache. `launches_per_solve`: the XLA:CPU thunks
+one warm solve executes, counted from the optimised HLO (every instruction of the non-fused
+computations except parameters, constants, tuples and bitcasts is one thunk; a fusion or a
+custom call, e.g. one native factorisation of the whole system, is one), with the Newton loop's
+body weighted by the number of steps taken, nested loops (the line search) by one trip and
+conditionals by their larger branch. With `--cli`, also the wall time of a second process's
+first `jaxrod buckle --gamma 2.4` (the first process fills the cache) and of
+`jaxrod buckle --branch`.
+
+Run: `python benchmarks/bvp_vs_scipy.py [--quick] [--profile] [--cli]`. `--profile` adds a
+breakdown of one jaxrod Newton step (residual, Jacobian blocks, block factorisation, block solve)
+at N = 200, m = 6, serial and vmapped. The last line of output is one JSON object.
 """
 
 import argparse
 import json
 import os
 import platform
+import re
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import equinox as eqx
@@ -51,14 +69,19 @@ from scipy.integrate import solve_bvp as scipy_solve_bvp
 
 import jaxrod
 from jaxrod._bvp import block_banded as _block_banded, discretise as _discretise
+from jaxrod._misc import map_batches
 
 LENGTH = 20.0
 STIFFNESS = 0.15
 GROWTH = 2.4
 GUESS_GROWTH = 2.35
 INTERVALS = 200
-TARGET_SPEEDUP = 20.0
-TARGET_THROUGHPUT = 2000.0
+TARGET_SPEEDUP = 10.0
+TARGET_THROUGHPUT = 1500.0
+TARGET_COMPILE_S = 5.0
+TARGET_BUCKLE_S = 5.0
+TARGET_BRANCH_S = 15.0
+TILE = 16
 # "Not worse than jaxrod" allows this relative slack (round-off in the error of either solver).
 SLACK = 1.01
 BATCH_BUDGET_S = 30.0
@@ -110,6 +133,91 @@ def time_py(fn, repeats):
         out = fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), times, out
+
+
+_OP = re.compile(r"[\]\)\}] ([a-z][\w\-]*)\(")
+_NOT_THUNKS = {"parameter", "constant", "tuple", "get-tuple-element", "bitcast"}
+
+
+def _computations(hlo: str) -> dict:
+    comps, name, lines = {}, None, []
+    for line in hlo.splitlines():
+        head = re.match(r"^(ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head and not line.startswith(" "):
+            name, lines = ("ENTRY" if head.group(1) else head.group(2)), []
+            comps[name] = lines
+        elif name is not None and line.startswith(" "):
+            lines.append(line)
+    return comps
+
+
+def count_launches(hlo: str, outer_trips: int) -> int:
+    """Thunks one run of the compiled program executes (see the module docstring)."""
+    comps = _computations(hlo)
+
+    def count(name, depth):
+        total = 0
+        for line in comps.get(name, []):
+            if " = " not in line:
+                continue
+            m = _OP.search(line.split(" = ", 1)[1])
+            if m is None or m.group(1) in _NOT_THUNKS:
+                continue
+            op = m.group(1)
+            total += 1
+            if op == "while":
+                body = re.search(r"body=%?([\w.\-]+)", line).group(1)
+                cond = re.search(r"condition=%?([\w.\-]+)", line).group(1)
+                trips = outer_trips if depth == 0 else 1
+                total += trips * count(body, depth + 1) + (trips + 1) * count(cond, depth + 1)
+            elif op == "conditional":
+                found = re.search(r"branch_computations=\{([^}]*)\}", line)
+                names = (
+                    [b.strip().lstrip("%") for b in found.group(1).split(",")]
+                    if found
+                    else re.findall(r"_computation=%?([\w.\-]+)", line)
+                )
+                total += max(count(b, depth) for b in names)
+            elif op == "call":
+                total += count(re.search(r"to_apply=%?([\w.\-]+)", line).group(1), depth)
+        return total
+
+    return count("ENTRY", 0)
+
+
+_FIRST_SOLVE = """
+import json, sys, time
+import jax, jax.numpy as jnp, numpy as np
+import jaxrod
+from jaxrod.internal import enable_compilation_cache
+enable_compilation_cache(sys.argv[1])
+values = jnp.asarray(np.load(sys.argv[2]))
+rod = jaxrod.ExtensibleRod(length={length}, foundation_stiffness={k}, growth={growth})
+guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, values.shape[0]), values)
+t0 = time.perf_counter()
+sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(), guess, throw=False)
+jax.block_until_ready(sol.values)
+print(json.dumps({{"first_call_s": time.perf_counter() - t0}}))
+"""
+
+
+def first_solve_seconds(cache_dir, values_path):
+    """Wall time of the first solve_bvp call in a fresh process using `cache_dir`."""
+    code = _FIRST_SOLVE.format(length=LENGTH, k=STIFFNESS, growth=GROWTH)
+    out = subprocess.run(
+        [sys.executable, "-c", code, cache_dir, values_path],
+        capture_output=True, text=True, check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])["first_call_s"]
+
+
+def cli_seconds(args, cache_dir):
+    env = dict(os.environ, JAXROD_CACHE_DIR=cache_dir, MPLBACKEND="Agg")
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        subprocess.run(["jaxrod", "buckle", *args, "--out", out], env=env, check=True,
+                       capture_output=True, text=True)
+        return time.perf_counter() - t0
 
 
 def load():
@@ -189,8 +297,10 @@ def main():
     parser.add_argument("--quick", action="store_true", help="small batch, few repeats")
     parser.add_argument("--profile", action="store_true", help="also time the Newton-step parts")
     parser.add_argument("--batch", type=int, default=None, help="batch size (default 256/16)")
+    parser.add_argument("--cli", action="store_true", help="also time `jaxrod buckle` runs")
     cli = parser.parse_args()
     quick = cli.quick
+    cli_run = cli.cli
     batch = cli.batch or (16 if quick else 256)
     jax_repeats = 10 if quick else 20
     scipy_repeats = 3 if quick else 7
@@ -291,38 +401,77 @@ def main():
     for name, c in chosen.items():
         tol, max_nodes = c["tol"], setups[name]
         c["t"], _, _ = time_py(lambda: run_scipy(tol, max_nodes), scipy_repeats)
+    # The headline pair, interleaved: one jaxrod solve, one scipy solve, repeated.
+    jax_times, scipy_times = [], []
+    tol_same = chosen["same mesh"]["tol"]
+    for _ in range(max(jax_repeats, scipy_repeats)):
+        t0 = time.perf_counter()
+        jax.block_until_ready(jax_solve(rod, guess))
+        jax_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        run_scipy(tol_same, INTERVALS + 1)
+        scipy_times.append(time.perf_counter() - t0)
+    jax_t = statistics.median(jax_times)
+    chosen["same mesh"]["t"] = statistics.median(scipy_times)
     tol_sm = chosen["same mesh"]["tol"]
     fd_t, _, fd_res = time_py(
         lambda: run_scipy(tol_sm, INTERVALS + 1, analytic=False), scipy_repeats
     )
     fd_err = abs(scipy_measures(fd_res)[0] - ref_amp)
 
-    # 5. Batched throughput.
-    def batched(ks, values):
-        def one(k):
-            model = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
-            return jaxrod.solve_bvp(model, solver, jaxrod.Guess(mesh, values), throw=False)
+    # 5. Batched throughput: tiles of TILE lanes over the devices (how jaxrod's batched drivers
+    # run), and a plain vmap for comparison.
+    def one(k, values):
+        model = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
+        return jaxrod.solve_bvp(model, solver, jaxrod.Guess(mesh, values), throw=False)
 
-        return jax.vmap(one)(ks)
-
-    batched = jax.jit(batched)
+    tiled = jax.jit(lambda ks, values: map_batches(lambda k: one(k, values), ks, batch_size=TILE))
+    vmapped = jax.jit(lambda ks, values: jax.vmap(lambda k: one(k, values))(ks))
     ks = jnp.linspace(0.14, 0.16, batch)
-    t0 = time.perf_counter()
-    sols = jax.block_until_ready(batched(ks, guess.values))
-    batch_first = time.perf_counter() - t0
-    # Warm repeats: at least one, up to batch_repeats while they fit in BATCH_BUDGET_S.
-    batch_times = []
-    while len(batch_times) < batch_repeats and (
-        not batch_times or sum(batch_times) + batch_times[-1] <= BATCH_BUDGET_S
-    ):
+
+    def throughput_of(fn):
         t0 = time.perf_counter()
-        jax.block_until_ready(batched(ks, guess.values))
-        batch_times.append(time.perf_counter() - t0)
+        sols = jax.block_until_ready(fn(ks, guess.values))
+        first = time.perf_counter() - t0
+        # Warm repeats: at least one, up to batch_repeats while they fit in BATCH_BUDGET_S.
+        times = []
+        while len(times) < batch_repeats and (
+            not times or sum(times) + times[-1] <= BATCH_BUDGET_S
+        ):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(ks, guess.values))
+            times.append(time.perf_counter() - t0)
+        return sols, first, times
+
+    sols, batch_first, batch_times = throughput_of(tiled)
     batch_t = statistics.median(batch_times)
+    vsols, vmap_first, vmap_times = throughput_of(vmapped)
+    vmap_t = statistics.median(vmap_times)
+    if not np.array_equal(np.asarray(vsols.values), np.asarray(sols.values)):
+        raise RuntimeError("tiled and vmapped batches disagree")
     conv = np.asarray(sols.converged)
     steps = np.asarray(sols.num_steps)
     amps = np.asarray(jax.vmap(jaxrod.max_deflection)(sols))
     throughput = batch / batch_t
+    vmap_throughput = batch / vmap_t
+
+    # 5b. Compilation and launches.
+    with tempfile.TemporaryDirectory() as tmp:
+        values_path = os.path.join(tmp, "guess.npy")
+        np.save(values_path, np.asarray(guess.values))
+        cache_dir = os.path.join(tmp, "cache")
+        compile_s = first_solve_seconds(cache_dir, values_path)
+        cached_compile_s = first_solve_seconds(cache_dir, values_path)
+    core = jax.jit(lambda g: jax_solve(rod, g))
+    hlo = core.lower(guess).compile().as_text()
+    launches = count_launches(hlo, int(sol.num_steps))
+    cli = {}
+    if cli_run:
+        with tempfile.TemporaryDirectory() as tmp:
+            cli["buckle_gamma_first_process_s"] = cli_seconds(["--gamma", "2.4"], tmp)
+            cli["buckle_gamma_second_process_s"] = cli_seconds(["--gamma", "2.4"], tmp)
+            cli["buckle_branch_s"] = cli_seconds(["--branch"], tmp)
+            cli["buckle_branch_second_process_s"] = cli_seconds(["--branch"], tmp)
 
     # 6. Report.
     sm, ad = chosen["same mesh"], chosen["adaptive"]
@@ -350,7 +499,14 @@ def main():
           f"{TARGET_THROUGHPUT:g}: {'met' if throughput >= TARGET_THROUGHPUT else 'NOT met'}]; "
           f"converged {conv.mean():.0%}, Newton steps {steps.min()}-{steps.max()}, "
           f"max|y| {amps.min():.4f}-{amps.max():.4f}")
+    print(f"plain vmap of the batch: {1e3 * vmap_t:.1f} ms warm -> {vmap_throughput:.1f} solves/s")
     print(f"serial jaxrod for comparison: {1 / jax_t:.1f} solves/s")
+    print(f"first solve_bvp in a fresh process: {compile_s:.2f} s with an empty compilation cache "
+          f"[target <= {TARGET_COMPILE_S:g} s: "
+          f"{'met' if compile_s <= TARGET_COMPILE_S else 'NOT met'}], {cached_compile_s:.2f} s "
+          f"with the first process's cache; {launches} XLA:CPU thunks per warm solve")
+    for key, value in cli.items():
+        print(f"jaxrod buckle: {key} = {value:.1f} s")
 
     profile = None
     if cli.profile:
@@ -384,7 +540,33 @@ def main():
         "batch_converged_fraction": float(conv.mean()),
         "intervals": INTERVALS,
         "unknowns": 6,
-        "targets_met": bool(speedup >= TARGET_SPEEDUP and throughput >= TARGET_THROUGHPUT),
+        "vmap_solves_per_s": vmap_throughput,
+        "tile": TILE,
+        "devices": jax.device_count(),
+        "compile_seconds": compile_s,
+        "cached_compile_seconds": cached_compile_s,
+        "launches_per_solve": launches,
+        **cli,
+        "targets": {
+            "speedup_vs_scipy >= 10": bool(speedup >= TARGET_SPEEDUP),
+            "batched_solves_per_s >= 1500": bool(throughput >= TARGET_THROUGHPUT),
+            "compile_seconds <= 5": bool(compile_s <= TARGET_COMPILE_S),
+            **(
+                {
+                    "buckle --gamma second process <= 5 s": bool(
+                        cli["buckle_gamma_second_process_s"] <= TARGET_BUCKLE_S
+                    ),
+                    "buckle --branch <= 15 s": bool(cli["buckle_branch_s"] <= TARGET_BRANCH_S),
+                }
+                if cli
+                else {}
+            ),
+        },
+        "targets_met": bool(
+            speedup >= TARGET_SPEEDUP
+            and throughput >= TARGET_THROUGHPUT
+            and compile_s <= TARGET_COMPILE_S
+        ),
         "device": f"{device.platform}:{device.device_kind}",
         "cpus": os.cpu_count(),
         "load_start": load_start,

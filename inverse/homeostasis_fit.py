@@ -67,7 +67,7 @@ def main(argv=None):
     s = jnp.linspace(0.0, 1.0, num)
     truth = jaxrod.solve_homeostasis(K, RHO, TRUTH["mu"], TRUTH["n_star"], N0,
                                      TRUTH["sigma_w"], num=num)
-    if not bool(truth.success):
+    if not bool(truth.successful):
         raise RuntimeError("the target homeostasis solve failed")
     g_target = np.asarray(truth.g)
     if ns.noise > 0:
@@ -76,7 +76,8 @@ def main(argv=None):
 
     def profile(params):
         mu, n_star, sigma = params
-        return jaxrod.solve_homeostasis(K, RHO, mu, n_star, N0, sigma, num=num).g
+        return jaxrod.solve_homeostasis(K, RHO, mu, n_star, N0, sigma, num=num,
+                                        throw=False).g
 
     def residuals(x):
         g = profile(from_x(x))

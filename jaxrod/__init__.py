@@ -83,7 +83,7 @@ from ._bvp.problem import (  # noqa: E402
     FreeParameter as FreeParameter,
     InteriorSplit as InteriorSplit,
 )
-from ._bvp.solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402
+from ._bvp.solution import Guess as Guess, Solution as Solution  # noqa: E402
 from ._bvp.solve import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_bvp  # noqa: E402
 from ._continuation.arclength import (  # noqa: E402
     ArclengthProblem as ArclengthProblem,
@@ -168,8 +168,8 @@ from ._profiles import (  # noqa: E402
     Multiplicative as Multiplicative,
     as_profile as as_profile,
 )
+from ._results import RESULTS as RESULTS, SolverError as SolverError  # noqa: E402
 from ._straight.homeostasis import (  # noqa: E402
-    HOMEOSTASIS_STATUS as HOMEOSTASIS_STATUS,
     HomeostasisMap as HomeostasisMap,
     HomeostasisSolution as HomeostasisSolution,
     bimodality_condition as bimodality_condition,
@@ -226,3 +226,12 @@ from ._straight.sweep import (  # noqa: E402
 )
 
 __version__ = importlib.metadata.version("jaxrod")
+
+
+def __getattr__(name):
+    # Deprecated: the homeostasis status strings are `jaxrod.RESULTS` members now.
+    if name == "HOMEOSTASIS_STATUS":
+        from ._straight import homeostasis
+
+        return homeostasis.__getattr__(name)
+    raise AttributeError(f"module 'jaxrod' has no attribute {name!r}")

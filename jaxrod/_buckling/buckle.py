@@ -10,6 +10,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.problem import FreeParameter, InteriorSplit
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._results import RESULTS, SolverError, check_inputs, is_traced, raise_if_failed
 from .critical import CriticalGrowth, numerical_critical_growth
 from .rod import AbstractPlanarRod, Y
 
@@ -35,7 +36,6 @@ def amplitude_problem(rod: AbstractPlanarRod, at) -> FreeParameter:
                          _deflection_condition)
 
 
-@eqx.filter_jit
 def solve_for_growth(
     rod: AbstractPlanarRod,
     amplitude,
@@ -50,8 +50,18 @@ def solve_for_growth(
     `guess` is a solution (or [`jaxrod.Guess`][]) on the whole rod whose `parameters` hold the
     growth guess `[gamma0]`; the mesh is split at `at` internally. Returns a [`jaxrod.Solution`][]
     on the whole rod with `parameters = [gamma0]`. Differentiable with respect to the rod
-    parameters and the amplitude.
+    parameters and the amplitude. `throw` as for [`jaxrod.solve_bvp`][].
     """
+    if not is_traced(rod):
+        rod = check_inputs(rod.check, None)
+    sol = _solve_for_growth(rod, amplitude, guess, at, solver)
+    if throw:
+        sol = raise_if_failed(sol, sol.result, where="solve_for_growth")
+    return sol
+
+
+@eqx.filter_jit
+def _solve_for_growth(rod, amplitude, guess, at, solver):
     problem = amplitude_problem(rod, at)
     split = problem.model
     half = jnp.linspace(0.0, 1.0, guess.mesh.shape[0] // 2 + 1)
@@ -59,7 +69,7 @@ def solve_for_growth(
         lambda u: _interp(guess.mesh, guess.values, u), half
     )
     sol = solve_bvp(problem, solver, Guess(half, values, guess.parameters[:1]), amplitude,
-                    throw=throw)
+                    throw=False)
     return split.unsplit(sol)
 
 
@@ -103,7 +113,10 @@ def solve_buckled(
 
     Raises `ValueError` if `rod.growth` is below the critical growth (the flat state is the
     solution there; subcritical branches below `gamma*` need continuation, not this driver),
-    and `RuntimeError`, keeping what it had, if the stepping cannot reach `rod.growth`.
+    and a [`jaxrod.SolverError`][] if the stepping cannot reach `rod.growth`, keeping what it had
+    (its `partial` is the [`jaxrod.BuckledBranch`][] stepped along; `result` says why it ended:
+    `max_points` for `max_solves`, `step_collapsed`, or `measure_exceeded` for
+    `max_amplitude`).
     """
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction!r}.")
@@ -136,7 +149,7 @@ def solve_buckled(
         sol = solve_for_growth(
             rod, jnp.asarray(direction * amp), guess, at=jnp.asarray(at), solver=solver, throw=False
         )
-        if bool(sol.converged):
+        if bool(sol.successful):
             growths.append(float(sol.parameters[0]))
             amps.append(amp)
             sols.append(sol)
@@ -162,12 +175,19 @@ def solve_buckled(
     branch = BuckledBranch(np.asarray(growths), np.asarray(amps), sols)
     if not growths or growths[-1] < target:
         reached = f"{growths[-1]:.6g}" if growths else "none"
-        raise RuntimeError(
+        if solves >= max_solves:
+            why = RESULTS.max_points
+        elif amps and amps[-1] >= max_amplitude:
+            why = RESULTS.measure_exceeded
+        else:
+            why = RESULTS.step_collapsed
+        raise SolverError(
             f"solve_buckled could not reach growth = {target} along the primary branch (reached "
             f"{reached} after {solves} solves, amplitude {amps[-1] if amps else 0.0:.4g}). The "
             "branch may fold back or the amplitude bound max_amplitude was hit; use a "
             "continuation, a finer mesh or a larger max_solves.",
-            branch,
+            result=why,
+            partial=branch,
         )
     # Interpolate between the bracketing solutions in growth, then fix the growth.
     if len(sols) > 1:

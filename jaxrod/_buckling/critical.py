@@ -10,8 +10,9 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import RESULTS, Guess, Solution
+from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._results import RESULTS, check_inputs, is_traced, raise_if
 from .rod import NX, AbstractPlanarRod, ExtensibleRod, X, Y, is_homogeneous
 
 _EMPTY = jnp.zeros((0,))
@@ -143,7 +144,7 @@ def _flat_values(rod, mesh, solver):
         values = jnp.zeros((mesh.shape[0], 6)).at[:, X].set(s0)
         return values.at[:, NX].set(e * (1 / gamma - 1)), jnp.asarray(True)
     flat = flat_state(rod, mesh, solver=solver, throw=False)
-    return flat.values, flat.converged
+    return flat.values, flat.successful
 
 
 def _sign_det(rod, gamma, mesh, solver):
@@ -153,7 +154,6 @@ def _sign_det(rod, gamma, mesh, solver):
     return fact.sign_det, ok
 
 
-@eqx.filter_jit
 def numerical_critical_growth(
     rod: AbstractPlanarRod,
     *,
@@ -190,8 +190,36 @@ def numerical_critical_growth(
             "numerical_critical_growth needs an ExtensibleRod: the inextensible rod has no flat "
             "state to lose stability."
         )
+    if not is_traced(rod):
+        rod = check_inputs(rod.check, None)
+    out, found, converged = _numerical_critical_growth(
+        rod, num_intervals=num_intervals, growth_range=growth_range, num_scan=num_scan,
+        scan_intervals=scan_intervals, solver=solver,
+    )
+    if throw:
+        out = raise_if(
+            out,
+            ~found,
+            "numerical_critical_growth found no loss of stability in growth_range: widen "
+            "growth_range or raise num_scan.",
+            out.result,
+        )
+        out = raise_if(
+            out,
+            found & ~converged,
+            "numerical_critical_growth: the eigen-BVP for the critical growth did not converge "
+            "inside the bracket found by the determinant scan; raise num_intervals (finer mesh) "
+            "or num_scan.",
+            out.result,
+        )
+    return out
+
+
+@eqx.filter_jit
+def _numerical_critical_growth(
+    rod, *, num_intervals, growth_range, num_scan, scan_intervals, solver
+):
     mesh = _uniform(num_intervals)
-    rod = rod.check(None)
     lo, hi = _default_range(rod) if growth_range is None else map(jnp.asarray, growth_range)
     lo, hi = jax.lax.stop_gradient(lo), jax.lax.stop_gradient(hi)
     stopped = jax.lax.stop_gradient(rod)
@@ -233,25 +261,11 @@ def numerical_critical_growth(
     # The bracket comes from the coarser scan mesh, whose eigenvalues differ by O(h^4).
     tol = 1e-4 * (1 + jnp.abs(a))
     within = (gstar >= a - tol) & (gstar <= b + tol)
-    result = RESULTS.where(sol.converged & within & found, RESULTS.successful, RESULTS.singular)
-    result = RESULTS.where(sol.converged, result, sol.result)
+    result = RESULTS.where(sol.successful & within & found, RESULTS.successful, RESULTS.singular)
+    result = RESULTS.where(sol.successful, result, sol.result)
     mode = sol.components(slice(6, 12))
     base = sol.components(slice(0, 6))
     out = CriticalGrowth(
         growth=gstar, mode=mode, flat=base, bracket=jnp.stack([a, b]), result=result
     )
-    if throw:
-        out = eqx.error_if(
-            out,
-            ~found,
-            "numerical_critical_growth found no loss of stability in growth_range: widen "
-            "growth_range or raise num_scan.",
-        )
-        out = eqx.error_if(
-            out,
-            found & ~(sol.converged & within),
-            "numerical_critical_growth: the eigen-BVP for the critical growth did not converge "
-            "inside the bracket found by the determinant scan; raise num_intervals (finer mesh) "
-            "or num_scan.",
-        )
-    return out
+    return out, found, sol.successful & within

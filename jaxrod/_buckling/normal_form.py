@@ -20,6 +20,7 @@ function theorem. The amplitude equation is reported divided by `K2` (> 0), i.e.
 then `K1 = -gamma2`, `K3 = -d gamma*/d eta` and `K4` the imperfection coefficient.
 """
 
+import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -32,8 +33,9 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import RESULTS, Guess, Solution
+from .._bvp.solution import Guess, Solution
 from .._custom_types import ScalarLike
+from .._results import RESULTS, raise_if
 from .critical import CriticalGrowth, _flat_values, numerical_critical_growth
 from .dispersion import buckling_mode, critical_growth, infinite_critical_growth
 from .measures import max_deflection
@@ -273,8 +275,8 @@ def _reduce(model, growth, flat, mode, sensitivity, solver):
     sols = (flat, mode, sensitivity, w2, empty)
     third = _solve_expansion(fact, _Expansion(model, growth, zero, sols, zero, "third"), mesh,
                              solver)
-    ok = second.converged & third.converged
-    result = RESULTS.where(ok, RESULTS.successful, RESULTS.where(second.converged, third.result,
+    ok = second.successful & third.successful
+    result = RESULTS.where(ok, RESULTS.successful, RESULTS.where(second.successful, third.result,
                                                                  second.result))
     nf = NormalForm(
         critical_growth=growth, gamma2=third.parameters[0], mode=mode, second_order=w2,
@@ -357,11 +359,12 @@ def normal_form(
         critical = numerical_critical_growth(rod, num_intervals=num_intervals, solver=solver)
     nf = _normal_form(rod, critical, solver)
     if throw:
-        nf = eqx.error_if(
+        nf = raise_if(
             nf, ~(nf.result == RESULTS.successful),
             "normal_form: a bordered expansion BVP did not converge (is `critical` a simple "
             "critical growth of this rod? two critical growths closer than the discretisation "
             "error need a finer mesh).",
+            nf.result,
         )
     return nf
 
@@ -526,8 +529,9 @@ def critical_growth_shift(
     if critical is None:
         critical = numerical_critical_growth(rod, num_intervals=num_intervals, solver=solver)
     value, result = _shift(rod, where, critical, solver)
-    return eqx.error_if(value, ~(result == RESULTS.successful),
-                        "critical_growth_shift: the bordered sensitivity BVP did not converge.")
+    return raise_if(value, ~(result == RESULTS.successful),
+                    "critical_growth_shift: the bordered sensitivity BVP did not converge.",
+                    result)
 
 
 def _imperfection_field(rod):
@@ -568,22 +572,31 @@ def imperfection_coefficient(
     if normal is None:
         normal = normal_form(perfect, solver=solver)
     value, result = _imperfection(perfect, normal, solver)
-    return eqx.error_if(value, ~(result == RESULTS.successful),
-                        "imperfection_coefficient: the bordered expansion BVP did not converge.")
+    return raise_if(value, ~(result == RESULTS.successful),
+                    "imperfection_coefficient: the bordered expansion BVP did not converge.",
+                    result)
 
 
 class PhaseDiagram(eqx.Module):
     """Pitchfork type over a `(k, L0)` grid, from [`jaxrod.pitchfork_phase_diagram`][].
 
     **Attributes:** `k` (`(nk,)`), `length` (`(nL,)`), `gamma2` and `critical_growth`
-    (`(nk, nL)`), `converged` (`(nk, nL)` booleans); `supercritical` is `gamma2 > 0`.
+    (`(nk, nL)`), `successful` (`(nk, nL)` booleans; `converged` is a deprecated alias);
+    `supercritical` is `gamma2 > 0`.
     """
 
     k: np.ndarray
     length: np.ndarray
     gamma2: np.ndarray
     critical_growth: np.ndarray
-    converged: np.ndarray
+    successful: np.ndarray
+
+    @property
+    def converged(self):
+        """Deprecated alias of `successful`."""
+        warnings.warn("PhaseDiagram.converged is deprecated; use PhaseDiagram.successful.",
+                      DeprecationWarning, stacklevel=2)
+        return self.successful
 
     @property
     def supercritical(self):
@@ -656,7 +669,7 @@ def pitchfork_phase_diagram(
     return PhaseDiagram(
         k=k_values, length=length_values, gamma2=np.concatenate(g2).reshape(shape),
         critical_growth=np.concatenate(gs).reshape(shape),
-        converged=np.concatenate(ok).reshape(shape),
+        successful=np.concatenate(ok).reshape(shape),
     )
 
 
@@ -668,8 +681,8 @@ def plot_pitchfork_phase_diagram(diagram: PhaseDiagram, ax=None, *, infinite_tra
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 4.5))
     ll, kk = np.meshgrid(diagram.length, diagram.k)
-    sup = diagram.supercritical & diagram.converged
-    sub = ~diagram.supercritical & diagram.converged
+    sup = diagram.supercritical & diagram.successful
+    sub = ~diagram.supercritical & diagram.successful
     ax.scatter(ll[sup], kk[sup], s=6, c="tab:orange", marker="o", label="supercritical")
     ax.scatter(ll[sub], kk[sub], s=8, c="navy", marker="x", linewidths=0.6, label="subcritical")
     if infinite_transition is not None:

@@ -4,10 +4,11 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .._results import RESULTS, SolverError
 from ._solver.base import AbstractBVPSolver
 from ._solver.collocation import LobattoIIIA
 from .problem import AbstractBVP
-from .solution import RESULTS, Guess, Solution
+from .solution import Guess, Solution
 from .solve import solve_bvp
 
 _BUCKET = 64
@@ -54,8 +55,10 @@ def solve_bvp_adaptive(
     `jit`/`vmap`. Gradients of the returned solution still go through the final fixed-mesh solve.
 
     **Returns:** the [`jaxrod.Solution`][] on the final mesh. If the tolerance is not met within
-    `max_nodes`, raises (or, with `throw=False`, returns the last solution with
-    `result = RESULTS.mesh_too_coarse`).
+    `max_nodes`, raises a [`jaxrod.SolverError`][] with `result = RESULTS.mesh_too_coarse` and
+    the last solution as `partial` (or, with `throw=False`, returns that solution with
+    `result = RESULTS.mesh_too_coarse`); a failed fixed-mesh solve raises as
+    [`jaxrod.solve_bvp`][] does.
     """
     if not tol > 0:
         raise ValueError(f"tol must be positive, got {tol}.")
@@ -68,7 +71,7 @@ def solve_bvp_adaptive(
         pmesh, pvalues = _pad(mesh, values, _BUCKET)
         padded = solve_bvp(model, solver, Guess(pmesh, pvalues, params), args, throw=throw)
         sol = _trim(padded, nodes)
-        if not bool(sol.converged):
+        if not bool(sol.successful):
             return sol
         defect = np.asarray(sol.defect)
         if defect.max() <= tol:
@@ -89,6 +92,7 @@ def solve_bvp_adaptive(
         f"(max defect {float(sol.max_defect):.3g} on {sol.mesh.shape[0]} nodes): raise "
         "max_nodes or loosen tol."
     )
+    sol = eqx.tree_at(lambda s: s.result, sol, RESULTS.mesh_too_coarse)
     if throw:
-        raise RuntimeError(message)
-    return eqx.tree_at(lambda s: s.result, sol, RESULTS.mesh_too_coarse)
+        raise SolverError(message, result=RESULTS.mesh_too_coarse, partial=sol)
+    return sol

@@ -4,11 +4,10 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
+from .._results import RESULTS
 from .block_banded import solve
 from .discretise import factorise_at, residual
 
-# Status codes inside the loop (mapped to RESULTS by the caller).
-RUNNING, CONVERGED, SINGULAR, NONFINITE, MAX_STEPS = 0, 1, 2, 3, 4
 _MAX_HALVINGS = 10
 
 
@@ -30,16 +29,17 @@ def damped_newton(solver, model, args, mesh, x0, n):
     iteration stops when a Newton step, or the simplified correction after a full step, is below
     the tolerance `max |dx| / (atol + rtol |x|) <= 1`.
 
-    Returns `(x, num_steps, status)`.
+    Returns `(x, num_steps, result)`, `result` a [`jaxrod.RESULTS`][]: `successful`,
+    `singular`, `nonfinite` or `max_steps_reached`.
     """
     rtol, atol, max_steps = solver.rtol, solver.atol, solver.max_steps
 
     def cond(carry):
-        _, step, status = carry
-        return (status == RUNNING) & (step < max_steps)
+        _, step, done, _ = carry
+        return (~done) & (step < max_steps)
 
     def body(carry):
-        x, step, _ = carry
+        x, step, _, _ = carry
         r, rb = residual(solver, model, args, mesh, x, n)
         fact = factorise_at(solver, model, args, mesh, x, n)
         dx = solve(fact, -r, -rb)
@@ -73,12 +73,12 @@ def damped_newton(solver, model, args, mesh, x0, n):
         done = (~skip) & accepted & (lam == 1.0) & (_scaled_norm(dxt, xt, rtol, atol) <= 1.0)
         xt = jnp.where(done, xt + dxt, xt)
         x_new = jnp.where(singular | ~finite_x, x, xt)
-        status = jnp.where(small | done, CONVERGED, RUNNING)
-        status = jnp.where(singular, SINGULAR, status)
-        status = jnp.where(~finite_x, NONFINITE, status)
-        return x_new, step + 1, status
+        stop = small | done | singular | ~finite_x
+        result = RESULTS.where(singular, RESULTS.singular, RESULTS.successful)
+        result = RESULTS.where(~finite_x, RESULTS.nonfinite, result)
+        return x_new, step + 1, stop, result
 
-    carry = (x0, jnp.asarray(0), jnp.asarray(RUNNING))
-    x, steps, status = lax.while_loop(cond, body, carry)
-    status = jnp.where(status == RUNNING, MAX_STEPS, status)
-    return jax.lax.stop_gradient(x), steps, status
+    carry = (x0, jnp.asarray(0), jnp.asarray(False), RESULTS.successful)
+    x, steps, stop, result = lax.while_loop(cond, body, carry)
+    result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
+    return jax.lax.stop_gradient(x), steps, result

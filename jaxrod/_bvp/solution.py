@@ -1,36 +1,15 @@
-"""Solutions of boundary value problems and their result codes."""
+"""Solutions of boundary value problems (their result codes are [`jaxrod.RESULTS`][])."""
+
+import warnings
 
 import equinox as eqx
-import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 
-from .._custom_types import Array, Float, Int, Mesh, NodeValues, ParameterVector
+from .._custom_types import Array, Bool, Float, Int, Mesh, NodeValues, ParameterVector
+from .._results import RESULTS
 
-
-class RESULTS(eqxi.Enumeration):
-    """Outcome of a BVP solve. `RESULTS.successful` means converged."""
-
-    successful = ""
-    max_steps_reached = (
-        "The Newton iteration did not converge within `max_steps` iterations. Help it with a "
-        "better initial guess (e.g. warm-start from a nearby solution or continue in a parameter), "
-        "a finer mesh, or a larger `max_steps`."
-    )
-    singular = (
-        "The collocation Jacobian is singular or ill-conditioned at the current iterate: the "
-        "problem may be at a bifurcation/fold point, or the boundary conditions do not determine "
-        "the solution. Move the parameter slightly, or pose the problem with a free parameter and "
-        "an extra condition."
-    )
-    nonfinite = (
-        "Non-finite values (inf or NaN) appeared during the solve: check the inputs for NaN and "
-        "the initial guess; a damped step may have left the domain where the model is defined."
-    )
-    mesh_too_coarse = (
-        "The requested tolerance was not reached before `max_nodes`: raise `max_nodes` or loosen "
-        "`tol`."
-    )
+__all__ = ["RESULTS", "Guess", "Solution", "hermite_evaluate"]
 
 
 def hermite_evaluate(mesh, values, derivatives, u):
@@ -95,7 +74,8 @@ class Solution(eqx.Module):
     - `values`: the state at the nodes, shape `(N + 1, n)`.
     - `derivatives`: `dz/du` at the nodes (for the cubic Hermite interpolant).
     - `parameters`: the unknown parameters, shape `(p,)`.
-    - `result`: a [`jaxrod.RESULTS`][]; `converged` is `result == RESULTS.successful`.
+    - `result`: a [`jaxrod.RESULTS`][]; `successful` is `result == RESULTS.successful`
+      (`converged` is a deprecated alias).
     - `num_steps`: Newton iterations taken.
     - `residual_norm`: max-norm of the discrete residual at the returned iterate.
     - `defect`: the per-interval relative defect of the interpolant (the error estimate used for
@@ -114,9 +94,19 @@ class Solution(eqx.Module):
     defect: Float[Array, " intervals"]
 
     @property
-    def converged(self):
-        """Boolean array: did Newton converge?"""
+    def successful(self) -> Bool[Array, "..."]:
+        """Boolean array: did the solve succeed (Newton converged to a finite solution)?"""
         return self.result == RESULTS.successful
+
+    @property
+    def converged(self) -> Bool[Array, "..."]:
+        """Deprecated alias of `successful`."""
+        warnings.warn(
+            "Solution.converged is deprecated; use Solution.successful.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.successful
 
     @property
     def max_defect(self):

@@ -4,13 +4,15 @@ import equinox as eqx
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
+import numpy as np
 
+from .._results import RESULTS, InvalidInputError, check_inputs, is_traced, raise_if_failed
 from ._solver.base import AbstractBVPSolver
 from .block_banded import solve
 from .discretise import factorise_at, residual
-from .newton import CONVERGED, MAX_STEPS, NONFINITE, SINGULAR, damped_newton
+from .newton import damped_newton
 from .problem import AbstractBVP
-from .solution import RESULTS, Guess, Solution
+from .solution import Guess, Solution
 
 
 class ImplicitAdjoint(eqx.Module):
@@ -36,7 +38,7 @@ def _root(model, args, *, solver, mesh, x0, n):
 def _root_jvp(primals, tangents, *, solver, mesh, x0, n):
     model, args = primals
     t_model, t_args = tangents
-    x, steps, status = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    x, steps, result = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
 
     def fn(model, args):
         return residual(solver, model, args, mesh, x, n)
@@ -72,7 +74,7 @@ def _root_jvp(primals, tangents, *, solver, mesh, x0, n):
     drb = jnp.zeros_like(rb0) if drb is None else drb
     fact = factorise_at(solver, model, args, mesh, x, n)
     dx = solve(jax.lax.stop_gradient(fact), -dr, -drb)
-    return (x, steps, status), (dx, None, None)
+    return (x, steps, result), (dx, None, None)
 
 
 def _check_guess(model, guess, args):
@@ -98,7 +100,13 @@ def _check_guess(model, guess, args):
         raise ValueError(f"vector_field returned shape {fshape.shape}, expected ({n},).")
 
 
-@eqx.filter_jit
+_MESH_MESSAGE = "guess.mesh must be non-decreasing from 0 to 1."
+
+
+def _bad_mesh(mesh):
+    return (mesh[0] != 0) | (mesh[-1] != 1) | jnp.any(jnp.diff(mesh) < 0)
+
+
 def solve_bvp(
     model: AbstractBVP,
     solver: AbstractBVPSolver,
@@ -117,44 +125,59 @@ def solve_bvp(
     - `guess`: a [`jaxrod.Guess`][] or a previous [`jaxrod.Solution`][]; its mesh is the mesh.
     - `args`: any pytree passed to the model's functions (differentiable too).
     - `adjoint`: how to differentiate; [`jaxrod.ImplicitAdjoint`][].
-    - `throw`: if `True` (default) a failed solve raises with a message saying what failed and how
-      to help it; if `False` inspect `solution.result` / `solution.converged` instead (needed under
-      `vmap` when some solves may fail).
+    - `throw`: if `True` (default) a failed solve raises a [`jaxrod.SolverError`][] saying what
+      failed and how to help it (its `partial` is the failed [`jaxrod.Solution`][]); if `False`
+      inspect `solution.result` / `solution.successful` instead (needed under `vmap` when some
+      solves may fail).
 
     **Returns:** a [`jaxrod.Solution`][].
 
-    The function is jitted; repeated calls with arrays of the same shapes do not recompile (pass
+    The solve is jitted; repeated calls with arrays of the same shapes do not recompile (pass
     varying numbers as JAX arrays: plain Python floats are static under `eqx.filter_jit`, so a new
     value compiles again). It `vmap`s over model parameters, `args` and guesses. Use
     [`jaxrod.solve_bvp_adaptive`][] to ask for a tolerance instead of giving a mesh.
+
+    The compiled program holds no host callbacks, so JAX's persistent compilation cache stores
+    it: the checks run in Python around it. Called with concrete values, the model's parameter
+    checks (`model.check(args)`) and the mesh check run first and raise a `ValueError`, and a
+    failed solve raises after the call. Inside your own `jit`/`vmap`/`grad` the parameter checks
+    are skipped (a bad mesh gives `RESULTS.nonfinite`) and `throw=True` raises through
+    `equinox.EquinoxRuntimeError` (compiled into your program).
     """
+    if not is_traced(guess.mesh):
+        mesh = np.asarray(guess.mesh)
+        if mesh.ndim == 1 and mesh.shape[0] >= 2 and bool(_bad_mesh(mesh)):
+            raise InvalidInputError(_MESH_MESSAGE)
+    if not is_traced((model, args)):
+        model = check_inputs(model.check, args)
+    sol = _solve_bvp(model, solver, guess, args, adjoint=adjoint)
+    if throw:
+        sol = raise_if_failed(sol, sol.result, where="solve_bvp")
+    return sol
+
+
+@eqx.filter_jit
+def _solve_bvp(model, solver, guess, args, *, adjoint):
+    """The compiled core of [`jaxrod.solve_bvp`][]: no parameter checks, no callbacks."""
     del adjoint
     _check_guess(model, guess, args)
     mesh = jax.lax.stop_gradient(guess.mesh)
     values = jax.lax.stop_gradient(guess.values)
     params = jax.lax.stop_gradient(guess.parameters)
-    mesh = eqx.error_if(
-        mesh,
-        (mesh[0] != 0) | (mesh[-1] != 1) | jnp.any(jnp.diff(mesh) < 0),
-        "guess.mesh must be non-decreasing from 0 to 1.",
-    )
-    model = model.check(args)
+    # A bad mesh (only possible here when traced; checked concretely above) poisons the solve.
+    mesh = jnp.where(_bad_mesh(mesh), jnp.nan, mesh)
     n, p = values.shape[1], params.shape[0]
     x0 = jnp.concatenate([values, jnp.broadcast_to(params, (values.shape[0], p))], axis=1)
-    x, steps, status = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    x, steps, result = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
     z, q = x[:, :n], x[0, n:]
     derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
     r, rb = residual(solver, model, args, mesh, jax.lax.stop_gradient(x), n)
     res_norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
     defect = solver.defect(model, args, mesh, z, derivs, q)
-    result = RESULTS.successful
-    result = RESULTS.where(status == MAX_STEPS, RESULTS.max_steps_reached, result)
-    result = RESULTS.where(status == SINGULAR, RESULTS.singular, result)
-    result = RESULTS.where(status == NONFINITE, RESULTS.nonfinite, result)
     result = RESULTS.where(
-        (status == CONVERGED) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
+        (result == RESULTS.successful) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
     )
-    sol = Solution(
+    return Solution(
         mesh=mesh,
         values=z,
         derivatives=derivs,
@@ -164,6 +187,3 @@ def solve_bvp(
         residual_norm=res_norm,
         defect=defect,
     )
-    if throw:
-        sol = result.error_if(sol, result != RESULTS.successful)
-    return sol

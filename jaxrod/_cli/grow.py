@@ -120,7 +120,7 @@ def _report(ns, res):
     import jax.numpy as jnp
     import numpy as np
 
-    from .._evolution.quasistatic import QS_RESULTS
+    from .._results import RESULTS
 
     m = res.measures
     ok = bool(res.successful)
@@ -141,7 +141,7 @@ def _report(ns, res):
         "chi": ns.chi, "growth": ns.growth, "sigma_w": ns.sigma_w, "stop": ns.stop,
         "sloughing": ns.sloughing, "intervals": ns.intervals,
         "successful": ok, "stopped_before_contact": stopped,
-        "message": "" if ok else QS_RESULTS[res.result],
+        "message": "" if ok else RESULTS[res.result],
         "t_final": float(res.t_final),
         "t": series(res.ts), "depth": series(m.depth), "peak": series(m.peak),
         "width": series(m.width), "aspect": series(m.aspect),

@@ -62,7 +62,7 @@ def run(ns: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    from .._evolution.quasistatic import QS_RESULTS
+    from .._results import RESULTS
     from .._straight.rod import grow1d, make_growth_law
 
     if ns.saves < 2:
@@ -92,7 +92,7 @@ def run(ns: argparse.Namespace) -> int:
         "intervals": ns.intervals,
         "grading": ns.grading,
         "successful": ok,
-        "message": "" if ok else QS_RESULTS[res.evolution.result],
+        "message": "" if ok else RESULTS[res.evolution.result],
         "regime": res.regime_name,
         "regime_code": int(res.regime),
         "s_argmax": float(res.s_argmax),

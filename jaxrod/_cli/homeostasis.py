@@ -81,8 +81,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def _report(ns):
     import numpy as np
 
+    from .._results import RESULTS
     from .._straight.homeostasis import (
-        HOMEOSTASIS_STATUS,
         bimodality_condition,
         bimodality_threshold,
         is_bimodal,
@@ -91,8 +91,9 @@ def _report(ns):
     )
     from .._straight.laws import classify_profile, profile_class_name
 
-    sol = solve_homeostasis(ns.k, ns.rho, ns.mu, ns.nstar, ns.n0, ns.sigma_w, num=ns.num)
-    ok = bool(sol.success)
+    sol = solve_homeostasis(ns.k, ns.rho, ns.mu, ns.nstar, ns.n0, ns.sigma_w, num=ns.num,
+                            throw=False)
+    ok = bool(sol.successful)
     g = np.asarray(sol.g)
     s = np.asarray(sol.s)
 
@@ -108,7 +109,7 @@ def _report(ns):
         "n0": ns.n0,
         "sigma_w": ns.sigma_w,
         "success": ok,
-        "status": HOMEOSTASIS_STATUS[int(sol.status)],
+        "status": "success" if ok else RESULTS[sol.result],
         "s_end": num(sol.s_end),
         "g0": num(sol.g0),
         "n1": num(sol.y1[0]) if ok else None,

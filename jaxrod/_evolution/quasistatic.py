@@ -16,9 +16,9 @@ from typing import Literal
 
 import diffrax
 import equinox as eqx
-import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._bvp._solver.base import AbstractBVPSolver
 from .._bvp._solver.collocation import LobattoIIIA
@@ -28,6 +28,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
 from .._custom_types import Array, ArrayLike, Bool, Float, Int, PyTree, Scalar
+from .._results import RESULTS, check_inputs, is_traced, raise_if_failed
 
 __all__ = [
     "QS_RESULTS",
@@ -57,7 +58,8 @@ class AbstractQuasiStaticModel(eqx.Module):
     - `rates(t, state, solution) -> state`: the time derivative of the slow state (same pytree
       structure as `state`);
     - optionally `check(state)`, returning `state` with runtime checks attached (for example
-      with `eqx.error_if`); the default does nothing;
+      with `eqx.error_if`), run by [`jaxrod.evolve`][] on concrete values before it compiles
+      anything (skipped when traced); the default does nothing;
     - optionally `admissible(t, state, solution) -> bool`: whether a converged equilibrium is
       physical (default `True`); an inadmissible one counts as a failed solve.
 
@@ -87,7 +89,7 @@ class AbstractQuasiStaticModel(eqx.Module):
         never), given the slow state and the (predicted) node values of the equilibrium.
 
         Used, e.g., to stop a growing rod before it touches itself; the run then reports
-        `QS_RESULTS.stopped` and `t_final`, and everything saved up to `t_final` is valid.
+        `RESULTS.stopped` and `t_final`, and everything saved up to `t_final` is valid.
         Only consulted with `warm_start="predict"` (the values are the carried warm start).
         """
         return jnp.asarray(False)
@@ -100,29 +102,9 @@ class AbstractQuasiStaticModel(eqx.Module):
         return jnp.asarray(True)
 
 
-class QS_RESULTS(eqxi.Enumeration):  # noqa: N801
-    """Outcome of [`jaxrod.evolve`][]; `QS_RESULTS.successful` means all went well."""
-
-    successful = ""
-    bvp_failed = (
-        "The mechanical boundary value problem failed (Newton did not converge, the Jacobian "
-        "was singular or values became non-finite) during the quasi-static evolution; the "
-        "saved states after the failure are not meaningful. Try a smaller time step (`dt0`) or "
-        "tighter ODE tolerances, a finer BVP mesh, or check the parameters (a physically "
-        "impossible state, e.g. a stretch 1 + n <= 0, has no equilibrium)."
-    )
-    stopped = (
-        "The model's stopping condition (`terminate`) was met before t1 (for a GrowingRod2D: "
-        "the rod is about to touch itself, which needs a contact model, or sloughing has "
-        "shortened it to the gap, where it flattens); the run stopped cleanly at `t_final` and "
-        "the states saved up to it are valid, later ones are NaN."
-    )
-    ode_failed = (
-        "The ODE integrator (diffrax) stopped early: the maximum number of steps was reached or "
-        "the step size fell below `dtmin` (with the default controller this also happens when "
-        "the mechanical BVP keeps failing). See `ode_result` for diffrax's own message; raise "
-        "`max_steps` or loosen the tolerances."
-    )
+QS_RESULTS = RESULTS
+"""Deprecated alias of [`jaxrod.RESULTS`][] (the quasi-static members `bvp_failed`, `stopped`
+and `ode_failed` are members of it)."""
 
 
 class QuasiStaticSolution(eqx.Module):
@@ -134,20 +116,20 @@ class QuasiStaticSolution(eqx.Module):
     - `states`: the slow state at the save times (the pytree of `state0` with a leading axis
       of size `saves`).
     - `mechanics`: the equilibrium [`jaxrod.Solution`][] at each save time (batched along the
-      leading axis), solved afresh at the saved state; `mechanics.converged` says whether each
+      leading axis), solved afresh at the saved state; `mechanics.successful` says whether each
       solve converged.
-    - `result`: a `QS_RESULTS`: successful, `bvp_failed` or `ode_failed`.
+    - `result`: a [`jaxrod.RESULTS`][]: `successful`, `stopped`, `bvp_failed` or `ode_failed`.
     - `ode_result`: diffrax's own `diffrax.RESULTS`.
     - `num_steps`, `num_accepted_steps`, `num_rejected_steps`: integrator statistics.
     - `t_final`: the time the integration reached (`t1` unless it stopped or failed early).
     - `valid`: which save times lie within `[t0, t_final]` (the rest are NaN).
-    - `successful`: boolean, `result == QS_RESULTS.successful`.
+    - `successful`: boolean, `result == RESULTS.successful`.
     """
 
     ts: Float[Array, " saves"]
     states: State
     mechanics: Solution
-    result: QS_RESULTS
+    result: RESULTS
     ode_result: diffrax.RESULTS
     num_steps: Int[Array, ""]
     num_accepted_steps: Int[Array, ""]
@@ -162,7 +144,7 @@ class QuasiStaticSolution(eqx.Module):
     @property
     def successful(self) -> Bool[Array, ""]:
         """Whether the evolution ran to the end with every mechanical solve converged."""
-        return self.result == QS_RESULTS.successful
+        return self.result == RESULTS.successful
 
 
 class StderrProgressMeter(diffrax.AbstractProgressMeter):
@@ -292,8 +274,10 @@ def evolve(
       implicitly).
     - `progress`: `None`/`False` (none), `True`/`"auto"` (tqdm if installed, else text),
       `"tqdm"`, `"text"`, `"stderr"` or a diffrax progress meter.
-    - `throw`: raise on failure (default). With `throw=False` (needed under `vmap`) inspect
-      `result` / `successful` instead.
+    - `throw`: on failure raise a [`jaxrod.SolverError`][] (default) whose `partial` is the
+      [`jaxrod.QuasiStaticSolution`][] computed so far; a clean stop (`RESULTS.stopped`) does
+      not raise. With `throw=False` (needed under `vmap`) inspect `result` / `successful`
+      instead.
 
     **Warm start.** With `warm_start="predict"` (default) the node values and parameters of the
     equilibrium are carried along in the ODE state as extra components, whose time derivative
@@ -340,12 +324,23 @@ def evolve(
     if dt0 is not None and not isinstance(dt0, jax.core.Tracer) and not float(dt0) > 0:
         raise ValueError(f"dt0 must be positive, got {dt0}")
     meter = _progress(progress)
-    return _evolve(
+    if not is_traced((t0f, t1f)):
+        if not bool(t1f > t0f):
+            raise ValueError(f"evolve: need t1 > t0, got t0 = {float(t0f)}, t1 = {float(t1f)}.")
+    saves = jnp.asarray(saveat, float)
+    if not is_traced((saves, t0f, t1f)):
+        s_np = np.asarray(saves)
+        if np.any(s_np < float(t0f)) or np.any(s_np > float(t1f)) or np.any(np.diff(s_np) < 0):
+            raise ValueError("evolve: saveat must be non-decreasing times in [t0, t1].")
+    if not is_traced((model, state0, t0f)):
+        state0 = check_inputs(model.check, state0)
+        check_inputs(lambda: model.mechanics(t0f, state0).check(None))
+    res = _evolve(
         model,
         state0,
         t0f,
         t1f,
-        jnp.asarray(saveat, float),
+        saves,
         solver=solver,
         controller=stepsize_controller,
         dt0=None if dt0 is None else jnp.asarray(dt0, float),
@@ -354,22 +349,18 @@ def evolve(
         warm_start=warm_start,
         adjoint=adjoint,
         meter=meter,
-        throw=bool(throw),
     )
+    if throw:
+        failed = (res.result != RESULTS.successful) & (res.result != RESULTS.stopped)
+        res = raise_if_failed(res, res.result, where="evolve", failed=failed)
+    return res
 
 
 @eqx.filter_jit
 def _evolve(
     model, state0, t0, t1, saveat, *, solver, controller, dt0, max_steps, bvp_solver,
-    warm_start, adjoint, meter, throw,
+    warm_start, adjoint, meter,
 ):
-    t1 = eqx.error_if(t1, ~(t1 > t0), "evolve: need t1 > t0.")
-    saveat = eqx.error_if(
-        saveat,
-        jnp.any(saveat < t0) | jnp.any(saveat > t1) | jnp.any(jnp.diff(saveat) < 0),
-        "evolve: saveat must be non-decreasing times in [t0, t1].",
-    )
-    state0 = model.check(state0)
     guess0 = model.guess(t0, state0)
     mesh = guess0.mesh
     sol0 = solve_bvp(model.mechanics(t0, state0), bvp_solver, _stop(guess0), throw=False)
@@ -390,7 +381,7 @@ def _evolve(
         state = y[0]
         sol = equilibrium(t, y, mdl)
         rates = mdl.rates(t, state, sol)
-        bad = ~(sol.converged & mdl.admissible(t, state, sol))
+        bad = ~(sol.successful & mdl.admissible(t, state, sol))
         if predict:
             dz, dq = _predictor(mdl, bvp_solver, t, state, rates, sol)
         else:
@@ -436,14 +427,14 @@ def _evolve(
     )
     stopped = out.result == diffrax.RESULTS.event_occurred
     ode_ok = (out.result == diffrax.RESULTS.successful) | stopped
-    bvp_ok = jnp.all((mech.converged & admissible) | ~valid) & sol0.converged & finite
-    result = QS_RESULTS.where(ode_ok, QS_RESULTS.successful, QS_RESULTS.ode_failed)
-    result = QS_RESULTS.where(stopped, QS_RESULTS.stopped, result)
-    result = QS_RESULTS.where(ode_ok & ~bvp_ok, QS_RESULTS.bvp_failed, result)
+    bvp_ok = jnp.all((mech.successful & admissible) | ~valid) & sol0.successful & finite
+    result = RESULTS.where(ode_ok, RESULTS.successful, RESULTS.ode_failed)
+    result = RESULTS.where(stopped, RESULTS.stopped, result)
+    result = RESULTS.where(ode_ok & ~bvp_ok, RESULTS.bvp_failed, result)
     states = jax.tree_util.tree_map(
         lambda x, m: jnp.where(m, x, jnp.nan), states, _broadcast_leading(valid, states)
     )
-    res = QuasiStaticSolution(
+    return QuasiStaticSolution(
         ts=ts,
         states=states,
         mechanics=mech,
@@ -454,10 +445,6 @@ def _evolve(
         num_rejected_steps=out.stats["num_rejected_steps"],
         t_final=t_final,
     )
-    if throw:
-        failed = (result != QS_RESULTS.successful) & (result != QS_RESULTS.stopped)
-        res = result.error_if(res, failed)
-    return res
 
 
 def _broadcast_leading(mask, tree):

@@ -2,11 +2,11 @@
 
 import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float
-from .._evolution.quasistatic import QS_RESULTS, QuasiStaticSolution, evolve
+from .._evolution.quasistatic import QuasiStaticSolution, evolve
+from .._results import RESULTS, SolverError, is_traced, message
 from .laws import _concrete as _concrete_float, _f
 from .measures import MorphoMeasures, morpho_series
 from .rod import GrowingRod2D, MorphoState
@@ -14,12 +14,19 @@ from .rod import GrowingRod2D, MorphoState
 __all__ = ["GrowResult", "MorphogenesisError", "grow"]
 
 
-class MorphogenesisError(RuntimeError):
-    """Raised by [`jaxrod.grow`][] (with `throw=True`) when a run fails; `.result` holds the
-    [`jaxrod.GrowResult`][] computed so far (valid up to `result.t_final`)."""
+class MorphogenesisError(SolverError):
+    """Raised by [`jaxrod.grow`][] (with `throw=True`) when a run fails: a
+    [`jaxrod.SolverError`][] whose `partial` is the [`jaxrod.GrowResult`][] computed so far
+    (valid up to `partial.t_final`).
+
+    For backwards compatibility `.result` is that [`jaxrod.GrowResult`][] too (not the
+    [`jaxrod.RESULTS`][] code, as for other `SolverError`s): the code is `.partial.result`
+    (also `.code`).
+    """
 
     def __init__(self, message: str, result: "GrowResult"):
-        super().__init__(message)
+        super().__init__(message, result=result.result, partial=result)
+        self.code = result.result
         self.result = result
 
 
@@ -49,7 +56,7 @@ class GrowResult(eqx.Module):
 
     @property
     def stopped(self):
-        return self.evolution.result == QS_RESULTS.stopped
+        return self.evolution.result == RESULTS.stopped
 
     @property
     def t_final(self):
@@ -92,8 +99,8 @@ def grow(
       If `model.growth.jump_times()` is not `None` (e.g. `UniformGrowth(stop=T)`), the
       adaptive controller is given those `jump_ts`.
     - `throw`: on failure raise a [`jaxrod.MorphogenesisError`][] that says when and why and
-      carries the trajectory computed so far (`.result`); with `throw=False` (needed under
-      `vmap`/`grad`) inspect `result`. A clean stop before self-contact never raises.
+      carries the trajectory computed so far (`.partial`, also `.result`); with `throw=False`
+      (needed under `vmap`/`grad`) inspect `result`. A clean stop before self-contact never raises.
 
     **Returns:** a [`jaxrod.GrowResult`][]. Differentiable with respect to the model's array
     fields (e.g. `rho`, `nu`, `k`, `chi`, `sigma_w`); pass them as JAX arrays.
@@ -125,13 +132,11 @@ def grow(
     out = GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
                      evolution=evo)
     if throw:
-        failed = (evo.result != QS_RESULTS.successful) & (evo.result != QS_RESULTS.stopped)
-        try:
-            failed = bool(failed)
-        except jax.errors.ConcretizationTypeError:  # traced (jit/grad/vmap): a runtime error
+        failed = (evo.result != RESULTS.successful) & (evo.result != RESULTS.stopped)
+        if is_traced((evo.result, failed)):  # inside the user's jit/grad/vmap: a runtime error
             return evo.result.error_if(out, failed)
-        if failed:
-            reason = QS_RESULTS[evo.result]
+        if bool(failed):
+            reason = message(evo.result)
             raise MorphogenesisError(
                 f"grow: the run failed at t = {float(evo.t_final):.6g} (of t1 = {ft1}): "
                 f"{reason} The trajectory computed so far is in this error's `.result` (save "

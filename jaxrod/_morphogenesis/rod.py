@@ -124,7 +124,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     - `ageing_rate`: the base ageing rate `a >= 0` of (3.29) (default 1).
     - `direction`: `-1` (default: downward buckling, `y < 0` at the centre, invagination) or
       `+1`; used by the automatic first guess.
-    - `contact_gap`: the run stops cleanly (`QS_RESULTS.stopped`) at the end of the step at
+    - `contact_gap`: the run stops cleanly (`RESULTS.stopped`) at the end of the step at
       which two parts of the rod that are more than `4 contact_gap` apart along it come closer
       than `contact_gap` (default 0.01; self-contact needs a contact model, a later feature).
     - `min_excess`: the run also stops cleanly once sloughing has shortened the rod to

@@ -42,7 +42,7 @@ def plot_homeostasis_map(result: HomeostasisMap) -> Figure:
     fig = Figure(figsize=(6.0, 4.5))
     ax = fig.add_subplot()
     kk, rr = np.meshgrid(np.asarray(result.k), np.asarray(result.rho), indexing="ij")
-    ok = np.asarray(result.success)
+    ok = np.asarray(result.successful)
     bi = np.asarray(result.bimodal)
     lm = np.asarray(result.local_min_at_base)
     groups = [
@@ -93,9 +93,9 @@ def plot_homeostasis_profiles(
     fig = Figure(figsize=(11.0, 3.6))
     axes = fig.subplots(1, 3)
     for kk, rr in zip(ks, rs, strict=True):
-        sol = solve_homeostasis(kk, rr, mu, n_star, n0, sigma_w, num=num)
+        sol = solve_homeostasis(kk, rr, mu, n_star, n0, sigma_w, num=num, throw=False)
         label = f"k = {kk:g}" if vary_k else f"rho = {rr:g}"
-        if not bool(sol.success):
+        if not bool(sol.successful):
             label += f" (stops at s = {float(sol.s_end):.2f})"
         s = np.asarray(sol.s)
         for ax, y in zip(axes, (sol.n, sol.v, sol.g), strict=True):

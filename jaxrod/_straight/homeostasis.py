@@ -51,6 +51,7 @@ Beyond the profiles (MODEL.md, thesis (4.62)-(4.77)):
 """
 
 import functools
+import warnings
 
 import diffrax
 import equinox as eqx
@@ -60,10 +61,10 @@ import numpy as np
 import optimistix as optx
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
+from .._results import RESULTS, raise_if_failed
 from .laws import _f, heaviside, wnt
 
 __all__ = [
-    "HOMEOSTASIS_STATUS",
     "HomeostasisMap",
     "HomeostasisSolution",
     "bimodality_condition",
@@ -82,13 +83,41 @@ __all__ = [
     "solve_homeostasis",
 ]
 
-HOMEOSTASIS_STATUS = (
-    "success",
-    "stagnation point: the flow velocity v reached 0 (-v <= v_tol s) before s = 1",
-    "loss of stretch: 1 + n reached 0 before s = 1",
-    "integration failed (non-finite state or max_steps reached) before s = 1",
+# The integer `status` codes of `HomeostasisSolution` / `HomeostasisMap`, in order (0: success).
+_STATUS_RESULTS = (
+    RESULTS.successful,
+    RESULTS.stagnation_point,
+    RESULTS.loss_of_stretch,
+    RESULTS.integration_failed,
 )
-"""Meaning of the `status` codes of `HomeostasisSolution` and `HomeostasisMap`, by code."""
+
+
+def _result_of(status) -> RESULTS:
+    """The [`jaxrod.RESULTS`][] item of an integer status code (any shape)."""
+    result = RESULTS.successful
+    for code in range(1, len(_STATUS_RESULTS)):
+        result = RESULTS.where(status == code, _STATUS_RESULTS[code], result)
+    return result
+
+
+def _status_of_result(result) -> Int[Array, "..."]:
+    status = jnp.zeros(jnp.shape(result._value), jnp.int32)
+    for code in range(1, len(_STATUS_RESULTS)):
+        status = jnp.where(result == _STATUS_RESULTS[code], code, status)
+    return status
+
+
+def __getattr__(name):
+    if name == "HOMEOSTASIS_STATUS":
+        warnings.warn(
+            "HOMEOSTASIS_STATUS is deprecated: a homeostasis solve reports a jaxrod.RESULTS item "
+            "in `result` (RESULTS.stagnation_point, RESULTS.loss_of_stretch, "
+            "RESULTS.integration_failed); `RESULTS[sol.result]` is its message.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return ("success",) + tuple(RESULTS[r] for r in _STATUS_RESULTS[1:])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def homeostasis_growth(s, n, mu, n_star, sigma_w=0.16):
@@ -159,8 +188,10 @@ class HomeostasisSolution(eqx.Module):
     `I(s) = int_0^s (g(0) - g) / v ds'` (so that `gamma(s, t) = gamma0 e^{g(0) t + I(s)}`,
     (4.68)). `y1` is the state `(n, p, v, I)` at `s = 1` whatever the grid. The parameters are
     kept as 0-d arrays, with `g0 = g(0)`. `s_cross` is the point where `n` crosses `n*`
-    (the kink of `g`; NaN if it does not). `status` is a code into `HOMEOSTASIS_STATUS` and
-    `success = (status == 0)`: on failure the solve stopped at `s_end < 1` because the solution
+    (the kink of `g`; NaN if it does not). `result` is a [`jaxrod.RESULTS`][] item and
+    `successful = (result == RESULTS.successful)` (`status`, the integer code 0-3 of
+    `successful`, `stagnation_point`, `loss_of_stretch`, `integration_failed`, and `success`
+    remain as deprecated aliases): on failure the solve stopped at `s_end < 1` because the solution
     became physically inconsistent (a stagnation point `v -> 0`, or `1 + n -> 0`) or the
     integration failed, and the profiles (and `y1`) are `inf`/`nan` beyond `s_end`.
     """
@@ -181,8 +212,21 @@ class HomeostasisSolution(eqx.Module):
     g0: Float[Array, ""]
     s_cross: Float[Array, ""]
     s_end: Float[Array, ""]
-    status: Int[Array, ""]
-    success: Bool[Array, ""]
+    result: RESULTS
+    successful: Bool[Array, ""]
+
+    @property
+    def status(self) -> Int[Array, ""]:
+        """The integer status code (0 success, 1 stagnation point, 2 loss of stretch, 3
+        integration failed); prefer `result`."""
+        return _status_of_result(self.result)
+
+    @property
+    def success(self) -> Bool[Array, ""]:
+        """Deprecated alias of `successful`."""
+        warnings.warn("HomeostasisSolution.success is deprecated; use .successful.",
+                      DeprecationWarning, stacklevel=2)
+        return self.successful
 
 
 def _is_concrete(*xs) -> bool:
@@ -208,7 +252,7 @@ def _parameter_checks(k, rho, mu, n_star, n0, sigma_w):
 
 
 def _check_parameters(k, rho, mu, n_star, n0, sigma_w):
-    """ValueError for concrete bad parameters (`eqx.error_if` inside `_solve` otherwise)."""
+    """ValueError for concrete bad parameters (`eqx.error_if` in the caller's trace otherwise)."""
     if not _is_concrete(k, rho, mu, n_star, n0, sigma_w):
         return
     checks = _parameter_checks(k, rho, mu, n_star, n0, sigma_w)
@@ -237,7 +281,7 @@ def solve_homeostasis(
     atol: float = 1e-12,
     max_steps: int = 16384,
     v_tol: float = 1e-6,
-    throw: bool = False,
+    throw: bool = True,
 ) -> HomeostasisSolution:
     """Solve the homeostasis system (4.53)-(4.57) on `s in [0, 1]`.
 
@@ -254,18 +298,28 @@ def solve_homeostasis(
     far from the base and `v` tends to 0 at a stagnation point inside `(0, 1)` (together with
     `p = s`; e.g. `k = 50, rho = 35` with the defaults `mu = 10, n* = -0.5, n0 = -0.55`, at
     `s ~ 0.33`): the solve stops once `-v <= v_tol s` (a diffrax `Event`) with status 1 instead
-    of creeping into the singularity of `p' = -rho (s - p)/v`; see `HOMEOSTASIS_STATUS`.
+    of creeping into the singularity of `p' = -rho (s - p)/v` and reports
+    `result = RESULTS.stagnation_point` (see [`jaxrod.RESULTS`][]).
 
     Errors: bad parameters (`rho <= 0`, `k < 0`, `mu < 0`, `sigma_w <= 0`, `1 + n0 <= 0`, or
     `g(0) = 1 + mu (n0 - n*) H(n* - n0) <= 0`, i.e. `n0 <= n* - 1/mu`, the left side of (4.58))
     raise a `ValueError` naming the condition (an `eqx.error_if` runtime error under `jit`/`vmap`
     /`grad`). `n0 >= n*` (feedback off at the base, outside the right side of (4.58)) is allowed:
-    then `g(0) = 1` and `g''(0) = W''(0) < 0`. With `throw=True` a failed solve (status != 0)
-    raises too, with the failed condition and where it happened; otherwise the status is
-    reported in the result.
+    then `g(0) = 1` and `g''(0) = W''(0) < 0`. With `throw=True` (default) a failed solve
+    raises a [`jaxrod.SolverError`][] naming the failed condition and where it happened (its
+    `partial` is the [`jaxrod.HomeostasisSolution`][], valid up to `s_end`); with `throw=False`
+    (needed under `vmap` when some solves may fail) the outcome is reported in `result` /
+    `successful`.
     """
     params = tuple(_f(x) for x in (k, rho, mu, n_star, n0, sigma_w))
     _check_parameters(*params)
+    if not _is_concrete(*params):
+        # Inside the user's own jit/vmap/grad: the checks become runtime errors there (the
+        # compiled core `_solve` holds no callbacks, so it stays cacheable).
+        k = params[0]
+        for failed, message in _parameter_checks(*params):
+            k = eqx.error_if(k, failed, f"solve_homeostasis: {message}")
+        params = (k,) + params[1:]
     s0 = float(s0)
     if not 0.0 < s0 < 0.01:
         raise ValueError(f"solve_homeostasis: need 0 < s0 < 0.01, got s0 = {s0}")
@@ -297,19 +351,14 @@ def solve_homeostasis(
 
 
 def _raise_on_failure(sol: HomeostasisSolution) -> HomeostasisSolution:
-    if _is_concrete(sol.status):
-        code = int(sol.status)
-        if code != 0:
-            raise ValueError(
-                f"solve_homeostasis: {HOMEOSTASIS_STATUS[code]} (stopped at "
-                f"s = {float(sol.s_end):.6g}; k = {float(sol.k)}, rho = {float(sol.rho)}, "
-                f"mu = {float(sol.mu)}, n* = {float(sol.n_star)}, n0 = {float(sol.n0)})"
-            )
-        return sol
-    n = sol.n
-    for code in range(1, len(HOMEOSTASIS_STATUS)):
-        n = eqx.error_if(n, sol.status == code, f"solve_homeostasis: {HOMEOSTASIS_STATUS[code]}")
-    return eqx.tree_at(lambda r: r.n, sol, n)
+    detail = ""
+    if _is_concrete(sol.s_end, sol.k, sol.rho, sol.mu, sol.n_star, sol.n0):
+        detail = (
+            f" (stopped at s = {float(np.max(sol.s_end)):.6g}; k = {np.asarray(sol.k)}, "
+            f"rho = {np.asarray(sol.rho)}, mu = {np.asarray(sol.mu)}, "
+            f"n* = {np.asarray(sol.n_star)}, n0 = {np.asarray(sol.n0)})"
+        )
+    return raise_if_failed(sol, sol.result, where="solve_homeostasis", detail=detail)
 
 
 def _bad_state(y, s, v_tol):
@@ -353,8 +402,6 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
     # finder) or s = 1; phase 2 continues from the crossing with the feedback off. Each phase is
     # smooth, so both the solution and its reverse-mode derivative keep the integrator's
     # accuracy (integrating straight through the kink costs ~1e-5 relative in gradients).
-    for failed, message in _parameter_checks(k, rho, mu, n_star, n0, sigma_w):
-        k = eqx.error_if(k, failed, f"solve_homeostasis: {message}")
     y0 = _series_state(s0, k, rho, mu, n_star, n0, sigma_w)
     h0 = heaviside(n_star - n0)
     g0 = _g0(mu, n_star, n0)
@@ -429,8 +476,8 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
         g0=g0,
         s_cross=jnp.where(crossed, s_c, jnp.nan),
         s_end=s_end,
-        status=status,
-        success=status == 0,
+        result=_result_of(status),
+        successful=status == 0,
     )
 
 
@@ -561,11 +608,10 @@ def material_positions(
     labels, t = _f(labels), _f(t)
     if labels.ndim != 1 or t.ndim != 1:
         raise ValueError("material_positions: labels and t must be 1D arrays")
-    if _is_concrete(result.s, result.success):
-        if not bool(result.success):
+    if _is_concrete(result.s, result.successful):
+        if not bool(result.successful):
             raise ValueError(
-                "material_positions: the homeostasis solve failed (status "
-                f"{int(result.status)}: {HOMEOSTASIS_STATUS[int(result.status)]})"
+                f"material_positions: the homeostasis solve failed ({RESULTS[result.result]})"
             )
         if float(result.s[0]) != 0.0 or float(result.s[-1]) != 1.0:
             raise ValueError("material_positions: the solution grid must span [0, 1]")
@@ -703,7 +749,8 @@ class HomeostasisMap(eqx.Module):
 
     Grid fields have shape `(len(k), len(rho))` (index `[i, j]` is `k[i], rho[j]`):
 
-    - `status` (codes of `HOMEOSTASIS_STATUS`) and `success`;
+    - `result` (a [`jaxrod.RESULTS`][] item per point) and `successful` (`status`, the
+      integer codes, and `success` remain as deprecated aliases);
     - `bimodal`: the numerical classification of Fig. 4.13, `g` maximal away from the base
       (`classify_profile` code 2 on the grid `s`): this includes profiles with a local maximum
       at `s = 0` but a higher maximum further up (the thesis's exception, `k = 600, rho = 45`);
@@ -724,8 +771,8 @@ class HomeostasisMap(eqx.Module):
     n_star: Float[Array, ""]
     n0: Float[Array, ""]
     sigma_w: Float[Array, ""]
-    status: Int[Array, "nk nr"]
-    success: Bool[Array, "nk nr"]
+    result: RESULTS
+    successful: Bool[Array, "nk nr"]
     bimodal: Bool[Array, "nk nr"]
     local_min_at_base: Bool[Array, "nk nr"]
     predicted: Bool[Array, "nk nr"]
@@ -736,6 +783,18 @@ class HomeostasisMap(eqx.Module):
     g_max: Float[Array, "nk nr"]
     g: Float[Array, "nk nr num"]
     boundary_k: Float[Array, " nr"]
+
+    @property
+    def status(self) -> Int[Array, "nk nr"]:
+        """The integer status codes (see `HomeostasisSolution.status`); prefer `result`."""
+        return _status_of_result(self.result)
+
+    @property
+    def success(self) -> Bool[Array, "nk nr"]:
+        """Deprecated alias of `successful`."""
+        warnings.warn("HomeostasisMap.success is deprecated; use .successful.",
+                      DeprecationWarning, stacklevel=2)
+        return self.successful
 
 
 @functools.partial(jax.jit, static_argnames=("num", "s0", "rtol", "atol", "v_tol", "max_steps"))
@@ -754,7 +813,7 @@ def _map_batch(k, rho, mu, n_star, n0, sigma_w, *, num, s0, rtol, atol, v_tol, m
         nan = jnp.nan
         return dict(
             status=status,
-            success=ok,
+            successful=ok,
             bimodal=ok & (g[0] < gmax - tol),
             local_min_at_base=ok & (g[1] > g[0]),
             predicted=bimodality_condition(kk, rr, mu, n_star, n0, sigma_w),
@@ -830,6 +889,7 @@ def homeostasis_map(
     )
     shape = (ks.shape[0], rs.shape[0])
     out = {name: x[:total].reshape(shape + x.shape[1:]) for name, x in out.items()}
+    out["result"] = _result_of(out.pop("status"))
     return HomeostasisMap(
         k=ks,
         rho=rs,

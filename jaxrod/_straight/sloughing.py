@@ -246,8 +246,8 @@ def compare_slough_homeostasis(model: SloughingRod1D, evo: QuasiStaticSolution,
         p_e = jnp.interp(s_h, s, p_mat)
         n0 = n[0]
         h = solve_homeostasis(model.k, model.rho, model.mu, model.n_star, n0, model.sigma_w,
-                              num=num)
-        ok = h.success
+                              num=num, throw=False)
+        ok = h.successful
         bad = jnp.inf
         n_err = jnp.where(ok, jnp.max(jnp.abs(n_e - h.n)), bad)
         g_err = jnp.where(ok, jnp.max(jnp.abs(g_e - h.g)), bad)

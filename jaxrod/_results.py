@@ -164,12 +164,21 @@ def is_traced(tree) -> bool:
 
 def check_inputs(fn, *args, **kwargs):
     """Run a parameter check (written with `eqx.error_if`) on concrete values, eagerly: a failed
-    check raises [`InvalidInputError`][jaxrod._results.InvalidInputError] before anything is
-    compiled, and no check ends up in a compiled program."""
+    check raises [`InvalidInputError`][jaxrod._results.InvalidInputError] before the solver
+    runs, and no check ends up in the solver's compiled program. (Equinox evaluates each check
+    in a tiny program of its own, which is not cached but compiles in milliseconds.)"""
     try:
-        return fn(*args, **kwargs)
-    except eqx.EquinoxTracetimeError as err:
-        raise InvalidInputError(str(err)) from None
+        return jax.block_until_ready(fn(*args, **kwargs))
+    except (eqx.EquinoxTracetimeError, eqx.EquinoxRuntimeError) as err:
+        raise InvalidInputError(_check_message(str(err))) from None
+
+
+def _check_message(text: str) -> str:
+    """The check's own message out of equinox's runtime-error report."""
+    marker = "EquinoxRuntimeError: "
+    if marker in text:
+        text = text.split(marker, 1)[1].split("\n\n", 1)[0]
+    return text.strip()
 
 
 def _first_failure(result, failed):

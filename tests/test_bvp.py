@@ -120,7 +120,7 @@ def nodal_errors(sols, exact):
 
 def test_collocation_bratu_order(bratu_ladder):
     sols = bratu_ladder
-    assert np.all(sols.converged)
+    assert np.all(sols.successful)
     errors = nodal_errors(sols, lambda u: bratu_exact(u, LAM))
     order = fitted_order(LADDER, errors)
     print(f"Bratu nodal errors {errors}, order {order:.3f}")
@@ -148,7 +148,7 @@ def test_collocation_linear_order():
         model, COLLOCATION, jaxrod.Guess(mesh, jnp.zeros((mesh.shape[0], 2))), f64(k), throw=False
     )
     sols = jax.vmap(solve)(meshes)
-    assert np.all(sols.converged)
+    assert np.all(sols.successful)
     # Newton on a linear problem: one step, then a second that confirms convergence.
     assert np.all(sols.num_steps <= 2)
     errors = nodal_errors(sols, exact)
@@ -159,7 +159,7 @@ def test_collocation_linear_order():
 
 def test_shooting_bratu(bratu_ladder):
     sol = solve_bratu(SHOOTING)
-    assert sol.converged
+    assert sol.successful
     mesh = np.asarray(sol.mesh)
     error = np.max(np.abs(np.asarray(sol.values) - bratu_exact(mesh, LAM)))
     print(f"shooting Bratu error {error:.2e}")
@@ -199,7 +199,7 @@ def test_collocation_eigenvalue_order():
             DIRICHLET_EIGEN, COLLOCATION, eigen_guess(mesh, 8.0), throw=False
         )
     )(meshes)
-    assert np.all(sols.converged)
+    assert np.all(sols.successful)
     errors = np.abs(np.asarray(sols.parameters[:, 0]) - np.pi**2)
     order = np.log2(errors[0] / errors[1])
     print(f"eigenvalue errors {errors}, order {order:.3f}")
@@ -256,7 +256,7 @@ def _finite_differences(solver, coef, lam, eps=1e-4):
 
     def value(coef, lam):
         sol = solve_bratu(solver, coef, lam)
-        assert sol.converged
+        assert sol.successful
         return float(sol.values[0, 1] + sol.values[num // 2, 0])
 
     d_lam = (value(coef, lam + eps) - value(coef, lam - eps)) / (2 * eps)
@@ -332,12 +332,12 @@ def test_vmap_matches_loop():
     coefs = np.stack([COEF * (1 + 0.05 * i) for i in range(len(lams))])
     meshes = np.broadcast_to(padded_mesh(8, LADDER[-1]), (len(lams), LADDER[-1] + 1))
     batched = batched_bratu(f64(meshes), f64(coefs), f64(lams))
-    np.testing.assert_array_equal(batched.converged, [True, True, True, False])
+    np.testing.assert_array_equal(batched.successful, [True, True, True, False])
     for i in range(len(lams)):
         single = solve_bratu(COLLOCATION, coefs[i], lams[i])
         assert single.result == take(batched.result, i)
         assert single.num_steps == batched.num_steps[i]
-        if single.converged:
+        if single.successful:
             np.testing.assert_allclose(batched.values[i, :9], single.values, rtol=0, atol=1e-14)
             np.testing.assert_allclose(batched.derivatives[i, :9], single.derivatives, atol=1e-14)
 
@@ -347,7 +347,7 @@ def test_same_shapes_do_not_retrace():
     before = TRACES["CoefBratu"]
     other_guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, 9) ** 2, jnp.full((9, 2), 0.1))
     for coef, lam, guess in [(COEF * 1.1, 0.7, None), (ONES, 2.0, None), (COEF, 1.0, other_guess)]:
-        assert solve_bratu(COLLOCATION, coef, lam, guess).converged
+        assert solve_bratu(COLLOCATION, coef, lam, guess).successful
     assert TRACES["CoefBratu"] == before
     # The counter does see a trace (abstract evaluation for a new mesh size, nothing compiled).
     jax.eval_shape(lambda: solve_bratu(COLLOCATION, guess=zero_guess(9)))
@@ -359,7 +359,7 @@ def test_same_shapes_do_not_retrace():
 
 def test_no_solution_reported():
     sol = solve_bratu(COLLOCATION, lam=5.0)  # beyond the fold at lam = 3.5138...
-    assert not sol.converged
+    assert not sol.successful
     assert sol.result != jaxrod.RESULTS.successful
     assert sol.result == jaxrod.RESULTS.max_steps_reached
     assert sol.num_steps == COLLOCATION.max_steps
@@ -372,13 +372,13 @@ def test_no_solution_raises_with_advice():
     assert "did not converge within `max_steps`" in message
     assert "better initial guess" in message
     # A solvable problem passes through the same compiled solve without raising.
-    assert solve_bratu(COLLOCATION, lam=1.0, throw=True).converged
+    assert solve_bratu(COLLOCATION, lam=1.0, throw=True).successful
 
 
 def test_nonfinite_inputs_reported():
     for coef, lam in [(COEF, np.nan), (np.where(np.arange(5) == 2, np.inf, COEF), LAM)]:
         sol = solve_bratu(COLLOCATION, coef, lam)
-        assert not sol.converged
+        assert not sol.successful
         assert sol.result == jaxrod.RESULTS.nonfinite
     nan_guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, 9), jnp.full((9, 2), jnp.nan))
     assert solve_bratu(COLLOCATION, guess=nan_guess).result == jaxrod.RESULTS.nonfinite
@@ -387,7 +387,7 @@ def test_nonfinite_inputs_reported():
 def test_shooting_failure_reported_without_raising():
     for lam in [5.0, np.nan]:
         sol = jax.block_until_ready(solve_bratu(SHOOTING, lam=lam))
-        assert not sol.converged
+        assert not sol.successful
 
 
 def test_bad_shapes_raise_value_error():

@@ -166,7 +166,7 @@ def test_series_start(base):
     np.testing.assert_allclose(dv, -g0, rtol=1e-14)
     assert float(p) < s and float(v) < 0.0 and float(n) > N0
     np.testing.assert_allclose(base.g[0], 0.5, rtol=1e-12)
-    assert bool(base.success)
+    assert bool(base.successful)
     # a smaller first step changes the solution by < 1e-8
     small = solve_homeostasis(200.0, 35.0, MU, N_STAR, N0, num=801, s0=1e-4)
     for a, b in [(base.n, small.n), (base.p, small.p), (base.v, small.v)]:
@@ -206,7 +206,7 @@ def test_homeostasis_profiles_and_sloughing(base):
 )
 def test_bimodality_classification_vs_inequality(k, rho, bimodal):
     res = solve_homeostasis(k, rho, MU, N_STAR, N0)
-    assert bool(res.success)
+    assert bool(res.successful)
     assert bool(is_bimodal(res)) == bimodal
     assert bool(bimodality_condition(k, rho, MU, N_STAR, N0)) == bimodal
     code = profile_class_name(classify_profile(res.s, res.g))
@@ -228,8 +228,8 @@ def test_bimodality_threshold_formula():
 
 def test_stagnation_point_flagged():
     # weak foundation: g < 0 far from the base, v reaches 0 at s ~ 0.33 (with p = s)
-    res = solve_homeostasis(50.0, 35.0, MU, N_STAR, N0)
-    assert not bool(res.success)
+    res = solve_homeostasis(50.0, 35.0, MU, N_STAR, N0, throw=False)
+    assert not bool(res.successful)
     assert not np.isfinite(float(slough_rate(res)))
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
+import jaxrod
 from jaxrod import (
-    HOMEOSTASIS_STATUS,
     bimodality_condition,
     classify_profile,
     growth_stretch,
@@ -53,7 +53,7 @@ def bimodal():
 
 
 def test_requested_grid_and_status(bimodal):
-    assert bool(bimodal.success) and int(bimodal.status) == 0
+    assert bool(bimodal.successful) and int(bimodal.status) == 0
     np.testing.assert_allclose(bimodal.g0, 0.5, rtol=1e-14)
     sc = float(bimodal.s_cross)
     assert 0.0 < sc < 1.0
@@ -71,13 +71,13 @@ def test_requested_grid_and_status(bimodal):
     np.testing.assert_allclose(sol.y1, bimodal.y1, rtol=1e-10)
     assert float(sol.n[0]) == N0 and float(sol.v[0]) == 0.0 and float(sol.p[0]) == 0.0
     # stagnation: status 1, reported where it happened; throw=True raises, naming it
-    weak = solve_homeostasis(50.0, 35.0, MU, N_STAR, N0)
+    weak = solve_homeostasis(50.0, 35.0, MU, N_STAR, N0, throw=False)
     assert int(weak.status) == 1 and 0.3 < float(weak.s_end) < 0.4
-    with pytest.raises(ValueError, match="stagnation point"):
+    with pytest.raises(jaxrod.SolverError, match="stagnation point"):
         solve_homeostasis(50.0, 35.0, MU, N_STAR, N0, throw=True)
     with pytest.raises(eqx.EquinoxRuntimeError, match="stagnation point"):
         eqx.filter_jit(lambda k: solve_homeostasis(k, 35.0, MU, N_STAR, N0, throw=True).n)(50.0)
-    assert HOMEOSTASIS_STATUS[0] == "success"
+    assert bool(weak.result == jaxrod.RESULTS.stagnation_point)
 
 
 @pytest.mark.parametrize(
@@ -182,7 +182,7 @@ def test_map_classification_and_exception():
     rhos = jnp.array([5.0, 10.0, 20.0, 35.0, 45.0])
     m = homeostasis_map(ks, rhos)
     assert m.n1.shape == (6, 5) and m.g.shape == (6, 5, 101)
-    ok = np.asarray(m.success)
+    ok = np.asarray(m.successful)
     assert ok[1:].all() and not ok[0, -1]  # k = 100, rho = 45: stagnation point
     # numerical local minimum at s = 0 agrees with (4.60) everywhere it has a solution
     lm, pred, bi = (np.asarray(a) for a in (m.local_min_at_base, m.predicted, m.bimodal))

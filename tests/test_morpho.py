@@ -95,7 +95,7 @@ def test_elastic_matches_static_solve(remodelling):
         guess = elastic.guess(f64(t), state)
         rod = InextensibleRod(length=1.0, growth=gamma, foundation_stiffness=gamma * K)
         static = solve_bvp(rod, LobattoIIIA(), guess)
-        assert static.converged
+        assert static.successful
         np.testing.assert_allclose(sol_t.values, static.values, atol=1e-6)
         np.testing.assert_allclose(guess.values, static.values, atol=1e-8)
         assert float(sol_t.evaluate(0.5)[1]) < 0  # invaginates downwards
@@ -219,7 +219,7 @@ def test_stops_cleanly_before_self_contact():
     assert 1.0 < float(res.t_final) < 3.0
     np.testing.assert_array_equal(res.valid, [True, False])
     assert np.isfinite(float(res.measures.depth[0])) and np.isnan(float(res.measures.depth[1]))
-    assert "touch itself" in jr.QS_RESULTS[res.result]
+    assert "touch itself" in jr.RESULTS[res.result]
 
 
 def test_failure_mid_run_keeps_trajectory():

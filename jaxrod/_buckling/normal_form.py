@@ -595,7 +595,7 @@ class PhaseDiagram(eqx.Module):
     def converged(self):
         """Deprecated alias of `successful`."""
         warnings.warn("PhaseDiagram.converged is deprecated; use PhaseDiagram.successful.",
-                      DeprecationWarning, stacklevel=2)
+                      DeprecationWarning, stacklevel=3)
         return self.successful
 
     @property

@@ -104,7 +104,7 @@ class Solution(eqx.Module):
         warnings.warn(
             "Solution.converged is deprecated; use Solution.successful.",
             DeprecationWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         return self.successful
 

@@ -31,7 +31,14 @@ class ImplicitAdjoint(eqx.Module):
 
 @eqx.filter_custom_jvp
 def _root(model, args, *, solver, mesh, x0, n):
-    return damped_newton(solver, model, args, mesh, x0, n)
+    # The RESULTS item travels as its integer value through the custom JVP (outputs must be
+    # arrays); `_as_result` turns it back.
+    x, steps, result = damped_newton(solver, model, args, mesh, x0, n)
+    return x, steps, result._value
+
+
+def _as_result(value) -> RESULTS:
+    return eqx.tree_at(lambda r: r._value, RESULTS.successful, value)
 
 
 @_root.def_jvp
@@ -146,7 +153,9 @@ def solve_bvp(
     """
     if not is_traced(guess.mesh):
         mesh = np.asarray(guess.mesh)
-        if mesh.ndim == 1 and mesh.shape[0] >= 2 and bool(_bad_mesh(mesh)):
+        if mesh.ndim == 1 and mesh.shape[0] >= 2 and bool(
+            (mesh[0] != 0) | (mesh[-1] != 1) | np.any(np.diff(mesh) < 0)
+        ):
             raise InvalidInputError(_MESH_MESSAGE)
     if not is_traced((model, args)):
         model = check_inputs(model.check, args)
@@ -168,7 +177,8 @@ def _solve_bvp(model, solver, guess, args, *, adjoint):
     mesh = jnp.where(_bad_mesh(mesh), jnp.nan, mesh)
     n, p = values.shape[1], params.shape[0]
     x0 = jnp.concatenate([values, jnp.broadcast_to(params, (values.shape[0], p))], axis=1)
-    x, steps, result = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    x, steps, code = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    result = _as_result(code)
     z, q = x[:, :n], x[0, n:]
     derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
     r, rb = residual(solver, model, args, mesh, jax.lax.stop_gradient(x), n)

@@ -324,13 +324,12 @@ def evolve(
     if dt0 is not None and not isinstance(dt0, jax.core.Tracer) and not float(dt0) > 0:
         raise ValueError(f"dt0 must be positive, got {dt0}")
     meter = _progress(progress)
-    if not is_traced((t0f, t1f)):
-        if not bool(t1f > t0f):
-            raise ValueError(f"evolve: need t1 > t0, got t0 = {float(t0f)}, t1 = {float(t1f)}.")
     saves = jnp.asarray(saveat, float)
     if not is_traced((saves, t0f, t1f)):
-        s_np = np.asarray(saves)
-        if np.any(s_np < float(t0f)) or np.any(s_np > float(t1f)) or np.any(np.diff(s_np) < 0):
+        a, b, s_np = float(np.asarray(t0f)), float(np.asarray(t1f)), np.asarray(saves)
+        if not b > a:
+            raise ValueError(f"evolve: need t1 > t0, got t0 = {a}, t1 = {b}.")
+        if np.any(s_np < a) or np.any(s_np > b) or np.any(np.diff(s_np) < 0):
             raise ValueError("evolve: saveat must be non-decreasing times in [t0, t1].")
     if not is_traced((model, state0, t0f)):
         state0 = check_inputs(model.check, state0)

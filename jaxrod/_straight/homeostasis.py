@@ -114,7 +114,7 @@ def __getattr__(name):
             "in `result` (RESULTS.stagnation_point, RESULTS.loss_of_stretch, "
             "RESULTS.integration_failed); `RESULTS[sol.result]` is its message.",
             DeprecationWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         return ("success",) + tuple(RESULTS[r] for r in _STATUS_RESULTS[1:])
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
@@ -225,7 +225,7 @@ class HomeostasisSolution(eqx.Module):
     def success(self) -> Bool[Array, ""]:
         """Deprecated alias of `successful`."""
         warnings.warn("HomeostasisSolution.success is deprecated; use .successful.",
-                      DeprecationWarning, stacklevel=2)
+                      DeprecationWarning, stacklevel=3)
         return self.successful
 
 
@@ -793,7 +793,7 @@ class HomeostasisMap(eqx.Module):
     def success(self) -> Bool[Array, "nk nr"]:
         """Deprecated alias of `successful`."""
         warnings.warn("HomeostasisMap.success is deprecated; use .successful.",
-                      DeprecationWarning, stacklevel=2)
+                      DeprecationWarning, stacklevel=3)
         return self.successful
 
 

@@ -1,0 +1,169 @@
+"""One outcome vocabulary: `jaxrod.RESULTS`, `jaxrod.SolverError`, and compiled cores without host
+callbacks (so that JAX's persistent compilation cache stores them).
+
+The BVP is Bratu's problem `y'' = -lam exp(y)`, `y(0) = y(1) = 0`, on 8 intervals: it has a
+solution for `lam < 3.5138...` (the fold) and none beyond it.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+import pytest
+
+import jaxrod
+
+SOLVER = jaxrod.LobattoIIIA()
+BRATU = jaxrod.BVP(
+    lambda u, z, q, lam: jnp.stack([z[1], -lam * jnp.exp(z[0])]),
+    lambda za, zb, q, lam: jnp.stack([za[0], zb[0]]),
+)
+GUESS = jaxrod.Guess(jnp.linspace(0.0, 1.0, 9), jnp.zeros((9, 2)))
+
+
+def bratu(lam, **kwargs):
+    return jaxrod.solve_bvp(BRATU, SOLVER, GUESS, jnp.asarray(lam, float), **kwargs)
+
+
+def test_results_extend_optimistix_and_lineax():
+    for parent in (optx.RESULTS, lx.RESULTS):
+        for name in parent._name_to_item:
+            assert name in jaxrod.RESULTS._name_to_item
+            promoted = jaxrod.RESULTS.promote(getattr(parent, name))
+            assert bool(promoted == getattr(jaxrod.RESULTS, name))
+    jaxrod_members = [
+        "mesh_too_coarse", "bvp_failed", "stopped", "ode_failed", "stagnation_point",
+        "loss_of_stretch", "integration_failed", "max_points", "step_collapsed",
+        "self_intersection", "left_bounds", "measure_exceeded",
+    ]
+    for name in jaxrod_members:
+        assert jaxrod.RESULTS[getattr(jaxrod.RESULTS, name)] != ""
+    # The inherited BVP members carry messages that say how to help the solve.
+    assert "better initial guess" in jaxrod.RESULTS[jaxrod.RESULTS.max_steps_reached]
+    assert jaxrod.RESULTS[jaxrod.RESULTS.successful] == ""
+    # The old names are the same enumeration.
+    assert jaxrod.QS_RESULTS is jaxrod.RESULTS
+    with pytest.warns(DeprecationWarning, match="HOMEOSTASIS_STATUS is deprecated"):
+        status = jaxrod.HOMEOSTASIS_STATUS
+    assert status[0] == "success" and status[1].startswith("stagnation point")
+
+
+def test_solver_error_carries_the_partial_solution():
+    assert issubclass(jaxrod.SolverError, RuntimeError)
+    assert issubclass(jaxrod.MorphogenesisError, jaxrod.SolverError)
+    with pytest.raises(jaxrod.SolverError, match="did not converge within `max_steps`") as info:
+        bratu(5.0)  # beyond the fold: no solution
+    err = info.value
+    assert bool(err.result == jaxrod.RESULTS.max_steps_reached)
+    assert isinstance(err.partial, jaxrod.Solution)
+    assert int(err.partial.num_steps) == SOLVER.max_steps
+    assert not bool(err.partial.successful)
+    # throw=False returns the code instead; a solvable problem raises nothing.
+    sol = bratu(5.0, throw=False)
+    assert bool(sol.result == jaxrod.RESULTS.max_steps_reached) and not bool(sol.successful)
+    good = bratu(1.0)
+    assert bool(good.successful) and bool(good.result == jaxrod.RESULTS.successful)
+    # The old boolean name still works, with a deprecation warning.
+    with pytest.warns(DeprecationWarning, match="use Solution.successful"):
+        assert bool(good.converged)
+
+
+def test_throw_inside_the_users_jit():
+    """Traced (the user jits the solve), `throw=True` still raises, at run time."""
+    solve = eqx.filter_jit(lambda lam: bratu(lam).values)
+    np.testing.assert_allclose(solve(jnp.asarray(1.0)), bratu(1.0).values, rtol=1e-12)
+    with pytest.raises(eqx.EquinoxRuntimeError, match="did not converge within `max_steps`"):
+        jax.block_until_ready(solve(jnp.asarray(5.0)))
+    codes = jax.vmap(lambda lam: bratu(lam, throw=False).result)(jnp.array([1.0, 5.0]))
+    np.testing.assert_array_equal(
+        codes._value, [jaxrod.RESULTS.successful._value, jaxrod.RESULTS.max_steps_reached._value]
+    )
+
+
+def test_bad_input_is_a_value_error():
+    bad_mesh = jaxrod.Guess(jnp.array([0.0, 0.5, 0.4, 1.0]), jnp.zeros((4, 2)))
+    with pytest.raises(ValueError, match="non-decreasing from 0 to 1"):
+        jaxrod.solve_bvp(BRATU, SOLVER, bad_mesh, jnp.asarray(1.0))
+    rod = jaxrod.ExtensibleRod(length=10.0, foundation_stiffness=-0.1, growth=1.2)
+    mesh = jnp.linspace(0.0, 1.0, 9)
+    with pytest.raises(ValueError, match="foundation stiffness"):
+        jaxrod.solve_bvp(rod, SOLVER, jaxrod.Guess(mesh, jnp.zeros((9, 6))))
+
+
+def test_homeostasis_outcome():
+    """A weak foundation stagnates before s = 1: by default the solve raises, carrying the
+    profiles up to where it stopped; `throw=False` reports `RESULTS.stagnation_point`."""
+    args = (50.0, 35.0, 10.0, -0.5, -0.55)
+    with pytest.raises(jaxrod.SolverError, match="stagnation point") as info:
+        jaxrod.solve_homeostasis(*args, num=21)
+    assert isinstance(info.value.partial, jaxrod.HomeostasisSolution)
+    assert 0.3 < float(info.value.partial.s_end) < 0.4
+    sol = jaxrod.solve_homeostasis(*args, num=21, throw=False)
+    assert bool(sol.result == jaxrod.RESULTS.stagnation_point)
+    assert not bool(sol.successful) and int(sol.status) == 1
+
+
+_PROBE = textwrap.dedent(
+    """
+    import json, sys, time
+    import jax
+    import jax.numpy as jnp
+    import jaxrod, jaxrod.internal
+
+    jaxrod.internal.enable_compilation_cache(sys.argv[1])
+    events = {}
+    jax.monitoring.register_event_listener(
+        lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1))
+    bratu = jaxrod.BVP(
+        lambda u, z, q, lam: jnp.stack([z[1], -lam * jnp.exp(z[0])]),
+        lambda za, zb, q, lam: jnp.stack([za[0], zb[0]]),
+    )
+    guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, 9), jnp.zeros((9, 2)))
+    t0 = time.perf_counter()
+    sol = jaxrod.solve_bvp(bratu, jaxrod.LobattoIIIA(), guess, jnp.asarray(1.0))
+    jax.block_until_ready(sol)
+    print(json.dumps(dict(
+        seconds=time.perf_counter() - t0, successful=bool(sol.successful),
+        hits=events.get("/jax/compilation_cache/cache_hits", 0),
+        misses=events.get("/jax/compilation_cache/cache_misses", 0),
+    )))
+    """
+)
+
+
+@pytest.mark.slow
+def test_persistent_compilation_cache_hits_in_a_second_process(tmp_path):
+    """The compiled solve holds no host callback, so JAX writes it to the persistent cache in
+    one process and a second process loads it instead of compiling."""
+    cache = tmp_path / "jax-cache"
+    script = tmp_path / "probe.py"
+    script.write_text(_PROBE)
+    env = dict(os.environ)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env["PYTHONPATH"] = os.pathsep.join(
+        [os.path.dirname(os.path.dirname(jaxrod.__file__)), env.get("PYTHONPATH", "")]
+    )
+
+    def run():
+        out = subprocess.run(
+            [sys.executable, str(script), str(cache)], env=env, capture_output=True, text=True,
+            timeout=600, check=True,
+        )
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first = run()
+    assert first["successful"] and first["misses"] > 0
+    written = os.listdir(cache)
+    assert any(name.startswith("jit__solve_bvp-") for name in written), written
+    second = run()
+    assert second["successful"]
+    assert second["hits"] >= 1 and second["misses"] == 0, second
+    print(f"first process {first['seconds']:.2f} s, second {second['seconds']:.2f} s")

@@ -94,10 +94,8 @@ _STATUS_RESULTS = (
 
 def _result_of(status) -> RESULTS:
     """The [`jaxrod.RESULTS`][] item of an integer status code (any shape)."""
-    result = RESULTS.successful
-    for code in range(1, len(_STATUS_RESULTS)):
-        result = RESULTS.where(status == code, _STATUS_RESULTS[code], result)
-    return result
+    table = jnp.stack([jnp.asarray(r._value) for r in _STATUS_RESULTS])
+    return eqx.tree_at(lambda r: r._value, RESULTS.successful, table[status])
 
 
 def _status_of_result(result) -> Int[Array, "..."]:

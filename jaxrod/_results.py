@@ -14,6 +14,7 @@ concrete. Only when an entry point is itself traced (inside the user's own `jit`
 user's program (and so keeps that one program out of JAX's persistent compilation cache).
 """
 
+import contextlib
 import warnings
 
 import equinox as eqx
@@ -225,3 +226,24 @@ def raise_if(partial, failed, text: str, result):
     if bool(np.any(np.asarray(failed))):
         raise SolverError(text, result=result, partial=partial)
     return partial
+
+
+@contextlib.contextmanager
+def checks_as_nan():
+    """While tracing a compiled core: `equinox.error_if` checks made by the libraries it calls
+    (e.g. diffrax's own checks that `saveat` is ordered and inside `[t0, t1]`, which jaxrod has
+    already made on the host) poison their output with NaN instead of compiling a host callback,
+    so the core stays cacheable. Uses equinox's `on_error="nan"` mode (the `EQX_ON_ERROR`
+    setting), restored on exit."""
+    try:
+        import equinox._errors as errors
+
+        old = errors.EQX_ON_ERROR
+    except (ImportError, AttributeError):  # another equinox: leave its checks as they are
+        yield
+        return
+    errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        errors.EQX_ON_ERROR = old

@@ -35,7 +35,7 @@ from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._custom_types import ScalarLike
-from .._results import RESULTS, raise_if
+from .._results import RESULTS, InvalidInputError, checks_as_nan, is_traced, raise_if
 from .critical import CriticalGrowth, _flat_values, numerical_critical_growth
 from .dispersion import buckling_mode, critical_growth, infinite_critical_growth
 from .measures import max_deflection
@@ -382,8 +382,28 @@ def _homogeneous_critical(k, length, mesh, mode_index=0):
     return growth, flat, values
 
 
+def _check_positive(where, *, allow_zero=False, **values):
+    """Concrete inputs: `ValueError` unless finite and `> 0` (`>= 0`). The compiled cores
+    below evaluate the closed forms with their checks as NaN poisoning (no host callback)."""
+    for name, value in values.items():
+        if is_traced(value):
+            continue
+        v = np.asarray(value)
+        bad = ~np.isfinite(v) | ((v < 0) if allow_zero else (v <= 0))
+        if np.any(bad):
+            allowed = ">= 0" if allow_zero else "> 0"
+            raise InvalidInputError(
+                f"{where}: `{name}` must be a finite number {allowed}, got {v}."
+            )
+
+
 @eqx.filter_jit
 def _homogeneous_normal_form(k, length, num_intervals, solver):
+    with checks_as_nan():
+        return _homogeneous_normal_form_body(k, length, num_intervals, solver)
+
+
+def _homogeneous_normal_form_body(k, length, num_intervals, solver):
     mesh = jnp.linspace(0.0, 1.0, num_intervals + 1)
     rod = ExtensibleRod(length=length, foundation_stiffness=k)
     growth, flat_values, mode_values = _homogeneous_critical(k, length, mesh)
@@ -410,6 +430,7 @@ def homogeneous_normal_form(
     the closed-form critical growth (2.26) and mode (2.24)-(2.25) instead of a numerical
     eigen-solve: cheap, and `vmap`-able over `k` and `length` (used by
     [`jaxrod.pitchfork_phase_diagram`][]). Check `result` under `vmap`."""
+    _check_positive("homogeneous_normal_form", k=k, length=length)
     return _homogeneous_normal_form(jnp.asarray(k, float), jnp.asarray(length, float),
                                     num_intervals, solver)
 
@@ -433,6 +454,11 @@ class _HalfWaveCell(AbstractBVP):
 
 @eqx.filter_jit
 def _infinite_gamma2(k, num_intervals, solver):
+    with checks_as_nan():
+        return _infinite_gamma2_body(k, num_intervals, solver)
+
+
+def _infinite_gamma2_body(k, num_intervals, solver):
     growth = infinite_critical_growth(k)
     omega = jnp.sqrt((growth - 1) / 2)
     length = jnp.pi / omega
@@ -459,6 +485,7 @@ def infinite_rod_gamma2(
     pattern `y1 = cos(w S0)`, `w^2 = (gamma_inf - 1)/2`, at `gamma_inf` (2.28), computed on one
     half-wavelength with the symmetry conditions at crest and trough. Its sign changes once,
     at `k = 0.38196` (A.26): see [`jaxrod.infinite_rod_transition`][]."""
+    _check_positive("infinite_rod_gamma2", allow_zero=True, k=k)
     return _infinite_gamma2(jnp.asarray(k, float), num_intervals, solver)
 
 

@@ -28,7 +28,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
 from .._custom_types import Array, ArrayLike, Bool, Float, Int, PyTree, Scalar
-from .._results import RESULTS, check_inputs, is_traced, raise_if_failed
+from .._results import RESULTS, check_inputs, checks_as_nan, is_traced, raise_if_failed
 
 __all__ = [
     "QS_RESULTS",
@@ -391,22 +391,23 @@ def _evolve(
     event = None
     if predict:
         event = diffrax.Event(lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0]))
-    out = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
-        solver,
-        t0,
-        t1,
-        dt0,
-        y0,
-        args=model,
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=saveat), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=controller,
-        adjoint=adjoint,
-        max_steps=max_steps,
-        throw=False,
-        progress_meter=meter,
-        event=event,
-    )
+    with checks_as_nan():  # the host checked `saveat`: no callback for diffrax's own check
+        out = diffrax.diffeqsolve(
+            diffrax.ODETerm(vector_field),
+            solver,
+            t0,
+            t1,
+            dt0,
+            y0,
+            args=model,
+            saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=saveat), diffrax.SubSaveAt(t1=True)]),
+            stepsize_controller=controller,
+            adjoint=adjoint,
+            max_steps=max_steps,
+            throw=False,
+            progress_meter=meter,
+            event=event,
+        )
     t_final = out.ts[1][0]
     ts, ys = out.ts[0], out.ys[0]
     valid = jnp.isfinite(ts) & (ts <= t_final)

@@ -19,6 +19,7 @@ import warnings
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
@@ -163,15 +164,61 @@ def is_traced(tree) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
-def check_inputs(fn, *args, **kwargs):
-    """Run a parameter check (written with `eqx.error_if`) on concrete values, eagerly: a failed
-    check raises [`InvalidInputError`][jaxrod._results.InvalidInputError] before the solver
-    runs, and no check ends up in the solver's compiled program. (Equinox evaluates each check
-    in a tiny program of its own, which is not cached but compiles in milliseconds.)"""
+@contextlib.contextmanager
+def _recording_checks(record):
+    """Within: every `eqx.error_if` / `eqx.branched_error_if` calls `record(pred, index, msgs)`
+    and returns its value unchanged (no callback is compiled)."""
+    import equinox._errors as errors
+
+    names = ("branched_error_if_impl", "branched_error_if_impl_jit")
+    old = {name: getattr(errors, name) for name in names}
+
+    def recorder(x, pred, index, msgs, *, on_error="default"):
+        record(pred, index, tuple(msgs))
+        return x
+
+    for name in names:
+        setattr(errors, name, recorder)
     try:
-        return jax.block_until_ready(fn(*args, **kwargs))
-    except (eqx.EquinoxTracetimeError, eqx.EquinoxRuntimeError) as err:
-        raise InvalidInputError(_check_message(str(err))) from None
+        yield
+    finally:
+        for name, fn in old.items():
+            setattr(errors, name, fn)
+
+
+@eqx.filter_jit
+def _check_flags(method, args):
+    checks = []
+
+    def record(pred, index, msgs):
+        checks.append((jnp.any(jnp.asarray(pred)), jnp.max(jnp.asarray(index)), msgs))
+
+    with _recording_checks(record):
+        method(*args)
+    return [c[0] for c in checks], [c[1] for c in checks], tuple(c[2] for c in checks)
+
+
+def check_inputs(method, *args) -> None:
+    """Evaluate a parameter check written with `eqx.error_if` (e.g. a model's `check`) on
+    concrete values, before the solver runs: a failed check raises
+    [`InvalidInputError`][jaxrod._results.InvalidInputError] with the check's message.
+
+    The check's predicates run as one small compiled program of their own, without host
+    callbacks (so it is cached like the solver, and costs one dispatch per call); no check ends
+    up in the solver's compiled program. `method` must be a pytree callable such as a bound
+    method of an `eqx.Module` (a lambda would compile again at every call).
+    """
+    try:
+        flags, indices, messages = _check_flags(method, args)
+    except (ImportError, AttributeError):  # another equinox: run the checks eagerly instead
+        try:
+            jax.block_until_ready(method(*args))
+        except (eqx.EquinoxTracetimeError, eqx.EquinoxRuntimeError) as err:
+            raise InvalidInputError(_check_message(str(err))) from None
+        return
+    for flag, index, msgs in zip(flags, indices, messages, strict=True):
+        if bool(flag):
+            raise InvalidInputError(msgs[int(index)])
 
 
 def _check_message(text: str) -> str:

@@ -53,7 +53,7 @@ def solve_for_growth(
     parameters and the amplitude. `throw` as for [`jaxrod.solve_bvp`][].
     """
     if not is_traced(rod):
-        rod = check_inputs(rod.check, None)
+        check_inputs(rod.check, None)
     sol = _solve_for_growth(rod, amplitude, guess, at, solver)
     if throw:
         sol = raise_if_failed(sol, sol.result, where="solve_for_growth")

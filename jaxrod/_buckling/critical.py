@@ -191,7 +191,7 @@ def numerical_critical_growth(
             "state to lose stability."
         )
     if not is_traced(rod):
-        rod = check_inputs(rod.check, None)
+        check_inputs(rod.check, None)
     out, found, converged = _numerical_critical_growth(
         rod, num_intervals=num_intervals, growth_range=growth_range, num_scan=num_scan,
         scan_intervals=scan_intervals, solver=solver,

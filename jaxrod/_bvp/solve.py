@@ -145,11 +145,12 @@ def solve_bvp(
     [`jaxrod.solve_bvp_adaptive`][] to ask for a tolerance instead of giving a mesh.
 
     The compiled program holds no host callbacks, so JAX's persistent compilation cache stores
-    it: the checks run in Python around it. Called with concrete values, the model's parameter
-    checks (`model.check(args)`) and the mesh check run first and raise a `ValueError`, and a
-    failed solve raises after the call. Inside your own `jit`/`vmap`/`grad` the parameter checks
-    are skipped (a bad mesh gives `RESULTS.nonfinite`) and `throw=True` raises through
-    `equinox.EquinoxRuntimeError` (compiled into your program).
+    it: the checks run around it. With concrete values, the model's parameter checks
+    (`model.check(args)`) and the mesh check run first and raise a `ValueError`, and a failed
+    solve raises after the call. When the model or `args` are traced (inside your own
+    `jit`/`vmap`/`grad`, or inside a jaxrod driver), the parameter checks are skipped (a bad
+    mesh gives `RESULTS.nonfinite`) and `throw=True` raises `equinox.EquinoxRuntimeError` through
+    a callback compiled into your program.
     """
     if not is_traced(guess.mesh):
         mesh = np.asarray(guess.mesh)
@@ -158,7 +159,7 @@ def solve_bvp(
         ):
             raise InvalidInputError(_MESH_MESSAGE)
     if not is_traced((model, args)):
-        model = check_inputs(model.check, args)
+        check_inputs(model.check, args)
     sol = _solve_bvp(model, solver, guess, args, adjoint=adjoint)
     if throw:
         sol = raise_if_failed(sol, sol.result, where="solve_bvp")

@@ -332,8 +332,8 @@ def evolve(
         if np.any(s_np < a) or np.any(s_np > b) or np.any(np.diff(s_np) < 0):
             raise ValueError("evolve: saveat must be non-decreasing times in [t0, t1].")
     if not is_traced((model, state0, t0f)):
-        state0 = check_inputs(model.check, state0)
-        check_inputs(lambda: model.mechanics(t0f, state0).check(None))
+        check_inputs(model.check, state0)
+        check_inputs(model.mechanics(t0f, state0).check, None)
     res = _evolve(
         model,
         state0,

@@ -217,7 +217,7 @@ def main():
     ref = jaxrod.solve_bvp(
         rod, solver, jaxrod.Guess(ref_mesh, buckled.evaluate(ref_mesh)), throw=False
     )
-    if not bool(ref.converged):
+    if not bool(ref.successful):
         raise RuntimeError(f"reference solve on {ref_intervals} intervals did not converge")
     ref_amp, ref_prof = jaxrod_measures(ref)
     print(
@@ -232,7 +232,7 @@ def main():
         rod.with_growth(GUESS_GROWTH), solver, jaxrod.Guess(mesh, buckled.evaluate(mesh)),
         throw=False,
     )
-    if not bool(pre.converged):
+    if not bool(pre.successful):
         raise RuntimeError("the gamma = 2.35 solve for the initial guess did not converge")
     guess = jaxrod.Guess(mesh, pre.values)
     guess_amp = hermite_max_abs(pre.mesh, pre.values[:, 1], pre.derivatives[:, 1])
@@ -247,7 +247,7 @@ def main():
         return jaxrod.solve_bvp(model, solver, g, throw=False)
 
     sol = jax_solve(rod, guess)
-    if not bool(sol.converged):
+    if not bool(sol.successful):
         raise RuntimeError("jaxrod did not converge on the benchmark problem")
     jax_t, _ = time_jax(jax_solve, rod, guess, repeats=jax_repeats)
     jax_amp, jax_prof = jaxrod_measures(sol)
@@ -319,7 +319,7 @@ def main():
         jax.block_until_ready(batched(ks, guess.values))
         batch_times.append(time.perf_counter() - t0)
     batch_t = statistics.median(batch_times)
-    conv = np.asarray(sols.converged)
+    conv = np.asarray(sols.successful)
     steps = np.asarray(sols.num_steps)
     amps = np.asarray(jax.vmap(jaxrod.max_deflection)(sols))
     throughput = batch / batch_t

@@ -66,7 +66,7 @@ def main(argv=None):
     s = jnp.linspace(0.0, 1.0, num)
     truth = jaxrod.solve_homeostasis(K, RHO, TRUTH["mu"], TRUTH["n_star"], N0,
                                      TRUTH["sigma_w"], num=num)
-    if not bool(truth.success):
+    if not bool(truth.successful):
         raise RuntimeError("the target homeostasis solve failed")
     g_target = np.asarray(truth.g)
     if ns.noise > 0:
@@ -75,7 +75,8 @@ def main(argv=None):
 
     def profile(params):
         mu, n_star, sigma = params
-        return jaxrod.solve_homeostasis(K, RHO, mu, n_star, N0, sigma, num=num).g
+        return jaxrod.solve_homeostasis(K, RHO, mu, n_star, N0, sigma, num=num,
+                                        throw=False).g
 
     def residuals(x):
         g = profile(from_x(x))
@@ -113,7 +114,7 @@ def main(argv=None):
         target_bimodal=bool(jaxrod.is_bimodal(truth)),
         fitted_bimodal=bool(jaxrod.is_bimodal(sol)),
         iterations=int(res.iterations),
-        converged=bool(res.converged),
+        converged=bool(res.successful),
         history=[float(v) for v in res.history],
         seconds=time.perf_counter() - t0,
     )

@@ -102,7 +102,7 @@ def main(argv=None):
         sol, _, _, success = simulate(model, jnp.exp(x[0]), jnp.exp(x[1]),
                                       adjoint=diffrax.ForwardMode())
         r = target.residuals(sol)
-        return jnp.where(success & sol.converged, r, jnp.nan)
+        return jnp.where(success & sol.successful, r, jnp.nan)
 
     x0 = jnp.log(jnp.asarray([START["rho"], START["k"]]))
     res = jaxrod.least_squares(residuals, x0, model, max_iter=8 if ns.quick else 20, max_step=1.0)
@@ -128,7 +128,7 @@ def main(argv=None):
         # smallest singular value
         weakest_direction=[float(v) for v in np.linalg.svd(np.asarray(res.jacobian))[2][-1]],
         iterations=int(res.iterations),
-        converged=bool(res.converged),
+        converged=bool(res.successful),
         history=[float(v) for v in res.history],
         seconds_target=t_target,
         seconds=time.perf_counter() - t0,

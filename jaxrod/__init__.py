@@ -76,7 +76,7 @@ from ._bvp.problem import (  # noqa: E402
     FreeParameter as FreeParameter,
     InteriorSplit as InteriorSplit,
 )
-from ._bvp.solution import RESULTS as RESULTS, Guess as Guess, Solution as Solution  # noqa: E402
+from ._bvp.solution import Guess as Guess, Solution as Solution  # noqa: E402
 from ._bvp.solve import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_bvp  # noqa: E402
 from ._continuation.arclength import (  # noqa: E402
     ArclengthProblem as ArclengthProblem,
@@ -172,8 +172,8 @@ from ._profiles import (  # noqa: E402
     Multiplicative as Multiplicative,
     as_profile as as_profile,
 )
+from ._results import RESULTS as RESULTS, SolverError as SolverError  # noqa: E402
 from ._straight.homeostasis import (  # noqa: E402
-    HOMEOSTASIS_STATUS as HOMEOSTASIS_STATUS,
     HomeostasisMap as HomeostasisMap,
     HomeostasisSolution as HomeostasisSolution,
     bimodality_condition as bimodality_condition,
@@ -234,6 +234,9 @@ _DEPRECATED = {
     "LAW_KINDS": ("._straight.rod", "LAW_KINDS", "jaxrod.make_growth_law's documented kinds"),
     "STATE_NAMES": ("._buckling.rod", "STATE_NAMES", "Solution.components"),
     "homeostasis_rhs": ("._straight.homeostasis", "homeostasis_rhs", "jaxrod.solve_homeostasis"),
+    "HOMEOSTASIS_STATUS": (
+        "._straight.homeostasis", "HOMEOSTASIS_STATUS", "jaxrod.RESULTS (stagnation_point, ...)"
+    ),
     "StderrProgressMeter": (
         "._evolution.quasistatic", "StderrProgressMeter", "jaxrod.internal.StderrProgressMeter"
     ),

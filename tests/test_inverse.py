@@ -50,7 +50,7 @@ def test_recovery_noiseless(setup):
     assert err < 2e-2
     assert float(inv.shape_rmse(res.solution, setup["truth"])) < 1e-4
     assert res.history[-1] < 1e-3 * res.history[0]
-    assert res.branch_jumps == 0 and not res.jumped and res.converged
+    assert res.branch_jumps == 0 and not res.jumped and res.successful
 
 
 def test_gradient_matches_central_differences(setup):
@@ -75,7 +75,7 @@ def test_gradient_matches_central_differences(setup):
 def test_branch_jump_fires_on_mirror_branch(setup):
     start, rod = setup["start"], setup["rod"]
     mirrored = inv._solve(rod, inv.mirror(start))
-    assert bool(mirrored.converged)
+    assert bool(mirrored.successful)
     mid = N // 2
     assert float(mirrored.values[mid, 1]) * float(start.values[mid, 1]) < 0
     check = inv.branch_jump(start, mirrored)
@@ -121,7 +121,7 @@ def test_adam_reduces_loss(setup):
                           learning_rate=0.05)
     assert res.history.shape == (7,)
     assert res.history[-1] < 0.5 * res.history[0]
-    assert np.all(np.isfinite(res.history)) and res.branch_jumps == 0 and res.converged
+    assert np.all(np.isfinite(res.history)) and res.branch_jumps == 0 and res.successful
     # the returned state is the best one seen, and its loss is what the history says
     val, _ = inv._loss_only(prob, res.theta, res.solution)
     np.testing.assert_allclose(float(val), res.history.min(), rtol=1e-8)
@@ -170,7 +170,7 @@ def test_least_squares_recovers_exponential_decay():
     for jac in ("fwd", "rev"):
         res = inv.least_squares(residuals, jnp.asarray([1.0, 0.5, 0.0]), jacobian=jac)
         np.testing.assert_allclose(np.asarray(res.x), [2.5, 1.3, 0.2], rtol=1e-9)
-        assert res.converged and res.loss < 1e-24 and res.singular_values.shape == (3,)
+        assert res.successful and res.loss < 1e-24 and res.singular_values.shape == (3,)
     with pytest.raises(ValueError, match="jacobian"):
         inv.least_squares(residuals, jnp.zeros(3), jacobian="central")
 

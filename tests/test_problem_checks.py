@@ -75,7 +75,7 @@ def test_wrappers_of_a_valid_rod_still_solve():
     (thesis (2.15), E = 1), with the growth given, freed, split or mixed by the homotopy."""
     good, _ = _rods()
     flat = _solve(good, _guess())
-    assert bool(flat.converged)
+    assert bool(flat.successful)
     np.testing.assert_allclose(np.asarray(flat.values[:, 3]), 1 / 1.5 - 1, rtol=1e-10)
     free = _solve(_free_growth(good), _guess(1), jnp.asarray(1 / 1.2 - 1))
     np.testing.assert_allclose(float(free.parameters[0]), 1.2, rtol=1e-10)

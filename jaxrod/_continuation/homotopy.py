@@ -59,7 +59,7 @@ def buckled_start(rod: AbstractPlanarRod, num_intervals: int = 64, *, amplitude:
     sol = Guess(u, vals)
     for g in np.linspace(g1, target, steps + 1):
         sol = warm_solve(rod.with_growth(jnp.asarray(g)), Guess(sol.mesh, sol.values))
-        if not bool(sol.converged):
+        if not bool(sol.successful):
             raise RuntimeError(f"buckled_start: the solve at growth {g:.6g} failed.")
     if not float(jnp.max(jnp.abs(sol.values[:, 1]))) > 1e-3 * length:
         raise RuntimeError("buckled_start: fell back to the flat state; raise amplitude/offset.")
@@ -103,7 +103,7 @@ def homotopy_steps(a: AbstractBVP, b: AbstractBVP, start: Solution, steps: int) 
 
     def body(sol, t):
         new = solve_bvp(Homotopy(a, b, t), _SOLVER, Guess(sol.mesh, sol.values), throw=False)
-        return new, new.converged
+        return new, new.successful
 
     ts = jnp.linspace(0.0, 1.0, steps + 1)[1:]
     sol, _ = jax.lax.scan(body, start, ts)
@@ -127,7 +127,7 @@ def homotopy_solve(a: AbstractBVP, b: AbstractBVP, start: Solution, *, method="a
                          f"{method!r}.")
     if method == "steps":
         sol = _homotopy_steps(a, b, start, steps)
-        if not bool(jnp.all(sol.converged)):
+        if not bool(jnp.all(sol.successful)):
             raise RuntimeError("homotopy_solve: a warm-started step failed; use more steps or "
                                "method='arclength'.")
         return sol
@@ -140,6 +140,6 @@ def homotopy_solve(a: AbstractBVP, b: AbstractBVP, start: Solution, *, method="a
         raise RuntimeError(f"homotopy_solve: continuation stopped at t = {br.parameter[i]:.4g} "
                            f"({br.reason}).")
     sol = warm_solve(b, Guess(br.mesh, br.values[i]))
-    if not bool(sol.converged):
+    if not bool(sol.successful):
         raise RuntimeError("homotopy_solve: the final solve at t = 1 failed.")
     return sol

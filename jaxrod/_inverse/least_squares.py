@@ -73,7 +73,7 @@ class LeastSquaresResult(eqx.Module):
     `loss` (`sum residuals^2`), `history` (loss after each iteration, first entry at `x0`),
     `jacobian` at `x`, `singular_values` of the Jacobian (largest first: a tiny ratio
     `s_min / s_max` means a direction in parameter space that the data do not determine),
-    `iterations`, and `converged` (the loss reached `tol` or the relative decrease stalled with
+    `iterations`, and `successful` (the loss reached `tol` or the relative decrease stalled with
     a finite loss)."""
 
     x: jax.Array
@@ -83,7 +83,16 @@ class LeastSquaresResult(eqx.Module):
     jacobian: jax.Array
     singular_values: np.ndarray
     iterations: int
-    converged: bool
+    successful: bool
+
+    @property
+    def converged(self) -> bool:
+        """Deprecated alias of `successful`."""
+        import warnings
+
+        warnings.warn("LeastSquaresResult.converged is deprecated; use LeastSquaresResult.successful.",
+                      DeprecationWarning, stacklevel=2)
+        return self.successful
 
 
 _damped_step_jit = eqx.filter_jit(damped_step)
@@ -160,4 +169,4 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
                                        or it < max_iter)
     return LeastSquaresResult(x=x, residuals=r, loss=loss, history=np.asarray(history),
                               jacobian=jac, singular_values=sv, iterations=it,
-                              converged=bool(converged))
+                              successful=bool(converged))

@@ -90,7 +90,7 @@ class LeastSquaresResult(eqx.Module):
         """Deprecated alias of `successful`."""
         import warnings
 
-        warnings.warn("LeastSquaresResult.converged is deprecated; use LeastSquaresResult.successful.",
+        warnings.warn("LeastSquaresResult.converged is deprecated; use .successful.",
                       DeprecationWarning, stacklevel=2)
         return self.successful
 

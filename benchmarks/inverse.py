@@ -1,3 +1,4 @@
+
 """Benchmark: gradient-based heterogeneity fitting (`jaxrod.fit_profile`).
 
 Problem: the Fig. 2.4(b) / A.6 rod (k0 = 0.04, L0 = 20, growth 1.9, 64 intervals), target shape
@@ -22,12 +23,15 @@ import json
 import statistics
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxrod
-from jaxrod import _inverse as inv
+from jaxrod.internal import warm_solve
+
+_loss = eqx.filter_jit(lambda problem, theta, guess: problem.loss(theta, guess))
 
 K0, L0, GROWTH, N = 0.04, 20.0, 1.9, 64
 
@@ -43,24 +47,24 @@ def _median_time(fn, repeats=7):
 
 def main():
     rod = jaxrod.ExtensibleRod(length=L0, growth=GROWTH, foundation_stiffness=K0)
-    start = inv.buckled_start(rod, N)
-    param = inv.BSplineProfile(32, scale=K0)
+    start = jaxrod.buckled_start(rod, N)
+    param = jaxrod.BSplineProfile(32, scale=K0)
     u = np.linspace(0.0, 1.0, param.num_nodes)
     k_true = K0 * (1 + 0.75 * np.cos(2 * np.pi * u))
-    dummy = inv.FitProblem(rod, param, inv.ShapeTarget.from_solution(start, L0),
+    dummy = jaxrod.FitProblem(rod, param, jaxrod.ShapeTarget.from_solution(start, L0),
                            "foundation_stiffness")
-    truth = inv.homotopy_solve(dummy.model(dummy.initial()),
+    truth = jaxrod.homotopy_solve(dummy.model(dummy.initial()),
                                dummy.model(param.fit_values(k_true)), start, method="steps",
                                steps=12)
-    prob = inv.FitProblem(rod, param, inv.ShapeTarget.from_solution(truth, L0),
+    prob = jaxrod.FitProblem(rod, param, jaxrod.ShapeTarget.from_solution(truth, L0),
                           "foundation_stiffness", smoothness=1e-10)
 
     theta = param.fit_values(k_true) + 0.01
-    sol = inv._solve(prob.model(theta), truth)
+    sol = warm_solve(prob.model(theta), truth)
     theta2 = theta + 1e-3
-    forward = lambda: inv._loss_only(prob, theta2, sol)[0]
-    grad = lambda: inv._value_and_grad(prob, theta2, sol)[1]
-    jac_fn = jax.jit(lambda th, s: inv._residual_and_jacobian(prob, th, s)[1])
+    forward = lambda: _loss(prob, theta2, sol)[0]
+    grad = lambda: prob.value_and_grad(theta2, sol)[1]
+    jac_fn = jax.jit(lambda th, s: prob.residuals_and_jacobian(th, s)[1])
     jac = lambda: jac_fn(theta2, sol)
     for f in (forward, grad, jac):
         jax.block_until_ready(f())
@@ -70,7 +74,7 @@ def main():
     print(f"residual Jacobian (fwd, 32): {t_jac * 1e3:.2f} ms  ratio {t_jac / t_fwd:.2f}")
 
     def fit():
-        return inv.fit_profile(prob, prob.initial(), start, max_iter=30)
+        return jaxrod.fit_profile(prob, prob.initial(), start, max_iter=30)
 
     t = time.perf_counter()
     fit()
@@ -80,14 +84,14 @@ def main():
     warm = time.perf_counter() - t
     k_fit = np.asarray(res.profile)
     rel = float(np.linalg.norm(k_fit - k_true) / np.linalg.norm(k_true))
-    rmse = float(inv.shape_rmse(res.solution, truth))
+    rmse = float(jaxrod.shape_rmse(res.solution, truth))
     print(f"fit of 32 coefficients: {warm:.2f} s warm ({cold:.2f} s cold), {res.iterations} "
           f"iterations, profile_rel_error {rel:.3e}, shape_rmse {rmse:.3e}")
 
     rng = np.random.default_rng(0)
     b = 8
     thetas = jnp.asarray(prob.initial()[None, :] + 0.1 * rng.standard_normal((b, 32)))
-    run = lambda: inv.fit_multistart(prob, thetas, start, max_iter=10)
+    run = lambda: jaxrod.fit_multistart(prob, thetas, start, max_iter=10)
     run()
     t = time.perf_counter()
     ms = run()

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 import jaxrod
-from jaxrod import _inverse as inv
+from jaxrod.internal import mirror, warm_solve
+
+_loss = eqx.filter_jit(lambda problem, theta, guess: problem.loss(theta, guess))
 
 L0, K0, GROWTH, N = 20.0, 0.04, 1.9, 32
 
@@ -14,28 +16,28 @@ L0, K0, GROWTH, N = 20.0, 0.04, 1.9, 32
 @pytest.fixture(scope="module")
 def setup():
     rod = jaxrod.ExtensibleRod(length=L0, growth=GROWTH, foundation_stiffness=K0)
-    start = inv.buckled_start(rod, N)
-    param = inv.FourierProfile(2, scale=K0, symmetric=True, num_nodes=65)
+    start = jaxrod.buckled_start(rod, N)
+    param = jaxrod.FourierProfile(2, scale=K0, symmetric=True, num_nodes=65)
     u = np.linspace(0.0, 1.0, 65)
     k_true = K0 * (1 + 0.5 * np.cos(2 * np.pi * u))
     theta_true = param.fit_values(k_true)
-    dummy = inv.ShapeTarget.from_solution(start, L0)
-    prob0 = inv.FitProblem(rod, param, dummy, "foundation_stiffness")
-    truth = inv.homotopy_solve(prob0.model(prob0.initial()), prob0.model(theta_true), start,
+    dummy = jaxrod.ShapeTarget.from_solution(start, L0)
+    prob0 = jaxrod.FitProblem(rod, param, dummy, "foundation_stiffness")
+    truth = jaxrod.homotopy_solve(prob0.model(prob0.initial()), prob0.model(theta_true), start,
                                method="steps", steps=8)
-    target = inv.ShapeTarget.from_solution(truth, L0)
-    prob = inv.FitProblem(rod, param, target, "foundation_stiffness")
+    target = jaxrod.ShapeTarget.from_solution(truth, L0)
+    prob = jaxrod.FitProblem(rod, param, target, "foundation_stiffness")
     return dict(rod=rod, start=start, param=param, theta_true=theta_true, truth=truth,
                 prob=prob)
 
 
 def test_parameterisations_positive_and_constant():
-    b = inv.BSplineProfile(8, scale=2.0, num_nodes=33)
+    b = jaxrod.BSplineProfile(8, scale=2.0, num_nodes=33)
     assert np.allclose(np.asarray(b.basis).sum(axis=1), 1.0)
     assert np.allclose(b.values(jnp.zeros(8)), 2.0)
     c = jnp.asarray(np.random.default_rng(0).normal(size=8) * 3)
     assert np.all(np.asarray(b.values(c)) > 0)
-    f = inv.FourierProfile(3, scale=0.5, positivity="softplus")
+    f = jaxrod.FourierProfile(3, scale=0.5, positivity="softplus")
     assert np.allclose(f.values(f.constant(0.3)), 0.3, atol=1e-12)
     assert f.num_coefficients == 7
 
@@ -44,11 +46,11 @@ def test_recovery_noiseless(setup):
     """Noiseless target, truth inside the parameterisation: the profile is recovered to 2% and
     the shape to 1e-4 (of a deflection ~5)."""
     prob = setup["prob"]
-    res = inv.fit_profile(prob, prob.initial(), setup["start"], max_iter=15)
+    res = jaxrod.fit_profile(prob, prob.initial(), setup["start"], max_iter=15)
     k_true = np.asarray(setup["param"].values(setup["theta_true"]))
     err = np.linalg.norm(np.asarray(res.profile) - k_true) / np.linalg.norm(k_true)
     assert err < 2e-2
-    assert float(inv.shape_rmse(res.solution, setup["truth"])) < 1e-4
+    assert float(jaxrod.shape_rmse(res.solution, setup["truth"])) < 1e-4
     assert res.history[-1] < 1e-3 * res.history[0]
     assert res.branch_jumps == 0 and not res.jumped and res.successful
 
@@ -56,38 +58,38 @@ def test_recovery_noiseless(setup):
 def test_gradient_matches_central_differences(setup):
     prob, start = setup["prob"], setup["start"]
     theta = prob.initial() + jnp.asarray([0.05, -0.1, 0.08])
-    sol = inv._solve(prob.model(theta), start)
-    (val, _), grad = inv._value_and_grad(prob, theta, sol)
+    sol = warm_solve(prob.model(theta), start)
+    (val, _), grad = prob.value_and_grad(theta, sol)
     h = 1e-5
     fd = []
     for i in range(theta.shape[0]):
         e = jnp.zeros_like(theta).at[i].set(h)
-        lp, _ = inv._loss_only(prob, theta + e, sol)
-        lm, _ = inv._loss_only(prob, theta - e, sol)
+        lp, _ = _loss(prob, theta + e, sol)
+        lm, _ = _loss(prob, theta - e, sol)
         fd.append((float(lp) - float(lm)) / (2 * h))
     np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-5, atol=1e-9 * float(val))
     # forward-mode Jacobian (used by Levenberg-Marquardt) agrees with reverse mode
-    r, jac, _ = eqx.filter_jit(inv._residual_and_jacobian)(prob, theta, sol)
+    r, jac, _ = prob.residuals_and_jacobian(theta, sol)
     np.testing.assert_allclose(np.asarray(2 * jac.T @ r), np.asarray(grad), rtol=1e-8,
                                atol=1e-12)
 
 
 def test_branch_jump_fires_on_mirror_branch(setup):
     start, rod = setup["start"], setup["rod"]
-    mirrored = inv._solve(rod, inv.mirror(start))
+    mirrored = warm_solve(rod, mirror(start))
     assert bool(mirrored.successful)
     mid = N // 2
     assert float(mirrored.values[mid, 1]) * float(start.values[mid, 1]) < 0
-    check = inv.branch_jump(start, mirrored)
+    check = jaxrod.branch_jump(start, mirrored)
     assert bool(check.jumped) and float(check.correlation) < -0.9
-    same = inv._solve(rod.with_growth(jnp.asarray(GROWTH + 0.002)), start)
-    assert not bool(inv.branch_jump(start, same).jumped)
+    same = warm_solve(rod.with_growth(jnp.asarray(GROWTH + 0.002)), start)
+    assert not bool(jaxrod.branch_jump(start, same).jumped)
 
 
 def test_fit_rejects_branch_jumps(setup):
     """With a threshold of zero every trial step counts as a jump: the fit must not move."""
     prob = setup["prob"]
-    res = inv.fit_profile(prob, prob.initial(), setup["start"], max_iter=3,
+    res = jaxrod.fit_profile(prob, prob.initial(), setup["start"], max_iter=3,
                           jump_threshold=0.0)
     assert res.branch_jumps >= 1
     np.testing.assert_allclose(np.asarray(res.theta), np.asarray(prob.initial()))
@@ -95,49 +97,49 @@ def test_fit_rejects_branch_jumps(setup):
 
 def test_bad_targets_raise(setup):
     good = np.stack([np.linspace(0, L0, 50), np.sin(np.linspace(0, np.pi, 50))], axis=1)
-    inv.ShapeTarget.from_points(good, L0)
+    jaxrod.ShapeTarget.from_points(good, L0)
     bad = good.copy()
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        inv.ShapeTarget.from_points(bad, L0)
+        jaxrod.ShapeTarget.from_points(bad, L0)
     with pytest.raises(ValueError, match="at least"):
-        inv.ShapeTarget.from_points(good[::10], L0)
+        jaxrod.ShapeTarget.from_points(good[::10], L0)
     with pytest.raises(ValueError, match="inconsistent"):
-        inv.ShapeTarget.from_points(good, 2 * L0)
+        jaxrod.ShapeTarget.from_points(good, 2 * L0)
     with pytest.raises(ValueError, match="shape"):
-        inv.ShapeTarget.from_points(good[:, :1], L0)
-    target = inv.ShapeTarget.from_points(good * 2, 2 * L0)
+        jaxrod.ShapeTarget.from_points(good[:, :1], L0)
+    target = jaxrod.ShapeTarget.from_points(good * 2, 2 * L0)
     with pytest.raises(ValueError, match="L0"):
-        inv.FitProblem(setup["rod"], setup["param"], target, "foundation_stiffness")
+        jaxrod.FitProblem(setup["rod"], setup["param"], target, "foundation_stiffness")
     with pytest.raises(ValueError, match="field"):
-        inv.FitProblem(setup["rod"], setup["param"], setup["prob"].target, "nonsense")
+        jaxrod.FitProblem(setup["rod"], setup["param"], setup["prob"].target, "nonsense")
 
 
 def test_adam_reduces_loss(setup):
     """The optax Adam path (reverse-mode gradients): a few steps lower the loss, every
     accepted step is a genuine loss value and no branch jump is taken."""
     prob = setup["prob"]
-    res = inv.fit_profile(prob, prob.initial(), setup["start"], method="adam", max_iter=6,
+    res = jaxrod.fit_profile(prob, prob.initial(), setup["start"], method="adam", max_iter=6,
                           learning_rate=0.05)
     assert res.history.shape == (7,)
     assert res.history[-1] < 0.5 * res.history[0]
     assert np.all(np.isfinite(res.history)) and res.branch_jumps == 0 and res.successful
     # the returned state is the best one seen, and its loss is what the history says
-    val, _ = inv._loss_only(prob, res.theta, res.solution)
+    val, _ = _loss(prob, res.theta, res.solution)
     np.testing.assert_allclose(float(val), res.history.min(), rtol=1e-8)
     with pytest.raises(ValueError, match="method"):
-        inv.fit_profile(prob, prob.initial(), setup["start"], method="sgd")
+        jaxrod.fit_profile(prob, prob.initial(), setup["start"], method="sgd")
 
 
 def test_growth_profile_level_is_not_a_free_coefficient(setup):
     """gamma = gamma0 * profile: a constant term in the profile duplicates log(gamma0)."""
     rod, target = setup["rod"], setup["prob"].target
     with pytest.raises(ValueError, match="constant"):
-        inv.FitProblem(rod, inv.FourierProfile(2, symmetric=True), target, "growth_profile",
+        jaxrod.FitProblem(rod, jaxrod.FourierProfile(2, symmetric=True), target, "growth_profile",
                        fit_growth=True)
-    shape = inv.FourierProfile(2, symmetric=True, constant=False, num_nodes=65)
+    shape = jaxrod.FourierProfile(2, symmetric=True, constant=False, num_nodes=65)
     assert shape.num_coefficients == 2
-    prob = inv.FitProblem(rod, shape, target, "growth_profile", fit_growth=True)
+    prob = jaxrod.FitProblem(rod, shape, target, "growth_profile", fit_growth=True)
     theta = prob.initial()
     np.testing.assert_allclose(np.asarray(theta), [0.0, 0.0, np.log(GROWTH)], atol=1e-12)
     m = prob.model(theta)
@@ -154,9 +156,9 @@ def test_multistart_start_model_structure(setup):
     prob = setup["prob"]
     thetas = prob.initial()[None, :] + jnp.zeros((2, 1))
     with pytest.raises(ValueError, match="structure"):
-        inv.fit_multistart(prob, thetas, setup["start"], setup["rod"], max_iter=1)
+        jaxrod.fit_multistart(prob, thetas, setup["start"], setup["rod"], max_iter=1)
     with pytest.raises(ValueError, match="shape"):
-        inv.fit_multistart(prob, thetas[0], setup["start"], max_iter=1)
+        jaxrod.fit_multistart(prob, thetas[0], setup["start"], max_iter=1)
 
 
 def test_least_squares_recovers_exponential_decay():
@@ -168,11 +170,11 @@ def test_least_squares_recovers_exponential_decay():
         return x[0] * jnp.exp(-x[1] * t) + x[2] - y
 
     for jac in ("fwd", "rev"):
-        res = inv.least_squares(residuals, jnp.asarray([1.0, 0.5, 0.0]), jacobian=jac)
+        res = jaxrod.least_squares(residuals, jnp.asarray([1.0, 0.5, 0.0]), jacobian=jac)
         np.testing.assert_allclose(np.asarray(res.x), [2.5, 1.3, 0.2], rtol=1e-9)
         assert res.successful and res.loss < 1e-24 and res.singular_values.shape == (3,)
     with pytest.raises(ValueError, match="jacobian"):
-        inv.least_squares(residuals, jnp.zeros(3), jacobian="central")
+        jaxrod.least_squares(residuals, jnp.zeros(3), jacobian="central")
 
 
 def test_cli_fit_quick_json(tmp_path, capsys):

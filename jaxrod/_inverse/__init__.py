@@ -1,9 +1,7 @@
 """Inverse problems (thesis Appendix A.6): profile parameterisations, shape losses and branch
 checks, profile fitting, and a small dense least-squares driver.
 
-The public names are re-exported by `jaxrod`; this package also gathers them (and the jitted
-building blocks that the tests and benchmarks time and differentiate) for `from jaxrod import
-_inverse as inv`.
+The public names are re-exported by `jaxrod` (and `jaxrod.internal`); import them from there.
 """
 
 from .._continuation.homotopy import (
@@ -15,10 +13,6 @@ from .fit import (
     FitProblem as FitProblem,
     FitResult as FitResult,
     MultiStartResult as MultiStartResult,
-    _loss_only as _loss_only,
-    _residual_and_jacobian as _residual_and_jacobian,
-    _solve as _solve,
-    _value_and_grad as _value_and_grad,
     fit_multistart as fit_multistart,
     fit_profile as fit_profile,
 )

@@ -132,6 +132,15 @@ class FitProblem(eqx.Module):
         r = self.residuals(theta, sol)
         return jnp.sum(r**2), sol
 
+    def value_and_grad(self, theta, guess):
+        """`((loss, solution), d loss / d theta)` at `theta` (jitted; reverse mode through the
+        implicit-function-theorem adjoint of the BVP solve)."""
+        return _value_and_grad(self, theta, guess)
+
+    def residuals_and_jacobian(self, theta, guess):
+        """`(residuals, d residuals / d theta, solution)` at `theta` (jitted; forward mode)."""
+        return _residual_and_jacobian_jit(self, theta, guess)
+
 
 class FitResult(eqx.Module):
     """Outcome of [`jaxrod.fit_profile`][]: `theta` (fitted coefficients), `profile` (node
@@ -170,6 +179,9 @@ def _residual_and_jacobian(problem, theta, guess):
     r, sol = f(theta)
     jac = jax.jacfwd(lambda th: f(th)[0])(theta)
     return r, jac, sol
+
+
+_residual_and_jacobian_jit = eqx.filter_jit(_residual_and_jacobian)
 
 
 @eqx.filter_jit

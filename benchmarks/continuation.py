@@ -288,8 +288,8 @@ def main():
     diagram = jaxrod.pitchfork_phase_diagram(ks, ls, num_intervals=PHASE_INTERVALS,
                                              batch_size=PHASE_BATCH)
     phase_t = time.perf_counter() - t0
-    conv = float(np.mean(diagram.converged))
-    sup = float(np.mean(diagram.supercritical & diagram.converged))
+    conv = float(np.mean(diagram.successful))
+    sup = float(np.mean(diagram.supercritical & diagram.successful))
     trans = diagram.transition()[-1]
     trans_last = [float(v) for v in trans]
     grid = f"{n_phase}x{n_phase}"

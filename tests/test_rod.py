@@ -157,7 +157,7 @@ def _scipy_rod(length, k, gamma, sol, tol=1e-8):
 
 def test_buckled_solution_matches_scipy(buckled):
     rod, sol, branch = buckled
-    assert bool(sol.converged)
+    assert bool(sol.successful)
     _, ref = _scipy_rod(L0, K, GAMMA, sol)
     assert abs(float(jaxrod.max_deflection(sol)) - ref) < 1e-6
     # Amplitude stepping walked up the supercritical branch from gamma*.

@@ -5,9 +5,9 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
+from .._results import RESULTS
 from .discretise import jacobian_operator, residual
 from .linear import BlockBanded
-from .solution import RESULTS
 
 _MAX_HALVINGS = 10
 # A chord step (reusing the last factorisation) is kept while it contracts at least this fast.

@@ -4,40 +4,69 @@ import equinox as eqx
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
+import lineax as lx
+import numpy as np
 
+from .._results import RESULTS, InvalidInputError, check_inputs, is_traced, raise_if_failed
 from ._solver.base import AbstractBVPSolver
-from .block_banded import solve
-from .discretise import factorise_at, residual
+from .discretise import jacobian_operator, residual
+from .linear import BlockBanded
 from .newton import damped_newton
 from .problem import AbstractBVP
-from .solution import RESULTS, Guess, Solution
+from .solution import Guess, Solution
 
 
 class ImplicitAdjoint(eqx.Module):
     """Differentiate the solution by the implicit function theorem (the default and only adjoint).
 
     At a converged discrete solution `F(X, theta) = 0`, the tangent is
-    `dX = -J^{-1} (dF/dtheta) dtheta`, computed with one block-banded factorisation of
-    `J = dF/dX` at the solution. Reverse mode transposes that solve. The Newton iterations
-    themselves are never differentiated.
+    `dX = -J^{-1} (dF/dtheta) dtheta`, computed by `lineax.linear_solve` with one factorisation
+    of `J = dF/dX` at the solution by `linear_solver`. Reverse mode transposes that solve
+    (lineax's rules: a transposed solve with the same factorisation), and all tangent directions
+    of a `jax.jacfwd` share the factorisation too. The Newton iterations themselves are never
+    differentiated.
+
+    **Arguments:**
+
+    - `linear_solver`: a [`jaxrod.BlockBanded`][] (default: the native kernel on CPU, pure JAX
+      elsewhere; `BlockBanded("jax")` forces the pure-JAX solver), which then also runs the
+      Newton iteration, or any `lineax.AbstractLinearSolver` that accepts a
+      [`jaxrod.BlockBandedOperator`][] (e.g. `lineax.LU()`, which materialises the Jacobian as a
+      dense matrix: a check, not a method) for the tangent solves only.
 
     First derivatives (forward or reverse mode, any number of parameters) are exact for the
     discrete solution. Higher derivatives are not supported: the factorisation is treated as
     a constant in the tangent solve, so a second derivative would miss the change of `J`.
     """
 
+    linear_solver: lx.AbstractLinearSolver = BlockBanded()
+
+    def newton_solver(self) -> BlockBanded:
+        """The block-banded solver the Newton iteration uses."""
+        if isinstance(self.linear_solver, BlockBanded):
+            return self.linear_solver
+        return BlockBanded()
+
 
 @eqx.filter_custom_jvp
-def _root(model, args, *, solver, mesh, x0, n):
-    x, steps, result, _ = damped_newton(solver, model, args, mesh, x0, n)
+def _root(model, args, *, solver, mesh, x0, n, adjoint):
+    # The RESULTS item travels as its integer value through the custom JVP (outputs must be
+    # arrays); `_as_result` turns it back.
+    x, steps, result, _ = damped_newton(
+        solver, model, args, mesh, x0, n, adjoint.newton_solver()
+    )
     return x, steps, result._value
 
 
+def _as_result(value) -> RESULTS:
+    return eqx.tree_at(lambda r: r._value, RESULTS.successful, value)
+
+
 @_root.def_jvp
-def _root_jvp(primals, tangents, *, solver, mesh, x0, n):
+def _root_jvp(primals, tangents, *, solver, mesh, x0, n, adjoint):
     model, args = primals
     t_model, t_args = tangents
-    x, steps, status = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
+    x, steps, result = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n, adjoint=adjoint)
 
     def fn(model, args):
         return residual(solver, model, args, mesh, x, n)
@@ -71,9 +100,9 @@ def _root_jvp(primals, tangents, *, solver, mesh, x0, n):
         dr, drb = jr @ t_flat, jrb @ t_flat
     dr = jnp.zeros_like(r0) if dr is None else dr
     drb = jnp.zeros_like(rb0) if drb is None else drb
-    fact = factorise_at(solver, model, args, mesh, x, n)
-    dx = solve(jax.lax.stop_gradient(fact), -dr, -drb)
-    return (x, steps, status), (dx, None, None)
+    operator = jax.lax.stop_gradient(jacobian_operator(solver, model, args, mesh, x, n))
+    dx = lx.linear_solve(operator, (-dr, -drb), adjoint.linear_solver, throw=False).value
+    return (x, steps, result), (dx, None, None)
 
 
 def _check_guess(model, guess, args):
@@ -99,7 +128,13 @@ def _check_guess(model, guess, args):
         raise ValueError(f"vector_field returned shape {fshape.shape}, expected ({n},).")
 
 
-@eqx.filter_jit
+_MESH_MESSAGE = "guess.mesh must be non-decreasing from 0 to 1."
+
+
+def _bad_mesh(mesh):
+    return (mesh[0] != 0) | (mesh[-1] != 1) | jnp.any(jnp.diff(mesh) < 0)
+
+
 def solve_bvp(
     model: AbstractBVP,
     solver: AbstractBVPSolver,
@@ -118,32 +153,53 @@ def solve_bvp(
     - `guess`: a [`jaxrod.Guess`][] or a previous [`jaxrod.Solution`][]; its mesh is the mesh.
     - `args`: any pytree passed to the model's functions (differentiable too).
     - `adjoint`: how to differentiate; [`jaxrod.ImplicitAdjoint`][].
-    - `throw`: if `True` (default) a failed solve raises with a message saying what failed and how
-      to help it; if `False` inspect `solution.result` / `solution.converged` instead (needed under
-      `vmap` when some solves may fail).
+    - `throw`: if `True` (default) a failed solve raises a [`jaxrod.SolverError`][] saying what
+      failed and how to help it (its `partial` is the failed [`jaxrod.Solution`][]); if `False`
+      inspect `solution.result` / `solution.successful` instead (needed under `vmap` when some
+      solves may fail).
 
     **Returns:** a [`jaxrod.Solution`][].
 
-    The function is jitted; repeated calls with arrays of the same shapes do not recompile (pass
+    The solve is jitted; repeated calls with arrays of the same shapes do not recompile (pass
     varying numbers as JAX arrays: plain Python floats are static under `eqx.filter_jit`, so a new
     value compiles again). It `vmap`s over model parameters, `args` and guesses. Use
     [`jaxrod.solve_bvp_adaptive`][] to ask for a tolerance instead of giving a mesh.
+
+    The compiled program holds no host callbacks, so JAX's persistent compilation cache stores
+    it: the checks run around it. With concrete values, the model's parameter checks
+    (`model.check(args)`) and the mesh check run first and raise a `ValueError`, and a failed
+    solve raises after the call. When the model or `args` are traced (inside your own
+    `jit`/`vmap`/`grad`, or inside a jaxrod driver), the parameter checks are skipped (a bad
+    mesh gives `RESULTS.nonfinite`) and `throw=True` raises `equinox.EquinoxRuntimeError` through
+    a callback compiled into your program.
     """
-    del adjoint
+    if not is_traced(guess.mesh):
+        mesh = np.asarray(guess.mesh)
+        if mesh.ndim == 1 and mesh.shape[0] >= 2 and bool(
+            (mesh[0] != 0) | (mesh[-1] != 1) | np.any(np.diff(mesh) < 0)
+        ):
+            raise InvalidInputError(_MESH_MESSAGE)
+    if not is_traced((model, args)):
+        check_inputs(model.check, args)
+    sol = _solve_bvp(model, solver, guess, args, adjoint=adjoint)
+    if throw:
+        sol = raise_if_failed(sol, sol.result, where="solve_bvp")
+    return sol
+
+
+@eqx.filter_jit
+def _solve_bvp(model, solver, guess, args, *, adjoint):
+    """The compiled core of [`jaxrod.solve_bvp`][]: no parameter checks, no callbacks."""
     _check_guess(model, guess, args)
     mesh = jax.lax.stop_gradient(guess.mesh)
     values = jax.lax.stop_gradient(guess.values)
     params = jax.lax.stop_gradient(guess.parameters)
-    mesh = eqx.error_if(
-        mesh,
-        (mesh[0] != 0) | (mesh[-1] != 1) | jnp.any(jnp.diff(mesh) < 0),
-        "guess.mesh must be non-decreasing from 0 to 1.",
-    )
-    model = model.check(args)
+    # A bad mesh (only possible here when traced; checked concretely above) poisons the solve.
+    mesh = jnp.where(_bad_mesh(mesh), jnp.nan, mesh)
     n, p = values.shape[1], params.shape[0]
     x0 = jnp.concatenate([values, jnp.broadcast_to(params, (values.shape[0], p))], axis=1)
-    x, steps, code = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n)
-    result = eqx.tree_at(lambda r: r._value, RESULTS.successful, code)
+    x, steps, code = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n, adjoint=adjoint)
+    result = _as_result(code)
     z, q = x[:, :n], x[0, n:]
     derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
     r, rb = residual(solver, model, args, mesh, jax.lax.stop_gradient(x), n)
@@ -152,7 +208,7 @@ def solve_bvp(
     result = RESULTS.where(
         (result == RESULTS.successful) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
     )
-    sol = Solution(
+    return Solution(
         mesh=mesh,
         values=z,
         derivatives=derivs,
@@ -162,6 +218,3 @@ def solve_bvp(
         residual_norm=res_norm,
         defect=defect,
     )
-    if throw:
-        sol = result.error_if(sol, result != RESULTS.successful)
-    return sol

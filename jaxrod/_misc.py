@@ -95,17 +95,20 @@ def map_batches(fn, *xs, batch_size: int = 16):
     **Arguments:**
 
     - `fn`: maps one element of each of `xs` to a pytree of arrays.
-    - `xs`: arrays with a common leading batch axis.
+    - `xs`: pytrees of arrays, all leaves with a common leading batch axis.
     - `batch_size`: lanes per tile.
 
     Works inside `jit`; `fn` may close over other (replicated) values.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    xs = [jnp.asarray(x) for x in xs]
-    size = xs[0].shape[0]
-    if any(x.shape[:1] != (size,) for x in xs):
-        shapes = [x.shape for x in xs]
+    leaves, treedef = jax.tree_util.tree_flatten(xs)
+    leaves = [jnp.asarray(x) for x in leaves]
+    if not leaves:
+        raise ValueError("map_batches needs at least one batched array")
+    size = leaves[0].shape[0]
+    if any(x.shape[:1] != (size,) for x in leaves):
+        shapes = [x.shape for x in leaves]
         raise ValueError(f"all inputs need the same leading batch size, got {shapes}")
     devices = jax.devices()
     count = len(devices)
@@ -114,19 +117,25 @@ def map_batches(fn, *xs, batch_size: int = 16):
     tiles = -(-local // tile)
     total = count * tiles * tile
     if total != size:
-        xs = [jnp.concatenate([x, jnp.repeat(x[-1:], total - size, axis=0)]) for x in xs]
+        leaves = [jnp.concatenate([x, jnp.repeat(x[-1:], total - size, axis=0)]) for x in leaves]
 
-    def run(*local_xs):
-        shaped = [x.reshape((tiles, tile) + x.shape[1:]) for x in local_xs]
-        out = jax.lax.map(lambda args: jax.vmap(fn)(*args), shaped)
+    def run(*local_leaves):
+        shaped = [x.reshape((tiles, tile) + x.shape[1:]) for x in local_leaves]
+
+        def one_tile(tile_leaves):
+            return jax.vmap(lambda *ls: fn(*jax.tree_util.tree_unflatten(treedef, ls)))(
+                *tile_leaves
+            )
+
+        out = jax.lax.map(one_tile, shaped)
         return jax.tree_util.tree_map(lambda y: y.reshape((tiles * tile,) + y.shape[2:]), out)
 
     if count == 1:
-        out = run(*xs)
+        out = run(*leaves)
     else:
         mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
         spec = jax.sharding.PartitionSpec("batch")
         # Each device runs its share independently: no collectives, so no replication checks.
         sharded = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
-        out = sharded(*xs)
+        out = sharded(*leaves)
     return jax.tree_util.tree_map(lambda y: y[:size], out)

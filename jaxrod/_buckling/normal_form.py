@@ -35,7 +35,7 @@ from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._custom_types import ScalarLike
-from .._misc import shard_batch
+from .._misc import map_batches
 from .._results import RESULTS, InvalidInputError, checks_as_nan, is_traced, raise_if
 from .critical import CriticalGrowth, _flat_values, numerical_critical_growth
 from .dispersion import buckling_mode, critical_growth, infinite_critical_growth
@@ -644,7 +644,7 @@ class PhaseDiagram(eqx.Module):
 
 @eqx.filter_jit
 def _grid_gamma2(k, length, num_intervals, solver):
-    nf = jax.vmap(lambda a, b: _homogeneous_normal_form(a, b, num_intervals, solver))(k, length)
+    nf = map_batches(lambda a, b: _homogeneous_normal_form(a, b, num_intervals, solver), k, length)
     return nf.gamma2, nf.critical_growth, nf.result == RESULTS.successful
 
 
@@ -657,8 +657,8 @@ def pitchfork_phase_diagram(
     batch_size: int | None = None,
 ) -> PhaseDiagram:
     """Fig. 2.3: the pitchfork type (sign of `gamma2`, i.e. of `-K1`) over a `(k, L0)` grid of
-    homogeneous rods, as one batched ([`jax.vmap`], and sharded over `jax.devices()` when there
-    are several) evaluation of [`jaxrod.homogeneous_normal_form`][]. `num_intervals` must resolve
+    homogeneous rods, as one batched evaluation of [`jaxrod.homogeneous_normal_form`][] (tiles
+    of 16 rods, spread over `jax.devices()` when there are several). `num_intervals` must resolve
     the longest rod's mode (its wavelength is about `2 pi / (k gamma*)^{1/4}`): 96 intervals keep
     `gamma2` to about 1e-4 relative for `L0 <= 40, k <= 1`. `batch_size` splits the grid into
     chunks (bounded memory; each chunk compiles once).
@@ -679,7 +679,7 @@ def pitchfork_phase_diagram(
         pad = batch - kb.shape[0]
         kb = np.concatenate([kb, np.full(pad, kb[-1])])
         lb = np.concatenate([lb, np.full(pad, lb[-1])])
-        (kb, lb), _ = shard_batch(jnp.asarray(kb), jnp.asarray(lb), axis_name="grid")
+        kb, lb = jnp.asarray(kb), jnp.asarray(lb)
         out = _grid_gamma2(kb, lb, num_intervals, solver)
         g2.append(np.asarray(out[0])[: batch - pad])
         gs.append(np.asarray(out[1])[: batch - pad])

@@ -32,6 +32,7 @@ from .._continuation.homotopy import (
     homotopy_steps as _homotopy_steps,
     warm_solve,
 )
+from .._misc import map_batches
 from .least_squares import damped_step, update_damping
 from .losses import ShapeTarget, branch_jump
 from .parameterisations import _BasisProfile
@@ -348,13 +349,12 @@ class MultiStartResult(eqx.Module):
 
 @eqx.filter_jit
 def _batched_lm(problem, states, threshold):
-    return jax.vmap(lambda s: _lm_step(problem, s, threshold, None)[0])(states)
+    return map_batches(lambda s: _lm_step(problem, s, threshold, None)[0], states)
 
 
 @eqx.filter_jit
 def _batched_steps(a_models, b_models, start, steps):
-    return jax.vmap(lambda a, b: _homotopy_steps(a, b, start, steps))(
-        a_models, b_models)
+    return map_batches(lambda a, b: _homotopy_steps(a, b, start, steps), a_models, b_models)
 
 
 def fit_multistart(problem: FitProblem, thetas, start: Solution,

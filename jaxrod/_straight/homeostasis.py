@@ -62,7 +62,7 @@ import optimistix as optx
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._interpolation import hermite_cell
-from .._misc import as_float as _f, is_concrete as _is_concrete, shard_batch
+from .._misc import as_float as _f, is_concrete as _is_concrete, map_batches
 from .._results import RESULTS, raise_if_failed
 from .laws import heaviside, wnt
 
@@ -816,7 +816,7 @@ def _map_batch(k, rho, mu, n_star, n0, sigma_w, *, num, s0, rtol, atol, v_tol, m
             g=jnp.where(ok, g, nan),
         )
 
-    return jax.vmap(point)(k, rho)
+    return map_batches(point, k, rho)
 
 
 def homeostasis_map(
@@ -836,13 +836,13 @@ def homeostasis_map(
 ) -> HomeostasisMap:
     """Solve (4.53)-(4.57) on the grid `k_values x rho_values` and classify (Fig. 4.13).
 
-    One `jax.vmap` over the flattened grid of a dedicated integrator (adaptive Dormand-Prince
+    One batched call (tiles of 16 points, spread over `jax.devices()`) over the flattened grid of
+    a dedicated integrator (adaptive Dormand-Prince
     5(4) from the series start, steps landing on `linspace(0, 1, num)`, live threshold switch,
     the stopping rules of `solve_homeostasis`): diffrax under `vmap` pays for its general
     machinery on every step of the slowest lane, and stiff lanes (`rho / |v|` large near a
     stagnation point) take ~10^3 steps. Agrees with `solve_homeostasis` to ~1e-8 at the default
-    tolerances. With several `jax.devices()` the points are sharded over them
-    (`jax.sharding.NamedSharding`, padding the batch to a multiple of the device count). See
+    tolerances. See
     `HomeostasisMap` for the outputs; not differentiable (use `solve_homeostasis` for gradients).
     Raises `ValueError` on bad parameters, naming the condition (as `solve_homeostasis`).
     """
@@ -856,7 +856,6 @@ def homeostasis_map(
     kk, rr = kk.ravel(), rr.ravel()
     _check_parameters(kk, rr, mu, n_star, n0, sigma_w)
     total = kk.shape[0]
-    (kk, rr), _ = shard_batch(kk, rr, axis_name="points")
     out = _map_batch(
         kk,
         rr,

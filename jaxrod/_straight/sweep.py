@@ -1,7 +1,7 @@
 """Parameter sweeps of the growing 1D rod over `(k, mu)` and the phase diagrams of Figs. 4.11-4.12.
 
 `growth_sweep` runs [`jaxrod.grow1d`][] for every point of a `(k, mu)` grid in one batched
-(`jax.vmap`) call, sharded over the devices when there are several, and classifies the final
+call (tiles of 16 points, spread over the devices when there are several), and classifies the final
 incremental-growth profile (`classify_profile`); [`jaxrod.plot_growth_phase_diagram`][] draws
 the result like the thesis's Figs. 4.11 (ever-present feedback) and 4.12 (threshold feedback,
 `n* = -0.4`).
@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
-from .._misc import shard_batch
+from .._misc import map_batches
 from .rod import LAW_KINDS, _canonical, grow1d, make_growth_law
 
 __all__ = ["GrowthSweep", "default_k_values", "default_mu_values", "growth_sweep"]
@@ -103,11 +103,10 @@ def growth_sweep(
       `mu (1 + n*) dt > 2` (large `mu`) and for stiff foundations at large compression (it
       fails at `k = 1e4`, small `mu`).
 
-    One jitted call: `jax.vmap` over the `k` values, `jax.lax.map` over the `mu` values (the
-    step count of an adaptive solve grows with `mu`, and a batched solve runs as long as its
-    slowest member, so batching points of equal `mu` wastes least). With several devices the
-    `k` axis is sharded across them (`jax.sharding`, padded to a multiple of the device
-    count). Returns a [`jaxrod.GrowthSweep`][].
+    One jitted call: tiles of 16 `k` values (`jaxrod._misc.map_batches`, one share per device
+    when there are several), `jax.lax.map` over the `mu` values (the step count of an adaptive
+    solve grows with `mu`, and a batched solve runs as long as its slowest member, so batching
+    points of equal `mu` in small tiles wastes least). Returns a [`jaxrod.GrowthSweep`][].
     """
     if law_kind not in LAW_KINDS:
         raise ValueError(f"law_kind must be one of {LAW_KINDS}, got {law_kind!r}")
@@ -122,7 +121,7 @@ def growth_sweep(
     # parameters: one compilation serves all laws, grids of the same size and parameter values.
     law = _canonical(make_growth_law(law_kind, 1.0, n_star, smoothing))
 
-    (k_in,), size = shard_batch(ks, axis_name="grid")
+    k_in, size = ks, ks.shape[0]
 
     out = _run_sweep(
         law, k_in, mus, rho, sigma_w, t, jnp.asarray(grading, float),
@@ -153,4 +152,4 @@ def _run_sweep(law, k_in, mus, rho, sigma_w, t, grading, *, num_intervals, metho
         ok = r.successful
         return (jnp.where(ok, r.regime, -1), r.s[-1], r.incremental_growth[-1], r.s_argmax, ok)
 
-    return jax.lax.map(lambda mu: jax.vmap(lambda k: one(k, mu))(k_in), mus)
+    return jax.lax.map(lambda mu: map_batches(lambda k: one(k, mu), k_in), mus)

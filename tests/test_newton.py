@@ -69,3 +69,29 @@ def test_backends_agree():
     x_native = jax.jit(lambda lam: run(lam, BlockBanded("native")))(lam)[0]
     x_jax = jax.jit(lambda lam: run(lam, BlockBanded("jax")))(lam)[0]
     np.testing.assert_allclose(x_native, x_jax, rtol=0, atol=1e-10)
+
+
+def test_implicit_adjoint_linear_solver_is_used():
+    """`ImplicitAdjoint(linear_solver=...)` picks the tangent/adjoint solver: the native and
+    pure-JAX block solvers and a dense `lineax.LU` give the same gradient, which matches a
+    central finite difference."""
+    import lineax as lx
+
+    guess = jaxrod.Guess(MESH, jnp.zeros((51, 2)))
+
+    def peak(lam, linear_solver):
+        adjoint = jaxrod.ImplicitAdjoint(linear_solver=linear_solver)
+        sol = jaxrod.solve_bvp(BRATU, SOLVER, guess, lam, adjoint=adjoint, throw=False)
+        return sol.values[25, 0]
+
+    lam = jnp.asarray(1.5)
+    grads = [
+        jax.grad(peak)(lam, solver)
+        for solver in (BlockBanded("native"), BlockBanded("jax"), lx.LU())
+    ]
+    eps = 1e-5
+    fd = (peak(lam + eps, BlockBanded()) - peak(lam - eps, BlockBanded())) / (2 * eps)
+    np.testing.assert_allclose(grads, float(grads[0]), rtol=1e-10)
+    np.testing.assert_allclose(float(grads[0]), float(fd), rtol=1e-6)
+    forward = jax.jvp(lambda lam: peak(lam, BlockBanded()), (lam,), (jnp.asarray(1.0),))[1]
+    np.testing.assert_allclose(float(forward), float(grads[0]), rtol=1e-10)

@@ -462,8 +462,10 @@ def main():
         cache_dir = os.path.join(tmp, "cache")
         compile_s = first_solve_seconds(cache_dir, values_path)
         cached_compile_s = first_solve_seconds(cache_dir, values_path)
-    core = jax.jit(lambda g: jax_solve(rod, g))
-    hlo = core.lower(guess).compile().as_text()
+    # The model is an argument (traced), as in any jitted caller: solve_bvp skips its eager
+    # parameter checks then.
+    core = jax.jit(jax_solve)
+    hlo = core.lower(rod, guess).compile().as_text()
     launches = count_launches(hlo, int(sol.num_steps))
     cli = {}
     if cli_run:

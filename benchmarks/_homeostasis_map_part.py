@@ -9,12 +9,12 @@ subset of the points, extrapolated per point to the full grid (printed). Returns
 `{"homeostasis_map_seconds", "scipy_map_seconds", "speedup_vs_scipy_map"}`.
 """
 
-import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _harness import begin, emit, first_and_warm
 from scipy.integrate import solve_ivp
 
 from jaxrod import homeostasis_growth, homeostasis_map, homeostasis_series
@@ -58,15 +58,7 @@ def _scipy_point(k, rho, ts):
 def run(n_scipy: int = 100) -> dict:
     ks = jnp.linspace(0.0, 1000.0, 50)
     rhos = jnp.linspace(1.0, 50.0, 50)
-    t = time.perf_counter()
-    jax.block_until_ready(homeostasis_map(ks, rhos))
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(3):
-        t = time.perf_counter()
-        m = jax.block_until_ready(homeostasis_map(ks, rhos))
-        times.append(time.perf_counter() - t)
-    jax_s = statistics.median(times)
+    first, jax_s, times, m = first_and_warm(lambda: homeostasis_map(ks, rhos), 3)
     print(
         f"homeostasis_map 50x50 on {jax.devices()[0].platform} x{len(jax.devices())}: "
         f"{jax_s:.2f} s warm (median of 3; first call incl. compile {first:.1f} s), "
@@ -98,4 +90,5 @@ def run(n_scipy: int = 100) -> dict:
 
 
 if __name__ == "__main__":
-    print(run())
+    env = begin()
+    emit(run(), env)

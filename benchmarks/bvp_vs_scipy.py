@@ -35,9 +35,7 @@ m = 6, serial and vmapped. The last line of output is one JSON object.
 """
 
 import argparse
-import json
 import os
-import platform
 import statistics
 import time
 
@@ -45,7 +43,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
+from _harness import begin, emit, first_and_warm, load, timed
 from _scipy_rod import hermite_max_abs, make_scipy_problem
 from scipy.integrate import solve_bvp as scipy_solve_bvp
 
@@ -93,30 +91,12 @@ def scipy_measures(res):
 
 
 def time_jax(fn, *args, repeats):
-    jax.block_until_ready(fn(*args))  # warm (compiled already, but be sure)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times
+    """Warm `fn(*args)` (compiled already, but be sure), then the median of `repeats` calls."""
+    _, median, times, _ = first_and_warm(lambda: fn(*args), repeats)
+    return median, times
 
 
-def time_py(fn, repeats):
-    times = []
-    out = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times, out
-
-
-def load():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
+time_py = timed
 
 
 def profile_jaxrod(rod, solver, guess, batch, repeats):
@@ -198,13 +178,9 @@ def main():
     ref_intervals = 1600 if quick else 3200
 
     wall0 = time.perf_counter()
-    load_start = load()
+    env = begin()  # compilation cache, banner
+    load_start = env["load_start"]
     device = jax.devices()[0]
-    print(
-        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
-        f"numpy {np.__version__}, python {platform.python_version()}; device "
-        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
-    )
     solver = jaxrod.LobattoIIIA()
     rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS, growth=GROWTH)
 
@@ -394,7 +370,7 @@ def main():
     }
     if profile is not None:
         out["profile_ms"] = profile
-    print(json.dumps(out))
+    emit(out, env)
 
 
 if __name__ == "__main__":

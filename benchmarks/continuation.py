@@ -43,17 +43,14 @@ max|y| = 1, fewer repeats). The last line of output is one JSON object.
 """
 
 import argparse
-import json
 import os
-import platform
-import statistics
 import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
+from _harness import begin, emit, load, timed
 from _scipy_rod import hermite_max_abs, make_scipy_problem
 from scipy.integrate import solve_bvp as scipy_solve_bvp
 
@@ -163,22 +160,6 @@ def scipy_branch(s0, z0, gamma0, growths, max_nodes, same_mesh):
 # --------------------------------------------------------------------------------------------
 
 
-def timed(fn, repeats):
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times, out
-
-
-def load():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
@@ -191,13 +172,9 @@ def main():
     scipy_repeats = 1 if quick else 3
 
     wall0 = time.perf_counter()
-    load_start = load()
+    env = begin()  # compilation cache, banner
+    load_start = env["load_start"]
     device = jax.devices()[0]
-    print(
-        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
-        f"numpy {np.__version__}, python {platform.python_version()}; device "
-        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
-    )
     rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS)
 
     # 1. The critical growth and mode (not part of the branch timing).
@@ -348,7 +325,7 @@ def main():
         "quick": quick,
         "total_s": total,
     }
-    print(json.dumps(out))
+    emit(out, env)
 
 
 if __name__ == "__main__":

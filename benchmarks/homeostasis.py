@@ -11,7 +11,6 @@ Usage: `python benchmarks/homeostasis.py [--quick]`. The last line is one JSON o
 `sweep_seconds`, `homeostasis_map_seconds`, `speedup_vs_scipy_sweep`, `speedup_vs_scipy_map`.
 """
 
-import json
 import os
 import sys
 import time
@@ -23,6 +22,7 @@ import jaxrod
 
 sys.path.insert(0, os.path.dirname(__file__))
 import _homeostasis_map_part  # noqa: E402
+from _harness import begin, emit, first_and_warm  # noqa: E402
 
 N_STAR, RHO, SIGMA_W, T = -0.4, 10.0, 0.16, 5.0
 
@@ -70,18 +70,14 @@ def scipy_point(k, mu, *, nodes=33, rtol=1e-6, atol=1e-8):
 
 
 def main(quick=False):
+    env = begin()  # compilation cache, banner
     nk = nmu = 6 if quick else 24
     k_values = np.geomspace(1.0, 1e4, nk)
     mu_values = np.geomspace(0.1, 100.0, nmu)
     print(f"growth sweep: threshold law, {nk} x {nmu} (k, mu) grid to t = {T}")
-    t0 = time.perf_counter()
-    sweep = jaxrod.growth_sweep("threshold", k_values, mu_values, t=T)
-    np.asarray(sweep.regime)
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sweep = jaxrod.growth_sweep("threshold", k_values, mu_values, t=T)
+    first, sweep_seconds, _, sweep = first_and_warm(
+        lambda: jaxrod.growth_sweep("threshold", k_values, mu_values, t=T), 1)
     regime = np.asarray(sweep.regime)
-    sweep_seconds = time.perf_counter() - t0
     print(f"  first call (compiles) {first:.1f} s; warm {sweep_seconds:.2f} s; "
           f"{np.asarray(sweep.successful).mean():.0%} succeeded")
     counts = {jaxrod.profile_class_name(c): int((regime == c).sum()) for c in (0, 1, 2)}
@@ -114,7 +110,7 @@ def main(quick=False):
         "scipy_map_seconds": part["scipy_map_seconds"],
         "speedup_vs_scipy_map": part["speedup_vs_scipy_map"],
     }
-    print(json.dumps(report))
+    emit(report, env)
 
 
 if __name__ == "__main__":

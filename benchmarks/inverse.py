@@ -18,13 +18,11 @@ rod; the fitted field is k(S0) as a 32-coefficient exp-positive cubic B-spline.
 The last line printed is one JSON object.
 """
 
-import json
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _harness import begin, emit, first_and_warm, interleaved
 
 import jaxrod
 from jaxrod import _inverse as inv
@@ -32,16 +30,8 @@ from jaxrod import _inverse as inv
 K0, L0, GROWTH, N = 0.04, 20.0, 1.9, 64
 
 
-def _median_time(fn, repeats=7):
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
-
-
 def main():
+    env = begin()  # compilation cache, banner
     rod = jaxrod.ExtensibleRod(length=L0, growth=GROWTH, foundation_stiffness=K0)
     start = inv.buckled_start(rod, N)
     param = inv.BSplineProfile(32, scale=K0)
@@ -62,9 +52,9 @@ def main():
     grad = lambda: inv._value_and_grad(prob, theta2, sol)[1]
     jac_fn = jax.jit(lambda th, s: inv._residual_and_jacobian(prob, th, s)[1])
     jac = lambda: jac_fn(theta2, sol)
-    for f in (forward, grad, jac):
-        jax.block_until_ready(f())
-    t_fwd, t_grad, t_jac = _median_time(forward), _median_time(grad), _median_time(jac)
+    # Taking turns, so that a change of load affects the three (and their ratios) alike.
+    times = interleaved({"forward": forward, "grad": grad, "jac": jac}, 7)
+    t_fwd, t_grad, t_jac = (times[name][0] for name in ("forward", "grad", "jac"))
     print(f"forward solve + loss (warm): {t_fwd * 1e3:.2f} ms")
     print(f"loss + gradient (reverse):   {t_grad * 1e3:.2f} ms  ratio {t_grad / t_fwd:.2f}")
     print(f"residual Jacobian (fwd, 32): {t_jac * 1e3:.2f} ms  ratio {t_jac / t_fwd:.2f}")
@@ -72,12 +62,7 @@ def main():
     def fit():
         return inv.fit_profile(prob, prob.initial(), start, max_iter=30)
 
-    t = time.perf_counter()
-    fit()
-    cold = time.perf_counter() - t
-    t = time.perf_counter()
-    res = fit()
-    warm = time.perf_counter() - t
+    cold, warm, _, res = first_and_warm(fit, 1)
     k_fit = np.asarray(res.profile)
     rel = float(np.linalg.norm(k_fit - k_true) / np.linalg.norm(k_true))
     rmse = float(inv.shape_rmse(res.solution, truth))
@@ -88,10 +73,7 @@ def main():
     b = 8
     thetas = jnp.asarray(prob.initial()[None, :] + 0.1 * rng.standard_normal((b, 32)))
     run = lambda: inv.fit_multistart(prob, thetas, start, max_iter=10)
-    run()
-    t = time.perf_counter()
-    ms = run()
-    t_ms = time.perf_counter() - t
+    _, t_ms, _, ms = first_and_warm(run, 1)
     print(f"multistart: {b} fits x 10 iterations in {t_ms:.2f} s; best loss "
           f"{float(ms.loss[ms.best]):.3e}; losses {np.asarray(ms.loss)}")
     out = dict(
@@ -107,7 +89,7 @@ def main():
         num_intervals=N,
         device=str(jax.devices()[0]),
     )
-    print(json.dumps(out))
+    emit(out, env)
 
 
 if __name__ == "__main__":

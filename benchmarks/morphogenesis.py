@@ -35,9 +35,7 @@ Run: `python benchmarks/morphogenesis.py` (~3 minutes on 2 CPU cores, mostly jax
 compilation: one compile per mesh). The last line of output is one JSON object.
 """
 
-import json
 import os
-import platform
 import statistics
 import time
 
@@ -45,7 +43,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
+from _harness import begin, emit, load
 from _scipy_morpho import depth as scipy_depth, forward_euler, mode_guess
 
 import jaxrod
@@ -72,13 +70,6 @@ LADDER = (
 
 def f64(x):
     return jnp.asarray(x, jnp.float64)
-
-
-def load():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
 
 
 _models = {}
@@ -115,13 +106,9 @@ def scipy_run(dt):
 
 def main():
     wall0 = time.perf_counter()
-    load_start = load()
+    env = begin()  # compilation cache, banner
+    load_start = env["load_start"]
     device = jax.devices()[0]
-    print(
-        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
-        f"numpy {np.__version__}, python {platform.python_version()}; device "
-        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
-    )
     print(f"Fig. 3.10 rho = {RHO:g}: remodelling foundation k = {K:g}, gamma = 1 + t, "
           f"t0 = {T0:g} -> t1 = {T1:g}; measure D_a(t1) = -min y", flush=True)
 
@@ -269,7 +256,7 @@ def main():
         "load_end": load_end,
         "total_s": total,
     }
-    print(json.dumps(out))
+    emit(out, env)
 
 
 if __name__ == "__main__":

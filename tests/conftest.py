@@ -1,23 +1,95 @@
-"""Test configuration: float64 everywhere, strict dtype promotion, and quick XLA compiles.
+"""Test configuration: float64 everywhere, strict dtype promotion, quick XLA compiles, a
+persistent compilation cache, shared session fixtures and xdist groups.
 
 Strict promotion makes any implicit mixing of dtypes inside jaxrod (say an int32 array with a
 float64 one) an error, so accidental promotions show up in the tests rather than as silent
 precision loss. Python scalars stay weakly typed and are unaffected.
 
-The test problems are tiny, so the suite's time is almost all XLA compilation. Compiling for the
-CPU without LLVM optimisation and with the classic (non-MLIR) fusion emitters makes a typical
-jaxrod solve compile 2-4x faster; the numerics are the same IEEE arithmetic. Set
-`JAXROD_TEST_FAST_COMPILE=0` to compile with XLA's defaults instead. Flags already in `XLA_FLAGS`
-come later and so take precedence.
+The test problems are tiny, so the suite's time is almost all XLA compilation. Three things cut
+it:
+
+- Compiling for the CPU without LLVM optimisation and with the classic (non-MLIR) fusion
+  emitters makes a typical jaxrod solve compile 2-4x faster; the numerics are the same IEEE
+  arithmetic. Set `JAXROD_TEST_FAST_COMPILE=0` to compile with XLA's defaults instead. Flags
+  already in `XLA_FLAGS` come later and so take precedence.
+- JAX's persistent compilation cache ([`jaxrod.internal.enable_compilation_cache`][]) in
+  `$JAXROD_CACHE_DIR`, default `.pytest_cache/jax` under the repository: the two xdist workers
+  and the notebook kernels (which inherit the variable, see `test_notebooks.py`) reuse each
+  other's programs, and a second run reuses the first's. `JAXROD_CACHE_DIR=off` disables it.
+- Shared compiled structures: `helpers.py` builds every Chapter 2 rod the same way, the session
+  fixtures below compute the expensive shared objects once, and `XDIST_GROUPS` sends the files
+  that share them to one worker (`pytest -n 2 --dist loadgroup`, as `.ci/run` does).
 """
 
 import os
+from pathlib import Path
 
 if os.environ.get("JAXROD_TEST_FAST_COMPILE", "1") != "0":
     fast = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
     os.environ["XLA_FLAGS"] = f"{fast} {os.environ.get('XLA_FLAGS', '')}".strip()
 
+_ROOT = Path(__file__).resolve().parent.parent
+os.environ.setdefault("JAXROD_CACHE_DIR", str(_ROOT / ".pytest_cache" / "jax"))
+
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+import helpers  # noqa: E402
+
+from jaxrod.internal import enable_compilation_cache  # noqa: E402
+
+enable_compilation_cache()  # $JAXROD_CACHE_DIR (set above unless the caller chose one)
+
+
+# Files that share compiled programs (the same rod structures and meshes) run on one worker
+# under `--dist loadgroup`; files not named here are spread test by test.
+XDIST_GROUPS = {
+    # Chapter 2: the canonical rod of helpers.py on its mesh, the session fixtures below.
+    "test_bifurcation.py": "chapter2",
+    "test_normal_form.py": "chapter2",
+    "test_pitchfork.py": "chapter2",
+    "test_rod.py": "chapter2",
+    "test_stability.py": "chapter2",
+    "test_cli.py": "chapter2",
+    # Chapter 3: GrowingRod2D simulations on one mesh.
+    "test_morpho.py": "chapter3",
+    "test_morpho_gradients.py": "chapter3",
+    "test_morpho_turnover.py": "chapter3",
+    "test_cli_grow.py": "chapter3",
+    # Chapter 4: the 1D growing rod and homeostasis.
+    "test_grow1d.py": "chapter4",
+    "test_growth1d_homeostasis.py": "chapter4",
+    "test_homeostasis.py": "chapter4",
+}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = XDIST_GROUPS.get(item.path.name)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+# Session fixtures: the expensive Chapter 2 objects, computed once per worker.
+
+
+@pytest.fixture(scope="session")
+def critical_growth():
+    """`critical_growth(k)`: the numerical critical growth of `helpers.rod(k)` (L0 = 20)."""
+    return helpers.critical
+
+
+@pytest.fixture(scope="session")
+def normal_forms():
+    """`normal_forms(k)`: the normal form of `helpers.rod(k)` at its critical growth."""
+    return helpers.normal
+
+
+@pytest.fixture(scope="session")
+def subcritical_diagram():
+    """The k = 0.625 bifurcation diagram (`helpers.subcritical_diagram`)."""
+    return helpers.subcritical_diagram()

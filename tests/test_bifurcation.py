@@ -5,25 +5,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import f64, rod as rod_of
 
 import jaxrod
 
-L0 = 20.0
-
-
-def f64(x):
-    return jnp.asarray(x, dtype=jnp.float64)
-
-
-def rod_of(k):
-    return jaxrod.ExtensibleRod(length=f64(L0), foundation_stiffness=f64(k))
-
 
 @pytest.fixture(scope="module")
-def subcritical():
-    rod = rod_of(0.625)
-    critical = jaxrod.numerical_critical_growth(rod, num_intervals=160)
-    return rod, jaxrod.bifurcation_diagram(rod, critical=critical, max_amplitude=1.3)
+def subcritical(subcritical_diagram):
+    # The session's k = 0.625 diagram (conftest.py), shared with the other Chapter 2 files.
+    return rod_of(0.625), subcritical_diagram
 
 
 def test_subcritical_branch_folds_back_with_the_thesis_stability(subcritical):
@@ -63,6 +53,8 @@ def test_stability_changes_only_at_folds_and_branch_points(subcritical):
     _, diagram = subcritical
     branch, stable = diagram.branches[1], diagram.stable[1]
     changes = np.nonzero(stable[1:] != stable[:-1])[0] + 1
+    # The branch is unstable before its fold and stable after it, so there is a change to check.
+    assert len(changes) >= 1, stable
     # A fold is detected at the first point past the turn, which may lie one point later.
     special = (set(branch.fold_index.tolist()) | set((branch.fold_index - 1).tolist())
                | set(branch.branch_index.tolist()))
@@ -129,10 +121,9 @@ def test_switch_branch_rejects_bad_direction(subcritical):
         jaxrod.switch_branch(rod, diagram.normal, direction=0)
 
 
-def test_supercritical_branch_is_stable_near_gamma_star(subcritical):
+def test_supercritical_branch_is_stable_near_gamma_star(critical_growth, normal_forms):
     rod = rod_of(0.15)
-    critical = jaxrod.numerical_critical_growth(rod, num_intervals=160)
-    normal = jaxrod.normal_form(rod, critical=critical)
+    critical, normal = critical_growth(0.15), normal_forms(0.15)
     assert normal.kind() == "supercritical"
     for direction in (1, -1):
         sol, growth = jaxrod.switch_branch(rod, normal, direction=direction, amplitude=0.1)

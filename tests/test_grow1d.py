@@ -17,16 +17,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import count_compilations
 
 from jaxrod import (
     EverPresentFeedback,
+    GrowingRod1D,
     ThresholdFeedback,
     WntGrowth,
+    evolve,
+    grow1d,
+    make_growth_law,
     rigid_growth,
     wnt,
 )
-from jaxrod._evolution import quasistatic as qs
-from jaxrod._straight.rod import GrowingRod1D, _canonical, grow1d, make_growth_law
 from jaxrod.internal import main
 
 N, SAVES = 16, 2
@@ -48,12 +51,18 @@ def _euler(law, dt, k=1000.0, rho=10.0, sigma_w=0.16, t1=1.0, **kw):
                   num_saves=SAVES, num_intervals=N, method="euler", dt=_a(dt), **kw)
 
 
+def _common_form(law):
+    """The common internal form `grow1d` runs a built-in law in (its result's `law`), from one
+    step of the shared Euler simulation."""
+    return _euler(law, 0.05, t1=0.05).law
+
+
 def test_canonical_law_same_rates():
     w = jnp.linspace(0.0, 1.0, 7)
     n = jnp.linspace(-0.9, 0.2, 7)
     for law in (WntGrowth(), EverPresentFeedback(3.0, -0.4), ThresholdFeedback(3.0, -0.4),
                 ThresholdFeedback(3.0, -0.4, smoothing=0.05)):
-        np.testing.assert_allclose(_canonical(law).rate(w, n), law.rate(w, n), rtol=1e-14,
+        np.testing.assert_allclose(_common_form(law).rate(w, n), law.rate(w, n), rtol=1e-14,
                                    atol=1e-15)
 
 
@@ -199,17 +208,20 @@ def test_gradients_match_finite_differences():
 
 
 def test_no_recompile_for_new_parameters():
-    cache = getattr(qs._evolve, "_cached", None)
-    if cache is None or not hasattr(cache, "_cache_size"):
-        pytest.skip("cannot inspect the jit cache")
+    # The counter sees a compilation (so that the check below can fail) ...
+    with count_compilations() as lowered:
+        jax.jit(lambda x: 2.0 * x + 1.0)(_a(1.0))
+    assert len(lowered) >= 1
     law = make_growth_law("threshold", 10.0, -0.4)
     _adaptive(law, k=500.0, t1=1.0)
-    size = cache._cache_size()
-    r1 = _adaptive(make_growth_law("threshold", 3.0, -0.3), k=700.0, rho=5.0, t1=1.5)
-    r2 = _adaptive(make_growth_law("everpresent", 1.0, -0.4), k=50.0, sigma_w=0.2, t1=0.5)
-    # frame, mesh grading and ODE tolerances are arrays too
-    r3 = _adaptive(law, k=50.0, t1=0.5, frame="lagrangian", grading=1.5, rtol=1e-5, atol=1e-7)
-    assert cache._cache_size() == size
+    # ... and new laws, parameters, frame, mesh grading and ODE tolerances (arrays too) compile
+    # nothing new.
+    with count_compilations() as lowered:
+        r1 = _adaptive(make_growth_law("threshold", 3.0, -0.3), k=700.0, rho=5.0, t1=1.5)
+        r2 = _adaptive(make_growth_law("everpresent", 1.0, -0.4), k=50.0, sigma_w=0.2, t1=0.5)
+        r3 = _adaptive(law, k=50.0, t1=0.5, frame="lagrangian", grading=1.5, rtol=1e-5,
+                       atol=1e-7)
+    assert lowered == [], lowered
     assert bool(r3.successful)
     assert float(r1.ts[-1]) == 1.5 and float(r2.ts[-1]) == 0.5
 
@@ -257,7 +269,7 @@ def test_failure_is_reported():
 def test_runtime_checks_of_bad_values():
     """Traced values cannot be checked in Python: the model's `check` and `evolve` raise at
     run time instead, with a message saying what is allowed."""
-    law = _canonical(make_growth_law("threshold", 10.0, -0.4))
+    law = _common_form(make_growth_law("threshold", 10.0, -0.4))
 
     @eqx.filter_jit
     def checked(k, rho, sigma_w):
@@ -276,11 +288,11 @@ def test_runtime_checks_of_bad_values():
     model = GrowingRod1D(law, _a(1000.0), _a(0.0), _a(0.16), num_intervals=N)
     kw = dict(solver=diffrax.Tsit5(), rtol=1e-6, atol=1e-8, throw=False)
     with pytest.raises(Exception, match="rho must be finite and > 0"):
-        jax.block_until_ready(qs.evolve(model, model.initial_state(), 0.0, _a(0.1),
+        jax.block_until_ready(evolve(model, model.initial_state(), 0.0, _a(0.1),
                                         saveat=_a([0.0, 0.1]), **kw).states)
     model = GrowingRod1D(law, _a(1000.0), _a(10.0), _a(0.16), num_intervals=N)
     with pytest.raises(Exception, match="saveat must be non-decreasing times"):
-        jax.block_until_ready(qs.evolve(model, model.initial_state(), 0.0, _a(0.1),
+        jax.block_until_ready(evolve(model, model.initial_state(), 0.0, _a(0.1),
                                         saveat=_a([0.0, 0.2]), **kw).states)
 
 
@@ -337,8 +349,11 @@ def test_cli_json_and_out(tmp_path, capsys):
                "--intervals", str(N), "--saves", str(SAVES), "--json", "--out", str(tmp_path)])
     assert rc == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["regime"] in ("wnt_driven_monotone", "non_monotone_max_at_base",
-                                "maximal_away_from_base")
+    # The command reports the classification of the same simulation through the library.
+    same = _adaptive(make_growth_law("threshold", report["mu"], report["n_star"]),
+                     k=report["k"], rho=report["rho"], sigma_w=report["sigma_w"], t1=report["t"])
+    # (threshold law, k = 1000, mu = 10, t = 1: the growth rate peaks away from the base)
+    assert report["regime"] == same.regime_name == "maximal_away_from_base", report["regime"]
     for key in ("s_argmax", "s", "incremental_growth", "k", "mu", "n_star", "rho"):
         assert key in report
     assert len(report["s"]) == len(report["incremental_growth"]) == 2 * N + 1

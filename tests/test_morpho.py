@@ -173,7 +173,7 @@ def test_curvature_relaxation_makes_shallower(remodelling):
     assert np.abs(kappa[1]).max() > np.abs(kappa[0]).max()
 
 
-def test_stiffness_frames_shape_difference():
+def test_stiffness_frames_shape_difference(remodelling):
     """Fig. 3.15: the norm N (3.38) between the E_b(s) and E_b(S0) morphologies at t = 1 is
     small for a small softening b and grows with b."""
     norm = {}
@@ -189,8 +189,13 @@ def test_stiffness_frames_shape_difference():
     for sigma_b in (0.08, 0.24):
         assert norm[sigma_b, 0.1] < 0.005
         assert norm[sigma_b, 0.5] > 2 * norm[sigma_b, 0.1]
-    # N vanishes identically for a homogeneous rod, and is symmetric
-    assert float(jr.shape_difference(sols[0], sols[0])) == 0.0
+    # N vanishes for a homogeneous rod (b = 0: the two frames are the same rod; the Lagrangian
+    # run is the fixture's rho = 10 one) ...
+    homogeneous = [remodelling[10.0][1], run(rod(10.0, frame="eulerian"))[1]]
+    assert all(bool(r.successful) for r in homogeneous)
+    last = [jax.tree_util.tree_map(lambda x: x[-1], r.evolution.mechanics) for r in homogeneous]
+    assert float(jr.shape_difference(*last)) < 1e-10
+    # ... and is symmetric.
     np.testing.assert_allclose(jr.shape_difference(*sols), jr.shape_difference(*sols[::-1]))
 
 

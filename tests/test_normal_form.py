@@ -1,6 +1,7 @@
 """Weakly nonlinear analysis by autodiff: gamma2, the weakly nonlinear amplitude, the pitchfork
 phase diagram (Fig. 2.3), the infinite-rod transition (A.26), the K3 shift and K4."""
 
+import helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 import jaxrod
 
-L0 = 20.0
+L0 = helpers.L0
 K_TRANSITION = 0.38196  # thesis (A.26)
 
 
@@ -28,13 +29,10 @@ def rod_of(k0, eps=0.0, imperfection=0.0, shape=NO_SHAPE):
 
 
 @pytest.fixture(scope="module")
-def forms():
-    out = {}
-    for k in (0.15, 0.625):
-        rod = rod_of(k)
-        critical = jaxrod.numerical_critical_growth(rod)
-        out[k] = rod, critical, jaxrod.normal_form(rod, critical=critical)
-    return out
+def forms(critical_growth, normal_forms):
+    # The session's critical growths and normal forms of the canonical rods (conftest.py); with
+    # eps = 0 and no imperfection they are those of `rod_of(k)` too.
+    return {k: (helpers.rod(k), critical_growth(k), normal_forms(k)) for k in (0.15, 0.625)}
 
 
 def test_pitchfork_type_and_gamma2_against_finite_amplitude(forms):
@@ -121,7 +119,8 @@ def critical_gradient():
 
 def test_K3_shift_predicts_critical_growth(forms, critical_gradient):
     # Fig. 2.4-2.9 heterogeneity shape xi = cos(2 pi S0 / L0), in k.
-    rod, critical, nf = forms[0.15]
+    _, critical, nf = forms[0.15]
+    rod = rod_of(0.15)  # the multiplicative k0 (1 + eps xi) with eps = 0
     shift = float(jaxrod.critical_growth_shift(rod, _amplitude_field, critical=critical))
     g0 = float(critical.growth)
     errors = []
@@ -153,7 +152,7 @@ def test_critical_growth_gradients_match_finite_differences(critical_gradient):
 
 
 def test_K4_imperfection_breaks_the_pitchfork(forms):
-    rod, _, nf = forms[0.15]
+    _, _, nf = forms[0.15]
     # The imperfection shaped like the mode's deflection (Fig. 2.8) couples to it (K4 != 0).
     mode_shape = np.asarray(nf.mode.values[::4, 1])
     k4 = float(jaxrod.imperfection_coefficient(rod_of(0.15, shape=mode_shape), normal=nf))

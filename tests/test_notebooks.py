@@ -2,7 +2,10 @@
 
 Each `notebooks/*.ipynb` is run top to bottom in a fresh IPython kernel (nbclient) with
 `JAXROD_NOTEBOOK_FAST=1`, which the notebooks read to shrink their parameter grids, and with the
-working directory `notebooks/` (figures go to the git-ignored `notebooks/figures/`). A cell that
+working directory `notebooks/` (figures go to the git-ignored `notebooks/figures/`), and with
+`JAXROD_CACHE_DIR` set to the test session's compilation cache (`conftest.py`), which each
+notebook's first cell enables: the kernels reuse the programs the tests (and earlier kernels)
+compiled. A cell that
 raises fails the test with the cell's traceback. New notebooks are picked up automatically.
 
 The kernel is always this interpreter (`sys.executable`): the test writes a throwaway kernelspec
@@ -44,6 +47,7 @@ def kernel_name(tmp_path, monkeypatch):
     monkeypatch.setenv("JUPYTER_PATH", os.pathsep.join(paths))
     monkeypatch.setenv("JAXROD_NOTEBOOK_FAST", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("JAXROD_CACHE_DIR", os.environ.get("JAXROD_CACHE_DIR", "off"))
     return KERNEL_NAME
 
 

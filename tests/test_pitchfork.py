@@ -1,5 +1,6 @@
 """Pitchfork type at the first buckling (Fig. 2.1: k = 0.15 super-, k = 0.625 subcritical)."""
 
+import helpers
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -9,9 +10,9 @@ import jaxrod
 
 @pytest.mark.slow
 @pytest.mark.parametrize("k, kind", [(0.15, "supercritical"), (0.625, "subcritical")])
-def test_pitchfork_type_and_finite_amplitude_fit(k, kind):
-    rod = jaxrod.ExtensibleRod(length=20.0, foundation_stiffness=k)
-    critical = jaxrod.numerical_critical_growth(rod)
+def test_pitchfork_type_and_finite_amplitude_fit(k, kind, critical_growth):
+    rod = helpers.rod(k)
+    critical = critical_growth(k)  # the session's, on the default mesh
     p = jaxrod.pitchfork(rod, critical=critical)
     assert p.kind == kind
     # (gamma - gamma*) / A^2 at a finite amplitude, with A = max|y| of the solution, tends to

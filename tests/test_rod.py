@@ -18,8 +18,8 @@ def f64(x):
 
 
 @pytest.fixture(scope="module")
-def critical():
-    return jaxrod.numerical_critical_growth(jaxrod.ExtensibleRod(length=L0, foundation_stiffness=K))
+def critical(critical_growth):
+    return critical_growth(K)  # the session's (conftest.py): L0 = 20, the default mesh
 
 
 @pytest.fixture(scope="module")

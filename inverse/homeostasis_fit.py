@@ -19,12 +19,11 @@ the Jacobian's singular values at the fit in both parameterisations.
 Run: `python -m inverse.homeostasis_fit --out DIR [--quick] [--json] [--noise SIGMA]`.
 """
 
-import argparse
-import json
-import os
 import time
 
 import numpy as np
+
+from . import _study
 
 K, RHO, N0 = 1000.0, 35.0, -0.55
 TRUTH = dict(mu=10.0, n_star=-0.5, sigma_w=0.16)
@@ -32,12 +31,9 @@ START = dict(mu=5.0, n_star=-0.45, sigma_w=0.22)
 
 
 def parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="inverse_out", help="output directory")
-    p.add_argument("--quick", action="store_true", help="coarser profile grid, fewer iterations")
-    p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
-    p.add_argument("--noise", type=float, default=0.0, help="noise on the target g (default 0)")
-    return p.parse_args(argv)
+    return _study.parse(__doc__, argv, quick_help="coarser profile grid, fewer iterations",
+                        extra=[("--noise", dict(type=float, default=0.0,
+                                                help="noise on the target g (default 0)"))])
 
 
 def to_x(mu, n_star, sigma_w):
@@ -61,7 +57,6 @@ def main(argv=None):
     import jaxrod
     from jaxrod import _inverse as inv
 
-    os.makedirs(ns.out, exist_ok=True)
     t0 = time.perf_counter()
     num = 41 if ns.quick else 101
     s = jnp.linspace(0.0, 1.0, num)
@@ -120,15 +115,13 @@ def main(argv=None):
     )
     _plot(ns.out, np.asarray(s), np.asarray(truth.g), np.asarray(g_target), np.asarray(sol.g),
           res.history)
-    with open(os.path.join(ns.out, "homeostasis_fit.json"), "w") as f:
-        json.dump(report, f, indent=2)
-    if ns.json:
-        print(json.dumps(report))
-    else:
+
+    def summary():
         print(f"fitted {fitted} (truth {TRUTH}); parameter rel. errors {rel}; profile "
               f"mismatch {mismatch:.3e}; Jacobian condition {report['jacobian_condition']:.3g}"
               f" (naive variables {report['jacobian_condition_naive']:.3g})")
-    return report
+
+    return _study.finish(ns, "homeostasis_fit", report, summary)
 
 
 def _plot(out, s, g_true, g_target, g_fit, history):
@@ -146,9 +139,7 @@ def _plot(out, s, g_true, g_target, g_fit, history):
     ax[0].legend()
     ax[1].semilogy(np.maximum(history, 1e-30))
     ax[1].set(xlabel="iteration", ylabel="loss", title="Levenberg-Marquardt history")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "homeostasis_fit.png"), dpi=120)
-    plt.close(fig)
+    _study.save_figure(fig, out, "homeostasis_fit")
 
 
 if __name__ == "__main__":

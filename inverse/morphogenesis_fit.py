@@ -18,12 +18,11 @@ Jacobian's singular values at the fit (identifiability of rho and k from one sna
 Run: `python -m inverse.morphogenesis_fit --out DIR [--quick] [--json]`.
 """
 
-import argparse
-import json
-import os
 import time
 
 import numpy as np
+
+from . import _study
 
 TRUTH = dict(rho=10.0, k=50.0)
 START = dict(rho=3.0, k=120.0)
@@ -31,13 +30,9 @@ T0, T1 = 0.01, 1.0
 
 
 def parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="inverse_out", help="output directory")
-    p.add_argument("--quick", action="store_true", help="coarser mesh, fewer iterations")
-    p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
-    p.add_argument("--noise", type=float, default=0.0,
-                   help="Gaussian noise on the target points (default 0)")
-    return p.parse_args(argv)
+    return _study.parse(__doc__, argv, quick_help="coarser mesh, fewer iterations", extra=[
+        ("--noise", dict(type=float, default=0.0,
+                         help="Gaussian noise on the target points (default 0)"))])
 
 
 def base_model(num_intervals):
@@ -84,7 +79,6 @@ def main(argv=None):
 
     from jaxrod import _inverse as inv
 
-    os.makedirs(ns.out, exist_ok=True)
     t0 = time.perf_counter()
     n = 16 if ns.quick else 24
     model = base_model(n)
@@ -134,15 +128,13 @@ def main(argv=None):
         seconds=time.perf_counter() - t0,
     )
     _plot(ns.out, truth, start_sol, fit_sol, target, res.history)
-    with open(os.path.join(ns.out, "morphogenesis_fit.json"), "w") as f:
-        json.dump(report, f, indent=2)
-    if ns.json:
-        print(json.dumps(report))
-    else:
+
+    def summary():
         print(f"fitted rho = {rho:.6g}, k = {k:.6g} (truth {TRUTH}); parameter rel. errors "
               f"{rel}; shape_rmse {report['shape_rmse']:.3e} (start "
               f"{report['shape_rmse_start']:.3e}), {report['iterations']} iterations")
-    return report
+
+    return _study.finish(ns, "morphogenesis_fit", report, summary)
 
 
 def _plot(out, truth, start, fit, target, history):
@@ -166,9 +158,7 @@ def _plot(out, truth, start, fit, target, history):
     ax[0].legend(fontsize=7)
     ax[1].semilogy(np.maximum(history, 1e-30))
     ax[1].set(xlabel="iteration", ylabel="loss", title="Levenberg-Marquardt history")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "morphogenesis_fit.png"), dpi=120)
-    plt.close(fig)
+    _study.save_figure(fig, out, "morphogenesis_fit")
 
 
 if __name__ == "__main__":

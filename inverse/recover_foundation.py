@@ -12,22 +12,17 @@ Run: `python -m inverse.recover_foundation --out DIR [--quick] [--json]`. Writes
 `recover_foundation.json` and `recover_foundation.png` into DIR.
 """
 
-import argparse
-import json
-import os
 import time
 
 import numpy as np
+
+from . import _study
 
 K0, L0, EPS, GROWTH = 0.04, 20.0, 0.75, 1.9
 
 
 def parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="inverse_out", help="output directory")
-    p.add_argument("--quick", action="store_true", help="coarse mesh, fewer noise levels")
-    p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
-    return p.parse_args(argv)
+    return _study.parse(__doc__, argv, quick_help="coarse mesh, fewer noise levels")
 
 
 def build_target(num_intervals, homotopy, num_nodes=129):
@@ -54,7 +49,6 @@ def main(argv=None):
     import jaxrod
     from jaxrod import _inverse as inv
 
-    os.makedirs(ns.out, exist_ok=True)
     n = 32 if ns.quick else 64
     noises = [0.0, 0.02] if ns.quick else [0.0, 0.01, 0.03, 0.1]
     modes = 4 if ns.quick else 6
@@ -94,15 +88,13 @@ def main(argv=None):
         seconds=time.perf_counter() - t0,
     )
     _plot(ns.out, truth, k_true, runs)
-    with open(os.path.join(ns.out, "recover_foundation.json"), "w") as f:
-        json.dump(report, f, indent=2)
-    if ns.json:
-        print(json.dumps(report))
-    else:
+
+    def summary():
         for r in report["noise_study"]:
             print(f"noise {r['noise']:.3g}: profile_rel_error {r['profile_rel_error']:.3e}, "
                   f"shape_rmse {r['shape_rmse']:.3e} ({r['iterations']} iterations)")
-    return report
+
+    return _study.finish(ns, "recover_foundation", report, summary)
 
 
 def _plot(out, truth, k_true, runs):
@@ -128,9 +120,7 @@ def _plot(out, truth, k_true, runs):
     ax[2].set(xlabel="iteration", ylabel="loss", title="Levenberg-Marquardt history")
     for a in ax:
         a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "recover_foundation.png"), dpi=120)
-    plt.close(fig)
+    _study.save_figure(fig, out, "recover_foundation")
 
 
 if __name__ == "__main__":

@@ -16,22 +16,16 @@ U_F = k/(2 gamma) ((x - S0)^2 + y^2) in the middle (0.4 L0 < S0 < 0.6 L0).
 Run: `python -m inverse.which_heterogeneity --out DIR [--quick] [--json]`.
 """
 
-import argparse
-import json
-import os
 import time
 
 import numpy as np
 
+from . import _study
 from .recover_foundation import GROWTH, K0, L0, build_target
 
 
 def parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="inverse_out", help="output directory")
-    p.add_argument("--quick", action="store_true", help="coarse mesh, fewer iterations")
-    p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
-    return p.parse_args(argv)
+    return _study.parse(__doc__, argv, quick_help="coarse mesh, fewer iterations")
 
 
 def signatures(rod, sol, num=401):
@@ -62,7 +56,6 @@ def main(argv=None):
     import jaxrod
     from jaxrod import _inverse as inv
 
-    os.makedirs(ns.out, exist_ok=True)
     n = 32 if ns.quick else 64
     iters = 10 if ns.quick else 40
     t0 = time.perf_counter()
@@ -107,18 +100,16 @@ def main(argv=None):
     out["target_max_deflection"] = float(jaxrod.max_deflection(truth))
     out["seconds"] = time.perf_counter() - t0
     _plot(ns.out, truth, curves_truth, fits)
-    with open(os.path.join(ns.out, "which_heterogeneity.json"), "w") as f:
-        json.dump(out, f, indent=2)
-    if ns.json:
-        print(json.dumps(out))
-    else:
+
+    def summary():
         for name in ("stiffness", "growth"):
             r = out[name]
             print(f"{name}: shape_rmse {r['shape_rmse']:.3e}, net growth {r['net_growth']:.4f}, "
                   f"n3 outer max {r['signatures']['n3_outer_max']:.3e}, U_F middle "
                   f"{r['signatures']['foundation_energy_density_middle']:.3e}")
         print(f"truth: {sig_truth}")
-    return out
+
+    return _study.finish(ns, "which_heterogeneity", out, summary)
 
 
 def _plot(out, truth, curves_truth, fits):
@@ -146,9 +137,7 @@ def _plot(out, truth, curves_truth, fits):
     ax[2].set(xlabel="S0 / L0", ylabel="U_F", title="foundation energy density (Fig. 2.10c)")
     for a in ax:
         a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "which_heterogeneity.png"), dpi=120)
-    plt.close(fig)
+    _study.save_figure(fig, out, "which_heterogeneity")
 
 
 if __name__ == "__main__":

@@ -45,7 +45,9 @@ enable_compilation_cache()  # $JAXROD_CACHE_DIR (set above unless the caller cho
 
 
 # Files that share compiled programs (the same rod structures and meshes) run on one worker
-# under `--dist loadgroup`; files not named here are spread test by test.
+# under `--dist loadgroup`. Every other file is a group of its own (as `--dist loadfile`: its
+# module fixtures are computed once), except the notebooks, which share nothing in-process and
+# are spread one by one (their kernels share the persistent cache instead).
 XDIST_GROUPS = {
     # Chapter 2: the canonical rod of helpers.py on its mesh, the session fixtures below.
     "test_bifurcation.py": "chapter2",
@@ -64,14 +66,15 @@ XDIST_GROUPS = {
     "test_growth1d_homeostasis.py": "chapter4",
     "test_homeostasis.py": "chapter4",
 }
+UNGROUPED = {"test_notebooks.py"}
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        group = XDIST_GROUPS.get(item.path.name)
-        if group is not None:
-            item.add_marker(pytest.mark.xdist_group(group))
+        name = item.path.name
+        if name not in UNGROUPED:
+            item.add_marker(pytest.mark.xdist_group(XDIST_GROUPS.get(name, item.path.stem)))
 
 
 # Session fixtures: the expensive Chapter 2 objects, computed once per worker.

@@ -51,7 +51,6 @@ at N = 200, m = 6, serial and vmapped. The last line of output is one JSON objec
 import argparse
 import json
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -63,7 +62,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
+from _harness import begin, emit, first_and_warm, load, timed
 from _scipy_rod import hermite_max_abs, make_scipy_problem
 from scipy.integrate import solve_bvp as scipy_solve_bvp
 
@@ -116,23 +115,12 @@ def scipy_measures(res):
 
 
 def time_jax(fn, *args, repeats):
-    jax.block_until_ready(fn(*args))  # warm (compiled already, but be sure)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times
+    """Warm `fn(*args)` (compiled already, but be sure), then the median of `repeats` calls."""
+    _, median, times, _ = first_and_warm(lambda: fn(*args), repeats)
+    return median, times
 
 
-def time_py(fn, repeats):
-    times = []
-    out = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times, out
+time_py = timed
 
 
 _OP = re.compile(r"[\]\)\}] ([a-z][\w\-]*)\(")
@@ -220,13 +208,6 @@ def cli_seconds(args, cache_dir):
         return time.perf_counter() - t0
 
 
-def load():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
-
-
 def profile_jaxrod(rod, solver, guess, batch, repeats):
     """Time the pieces of one jaxrod Newton step at N = INTERVALS, m = 6, serial and vmapped."""
     mesh, x = guess.mesh, guess.values
@@ -308,13 +289,9 @@ def main():
     ref_intervals = 1600 if quick else 3200
 
     wall0 = time.perf_counter()
-    load_start = load()
+    env = begin()  # compilation cache, banner
+    load_start = env["load_start"]
     device = jax.devices()[0]
-    print(
-        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
-        f"numpy {np.__version__}, python {platform.python_version()}; device "
-        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
-    )
     solver = jaxrod.LobattoIIIA()
     rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS, growth=GROWTH)
 
@@ -578,7 +555,7 @@ def main():
     }
     if profile is not None:
         out["profile_ms"] = profile
-    print(json.dumps(out))
+    emit(out, env)
 
 
 if __name__ == "__main__":

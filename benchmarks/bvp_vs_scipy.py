@@ -444,13 +444,13 @@ def main():
     core = jax.jit(jax_solve)
     hlo = core.lower(rod, guess).compile().as_text()
     launches = count_launches(hlo, int(sol.num_steps))
-    cli = {}
+    cli_times = {}
     if cli_run:
         with tempfile.TemporaryDirectory() as tmp:
-            cli["buckle_gamma_first_process_s"] = cli_seconds(["--gamma", "2.4"], tmp)
-            cli["buckle_gamma_second_process_s"] = cli_seconds(["--gamma", "2.4"], tmp)
-            cli["buckle_branch_s"] = cli_seconds(["--branch"], tmp)
-            cli["buckle_branch_second_process_s"] = cli_seconds(["--branch"], tmp)
+            cli_times["buckle_gamma_first_process_s"] = cli_seconds(["--gamma", "2.4"], tmp)
+            cli_times["buckle_gamma_second_process_s"] = cli_seconds(["--gamma", "2.4"], tmp)
+            cli_times["buckle_branch_s"] = cli_seconds(["--branch"], tmp)
+            cli_times["buckle_branch_second_process_s"] = cli_seconds(["--branch"], tmp)
 
     # 6. Report.
     sm, ad = chosen["same mesh"], chosen["adaptive"]
@@ -484,7 +484,7 @@ def main():
           f"[target <= {TARGET_COMPILE_S:g} s: "
           f"{'met' if compile_s <= TARGET_COMPILE_S else 'NOT met'}], {cached_compile_s:.2f} s "
           f"with the first process's cache; {launches} XLA:CPU thunks per warm solve")
-    for key, value in cli.items():
+    for key, value in cli_times.items():
         print(f"jaxrod buckle: {key} = {value:.1f} s")
 
     profile = None
@@ -525,7 +525,7 @@ def main():
         "compile_seconds": compile_s,
         "cached_compile_seconds": cached_compile_s,
         "launches_per_solve": launches,
-        **cli,
+        **cli_times,
         "targets": {
             "speedup_vs_scipy >= 10": bool(speedup >= TARGET_SPEEDUP),
             "batched_solves_per_s >= 1500": bool(throughput >= TARGET_THROUGHPUT),
@@ -533,11 +533,13 @@ def main():
             **(
                 {
                     "buckle --gamma second process <= 5 s": bool(
-                        cli["buckle_gamma_second_process_s"] <= TARGET_BUCKLE_S
+                        cli_times["buckle_gamma_second_process_s"] <= TARGET_BUCKLE_S
                     ),
-                    "buckle --branch <= 15 s": bool(cli["buckle_branch_s"] <= TARGET_BRANCH_S),
+                    "buckle --branch <= 15 s": bool(
+                        cli_times["buckle_branch_s"] <= TARGET_BRANCH_S
+                    ),
                 }
-                if cli
+                if cli_times
                 else {}
             ),
         },

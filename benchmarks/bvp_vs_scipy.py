@@ -48,27 +48,33 @@ breakdown of one jaxrod Newton step (residual, Jacobian blocks, block factorisat
 at N = 200, m = 6, serial and vmapped. The last line of output is one JSON object.
 """
 
-import argparse
-import json
 import os
-import re
-import statistics
-import subprocess
-import sys
-import tempfile
-import time
 
-import equinox as eqx
-import jax
-import jax.numpy as jnp
-import numpy as np
-from _harness import begin, emit, first_and_warm, load, timed
-from _scipy_rod import hermite_max_abs, make_scipy_problem
-from scipy.integrate import solve_bvp as scipy_solve_bvp
+# One BLAS thread: scipy's small dense solves gain nothing from more, and idle BLAS threads
+# spinning after each scipy call would take the cores from the jaxrod solve timed next.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-import jaxrod
-from jaxrod._bvp import block_banded as _block_banded, discretise as _discretise
-from jaxrod._misc import map_batches
+import argparse  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from _harness import begin, emit, first_and_warm, load, timed  # noqa: E402
+from _scipy_rod import hermite_max_abs, make_scipy_problem  # noqa: E402
+from scipy.integrate import solve_bvp as scipy_solve_bvp  # noqa: E402
+
+import jaxrod  # noqa: E402
+from jaxrod._bvp import block_banded as _block_banded, discretise as _discretise  # noqa: E402
+from jaxrod._misc import map_batches  # noqa: E402
 
 LENGTH = 20.0
 STIFFNESS = 0.15

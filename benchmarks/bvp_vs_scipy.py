@@ -385,16 +385,24 @@ def main():
         tol, max_nodes = c["tol"], setups[name]
         c["t"], _, _ = time_py(lambda: run_scipy(tol, max_nodes), scipy_repeats)
     # The headline pair, interleaved: one jaxrod solve, one scipy solve, repeated.
-    jax_times, scipy_times = [], []
+    # `jitted`: the same solve inside a caller's `jax.jit` (model traced), which skips
+    # solve_bvp's eager host-side checks and their device-to-host synchronisations.
+    jitted = jax.jit(jax_solve)
+    jax.block_until_ready(jitted(rod, guess))
+    jax_times, jit_times, scipy_times = [], [], []
     tol_same = chosen["same mesh"]["tol"]
     for _ in range(max(jax_repeats, scipy_repeats)):
         t0 = time.perf_counter()
         jax.block_until_ready(jax_solve(rod, guess))
         jax_times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
+        jax.block_until_ready(jitted(rod, guess))
+        jit_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
         run_scipy(tol_same, INTERVALS + 1)
         scipy_times.append(time.perf_counter() - t0)
     jax_t = statistics.median(jax_times)
+    jit_t = statistics.median(jit_times)
     chosen["same mesh"]["t"] = statistics.median(scipy_times)
     tol_sm = chosen["same mesh"]["tol"]
     fd_t, _, fd_res = time_py(
@@ -447,8 +455,7 @@ def main():
         cached_compile_s = first_solve_seconds(cache_dir, values_path)
     # The model is an argument (traced), as in any jitted caller: solve_bvp skips its eager
     # parameter checks then.
-    core = jax.jit(jax_solve)
-    hlo = core.lower(rod, guess).compile().as_text()
+    hlo = jitted.lower(rod, guess).compile().as_text()
     launches = count_launches(hlo, int(sol.num_steps))
     cli_times = {}
     if cli_run:
@@ -478,6 +485,7 @@ def main():
     print(f"speedup vs scipy, same mesh (headline): {speedup:.2f}x   "
           f"[target >= {TARGET_SPEEDUP:g}x: {'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}]")
     print(f"speedup vs scipy, adaptive:             {speedup_ad:.2f}x")
+    print(f"jaxrod inside a caller's jit: {1e3 * jit_t:.2f} ms -> {sm['t'] / jit_t:.2f}x scipy")
     print(f"batched: {batch} solves (k in [0.14, 0.16]) in {1e3 * batch_t:.1f} ms warm "
           f"(median of {len(batch_times)}; first call {batch_first:.1f} s) -> "
           f"{throughput:.1f} solves/s   [target >= "
@@ -525,6 +533,8 @@ def main():
         "batch_converged_fraction": float(conv.mean()),
         "intervals": INTERVALS,
         "unknowns": 6,
+        "jaxrod_jitted_ms": 1e3 * jit_t,
+        "speedup_vs_scipy_jitted": sm["t"] / jit_t,
         "vmap_solves_per_s": vmap_throughput,
         "tile": TILE,
         "devices": jax.device_count(),

@@ -209,12 +209,16 @@ def check_inputs(method, *args) -> None:
     method of an `eqx.Module` (a lambda would compile again at every call).
     """
     try:
-        flags, indices, messages = _check_flags(method, args)
+        # Concrete inputs inside a caller's `jit` would otherwise be staged into its trace.
+        with jax.ensure_compile_time_eval():
+            flags, indices, messages = _check_flags(method, args)
     except (ImportError, AttributeError):  # another equinox: run the checks eagerly instead
         try:
             jax.block_until_ready(method(*args))
         except (eqx.EquinoxTracetimeError, eqx.EquinoxRuntimeError) as err:
             raise InvalidInputError(_check_message(str(err))) from None
+        return
+    if is_traced((flags, indices)):  # could not be evaluated here: the solve reports instead
         return
     for flag, index, msgs in zip(flags, indices, messages, strict=True):
         if bool(flag):

@@ -167,3 +167,14 @@ def test_persistent_compilation_cache_hits_in_a_second_process(tmp_path):
     assert second["successful"]
     assert second["hits"] >= 1 and second["misses"] == 0, second
     print(f"first process {first['seconds']:.2f} s, second {second['seconds']:.2f} s")
+
+
+def test_solve_inside_user_jit_with_closed_over_model():
+    """A concrete model closed over by the caller's `jit`: its checks must not be staged into
+    the trace (they run before, or the solve reports), and the answer equals the eager one."""
+    rod = jaxrod.ExtensibleRod(length=10.0, foundation_stiffness=0.1, growth=1.2)
+    guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, 9), jnp.zeros((9, 6)))
+    eager = jaxrod.solve_bvp(rod, SOLVER, guess)
+    jitted = jax.jit(lambda g: jaxrod.solve_bvp(rod, SOLVER, g))(guess)
+    assert bool(jitted.successful)
+    assert float(jnp.max(jnp.abs(jitted.values - eager.values))) < 1e-12

@@ -14,6 +14,7 @@ from ._buckling.bifurcation import (  # noqa: E402
     BifurcationDiagram as BifurcationDiagram,
     bifurcation_diagram as bifurcation_diagram,
     plot_bifurcation_diagram as plot_bifurcation_diagram,
+    secondary_branch as secondary_branch,
     switch_branch as switch_branch,
 )
 from ._buckling.buckle import (  # noqa: E402
@@ -88,7 +89,9 @@ from ._bvp.solve import ImplicitAdjoint as ImplicitAdjoint, solve_bvp as solve_b
 from ._continuation.arclength import (  # noqa: E402
     ArclengthProblem as ArclengthProblem,
     Branch as Branch,
+    SpecialPoint as SpecialPoint,
     continue_branch as continue_branch,
+    switch_at_branch_point as switch_at_branch_point,
 )
 from ._evolution.quasistatic import (  # noqa: E402
     QS_RESULTS as QS_RESULTS,

@@ -10,45 +10,53 @@ def self_intersection(x, y, *, skip: int = 1):
     """Whether the polyline through `(x[i], y[i])` crosses itself, and where.
 
     Every pair of non-adjacent segments (segments `i` and `j > i + skip`) is tested with the
-    orientation (cross-product) test; touching counts as crossing. Host-side NumPy,
-    `O(n^2)` in the number of points (fine for the few hundred points of a sampled rod).
+    orientation (cross-product) test; touching counts as crossing. Host-side NumPy. A polyline
+    monotone in `x` or in `y` cannot cross itself (non-adjacent segments then have disjoint
+    ranges), which is checked first in `O(n)`; otherwise only the pairs whose bounding boxes
+    overlap are tested (`O(n^2)` comparisons at worst, for the few hundred points of a sampled
+    rod).
 
-    **Returns:** `(crossed, (i, j))` with the first crossing pair of segment indices, or
-    `(False, None)`.
+    **Returns:** `(crossed, (i, j))` with the first crossing pair of segment indices (in
+    lexicographic order), or `(False, None)`.
     """
     p = np.stack([np.asarray(x, float), np.asarray(y, float)], axis=1)
     if p.ndim != 2 or p.shape[0] < 4:
         return False, None
+    if skip >= 1:
+        for c in (0, 1):
+            step = np.diff(p[:, c])
+            if np.all(step > 0) or np.all(step < 0):
+                return False, None
     a, b = p[:-1], p[1:]
-    d = b - a
-    # Orientation of the end points of segment j relative to segment i, for all pairs.
-    rel_a = a[None, :, :] - a[:, None, :]
-    rel_b = b[None, :, :] - a[:, None, :]
-    o1 = d[:, None, 0] * rel_a[..., 1] - d[:, None, 1] * rel_a[..., 0]
-    o2 = d[:, None, 0] * rel_b[..., 1] - d[:, None, 1] * rel_b[..., 0]
-    rel_ai = a[:, None, :] - a[None, :, :]
-    rel_bi = b[:, None, :] - a[None, :, :]
-    o3 = d[None, :, 0] * rel_ai[..., 1] - d[None, :, 1] * rel_ai[..., 0]
-    o4 = d[None, :, 0] * rel_bi[..., 1] - d[None, :, 1] * rel_bi[..., 0]
-    n = d.shape[0]
     lo, hi = np.minimum(a, b), np.maximum(a, b)
+    n = a.shape[0]
+    overlap = ((lo[:, None, 0] <= hi[None, :, 0]) & (lo[None, :, 0] <= hi[:, None, 0])
+               & (lo[:, None, 1] <= hi[None, :, 1]) & (lo[None, :, 1] <= hi[:, None, 1]))
+    overlap &= np.arange(n)[None, :] > np.arange(n)[:, None] + skip
+    i, j = np.nonzero(overlap)  # row-major: lexicographic order
+    if i.size == 0:
+        return False, None
+    d = b - a
 
-    def on_segment(seg, pts_lo, pts_hi):
-        # Points (per pair) within segment `seg`'s bounding box, given they are collinear.
-        return ((lo[seg][..., 0] <= pts_hi[..., 0]) & (pts_lo[..., 0] <= hi[seg][..., 0])
-                & (lo[seg][..., 1] <= pts_hi[..., 1]) & (pts_lo[..., 1] <= hi[seg][..., 1]))
+    def orient(seg, pts):
+        rel = pts - a[seg]
+        return d[seg, 0] * rel[:, 1] - d[seg, 1] * rel[:, 0]
 
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    def on_segment(seg, pts):
+        # Points within segment `seg`'s bounding box, given they are collinear with it.
+        return ((lo[seg, 0] <= pts[:, 0]) & (pts[:, 0] <= hi[seg, 0])
+                & (lo[seg, 1] <= pts[:, 1]) & (pts[:, 1] <= hi[seg, 1]))
+
+    aj, bj, ai, bi = a[j], b[j], a[i], b[i]
+    o1, o2, o3, o4 = orient(i, aj), orient(i, bj), orient(j, ai), orient(j, bi)
     proper = (o1 * o2 < 0) & (o3 * o4 < 0)
     # An end point lying on the other segment (an orientation is exactly zero): touching.
-    aj, bj, ai, bi = a[j], b[j], a[i], b[i]
-    touch = ((o1 == 0) & on_segment(i, aj, aj)) | ((o2 == 0) & on_segment(i, bj, bj))
-    touch |= ((o3 == 0) & on_segment(j, ai, ai)) | ((o4 == 0) & on_segment(j, bi, bi))
-    cross = (proper | touch) & (j > i + skip)
-    if not cross.any():
+    touch = ((o1 == 0) & on_segment(i, aj)) | ((o2 == 0) & on_segment(i, bj))
+    touch |= ((o3 == 0) & on_segment(j, ai)) | ((o4 == 0) & on_segment(j, bi))
+    hits = np.nonzero(proper | touch)[0]
+    if hits.size == 0:
         return False, None
-    hits = np.argwhere(cross)
-    return True, (int(hits[0, 0]), int(hits[0, 1]))
+    return True, (int(i[hits[0]]), int(j[hits[0]]))
 
 
 def near_contact(x: Float[Array, " nodes"], y: Float[Array, " nodes"],

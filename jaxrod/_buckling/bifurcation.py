@@ -11,7 +11,12 @@ from .._bvp._solver.base import AbstractBVPSolver
 from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
-from .._continuation.arclength import continue_branch
+from .._continuation.arclength import (
+    Branch,
+    SpecialPoint,
+    continue_branch,
+    switch_at_branch_point,
+)
 from .buckle import solve_for_growth
 from .critical import CriticalGrowth, numerical_critical_growth
 from .dynamic_stability import dynamic_stability
@@ -28,29 +33,46 @@ def _amplitude(sol):
     return float(max_deflection(sol))
 
 
+_shape = eqx.filter_jit(shape)
+
+
 def switch_branch(
     rod: AbstractPlanarRod,
-    normal: NormalForm,
+    normal: NormalForm | SpecialPoint,
     *,
     direction: int = 1,
-    amplitude: float = 0.05,
+    amplitude: float | None = None,
     solver: AbstractBVPSolver = LobattoIIIA(),
 ) -> tuple[Solution, float]:
-    """Switch from the flat state at `gamma*` onto one of the two buckled branches.
+    """Switch onto a buckled branch: from the flat state at `gamma*` (given its
+    [`jaxrod.NormalForm`][]), or from a branch at one of its located branch points (given the
+    [`jaxrod.SpecialPoint`][], e.g. `branch.branch_point_list[0]`).
 
-    The normal-form point at signed amplitude `a = direction * amplitude`
-    ([`jaxrod.NormalForm.predict`][]: `z0 + a phi + a^2 w2 + a^3 w3` at
+    At `gamma*` the normal-form point at signed amplitude `a = direction * amplitude` (default
+    0.05; [`jaxrod.NormalForm.predict`][]: `z0 + a phi + a^2 w2 + a^3 w3` at
     `gamma* + gamma2 a^2`) is corrected with the deflection at the mode's peak held fixed and
     the growth free ([`jaxrod.solve_for_growth`][]), so the corrector can neither fall back onto
     the flat state nor jump to the mirror branch; the point is then re-solved at that growth.
     `direction = +1` is the branch with a positive deflection at the mode's peak, `-1` its mirror
     image (`y -> -y`).
 
+    At a secondary branch point the step is taken along the null vector of the bordered
+    Jacobian orthogonal to the traced branch ([`jaxrod.switch_at_branch_point`][], amplitude
+    default 0.1 in the arclength metric); `direction = +1` and `-1` give the two halves of the
+    new branch through the point. [`jaxrod.secondary_branch`][] continues it.
+
     **Returns:** `(solution, growth)`: a converged [`jaxrod.Solution`][] of
     `rod.with_growth(growth)` on the chosen branch, ready for [`jaxrod.continue_branch`][].
     """
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction!r}.")
+    if isinstance(normal, SpecialPoint):
+        amplitude = 0.1 if amplitude is None else amplitude
+        sol, growth, _ = switch_at_branch_point(
+            rod.with_growth(jnp.asarray(normal.parameter)), _growth_field, normal,
+            direction=direction, amplitude=amplitude, solver=solver)
+        return sol, growth
+    amplitude = 0.05 if amplitude is None else amplitude
     if not amplitude > 0:
         raise ValueError(f"amplitude must be > 0, got {amplitude!r}.")
     a = jnp.asarray(direction * float(amplitude))
@@ -65,6 +87,37 @@ def switch_branch(
     return fixed, growth
 
 
+def secondary_branch(
+    rod: AbstractPlanarRod,
+    point: SpecialPoint,
+    *,
+    direction: int = 1,
+    amplitude: float = 0.1,
+    max_amplitude: float = 3.0,
+    step: float = 0.05,
+    max_step: float = 0.25,
+    max_points: int = 400,
+    stop_on_self_contact: bool = True,
+    solver: AbstractBVPSolver = LobattoIIIA(),
+    progress: bool = False,
+) -> Branch:
+    """Trace the branch that crosses a traced branch at its located branch point `point`
+    (symmetry-breaking branches of the Chapter 2 rod that the thesis does not show): switch with
+    [`jaxrod.switch_at_branch_point`][] (`direction = +1`/`-1` for its two halves) and continue
+    in the growth away from the point with [`jaxrod.continue_branch`][] (same stops as
+    [`jaxrod.bifurcation_diagram`][]). Returns the [`jaxrod.Branch`][]; its first point is the
+    switched one."""
+    model = rod.with_growth(jnp.asarray(point.parameter))
+    sol, growth, tangent = switch_at_branch_point(
+        model, _growth_field, point, direction=direction, amplitude=amplitude, solver=solver)
+    return continue_branch(
+        rod.with_growth(jnp.asarray(growth)), _growth_field, sol, step=step, max_step=max_step,
+        max_points=max_points, bounds=(1.0, 10 * max(growth, 1.0)), measure=_amplitude,
+        max_measure=max_amplitude, tangent=tangent, solver=solver,
+        curve=_shape if stop_on_self_contact else None, progress=progress,
+    )
+
+
 class BifurcationDiagram(eqx.Module):
     """Both buckled branches from the first critical growth, from
     [`jaxrod.bifurcation_diagram`][].
@@ -72,15 +125,22 @@ class BifurcationDiagram(eqx.Module):
     **Attributes:** `critical_growth`, `normal` (the [`jaxrod.NormalForm`][]), `kind`
     (`"supercritical"`/`"subcritical"`), `branches` (a dict `{+1: Branch, -1: Branch}` of the
     traced [`jaxrod.Branch`][]es), `stable` (a dict of boolean arrays, one mark per branch point,
-    from the dynamic test [`jaxrod.dynamic_stability`][]; `None` if not computed), `folds`
-    (growths of the folds on the `+1` branch, or on the only branch traced), `branch_points`
-    (secondary branch points found on it: reported, not followed).
+    from the dynamic test [`jaxrod.dynamic_stability`][]; `None` if not computed),
+    `unstable_modes` (a dict of the counts of unstable modes per point), `uncertain` (a dict of
+    boolean arrays: points whose count could not be made consistent with the located special
+    points, see [`jaxrod.bifurcation_diagram`][]), `stability_intervals` (the dynamic-test mesh
+    used at each point), `folds` (growths of the folds on the `+1` branch, or on the only
+    branch traced), `branch_points` (located secondary branch points on it: reported, not
+    followed; [`jaxrod.secondary_branch`][] follows them).
     """
 
     critical_growth: float
     normal: NormalForm
     branches: dict
     stable: dict | None
+    unstable_modes: dict | None
+    uncertain: dict | None
+    stability_intervals: dict | None
     kind: str = eqx.field(static=True)
 
     def _first(self):
@@ -99,6 +159,45 @@ class BifurcationDiagram(eqx.Module):
         return np.asarray(self.normal.amplitude(jnp.asarray(gamma)))
 
 
+def _consistent(counts, expected):
+    """Per step: the count may change by one per special point in the step, and its parity
+    must change with their number."""
+    delta = np.abs(np.diff(counts))
+    return (delta <= expected) & ((delta - expected) % 2 == 0)
+
+
+def _branch_stability(rod, branch, intervals, levels):
+    """Unstable-mode counts along `branch`, refined where they disagree with its special
+    points: every point of a step whose count change is not one per located fold or branch
+    point in it is recomputed on a mesh twice as fine, up to `levels` times; points still in
+    such a step are marked uncertain."""
+    num = len(branch.parameter)
+    expected = np.zeros(max(num - 1, 0), int)
+    for p in branch.special_points:
+        if 1 <= p.index < num:
+            expected[p.index - 1] += 1
+    mesh = np.full(num, intervals)
+
+    def count(j):
+        r = rod.with_growth(jnp.asarray(branch.parameter[j]))
+        return dynamic_stability(r, branch.solutions[j], num_intervals=int(mesh[j])).unstable_modes
+
+    counts = np.asarray([count(j) for j in range(num)])
+    for _ in range(levels):
+        bad = ~_consistent(counts, expected)
+        if not bad.any():
+            break
+        points = np.unique(np.concatenate([np.nonzero(bad)[0], np.nonzero(bad)[0] + 1]))
+        for j in points:
+            mesh[j] *= 2
+            counts[j] = count(j)
+    bad = ~_consistent(counts, expected)
+    uncertain = np.zeros(num, bool)
+    uncertain[np.nonzero(bad)[0]] = True
+    uncertain[np.nonzero(bad)[0] + 1] = True
+    return counts, uncertain, mesh
+
+
 def bifurcation_diagram(
     rod: AbstractPlanarRod,
     *,
@@ -113,6 +212,7 @@ def bifurcation_diagram(
     max_points: int = 400,
     stability: bool = True,
     stability_intervals: int = 80,
+    stability_refinements: int = 2,
     stop_on_self_contact: bool = True,
     solver: AbstractBVPSolver = LobattoIIIA(),
     progress: bool = False,
@@ -129,10 +229,15 @@ def bifurcation_diagram(
     4. pseudo-arclength continuation ([`jaxrod.continue_branch`][]) in the growth, first in
        the direction of growing amplitude (towards `gamma > gamma*` when supercritical, below it
        when subcritical), until `max|y| >= max_amplitude`, the rod touches itself
-       (`stop_on_self_contact`), the step collapses, or `max_points`; secondary branch points
-       are reported on the branch, not followed, and folds located;
-    5. the dynamic stability test ([`jaxrod.dynamic_stability`][]) at every point (for a rod
-       without imperfection the mirror branch, which has the same spectrum, reuses the marks).
+       (`stop_on_self_contact`), the step collapses, or `max_points`; folds and secondary
+       branch points are located (reported on the branch, not followed);
+    5. the dynamic stability test ([`jaxrod.dynamic_stability`][], thesis Appendix A.4) at
+       every point (for a rod without imperfection the mirror branch, which has the same
+       spectrum, reuses the marks). The number of unstable modes can change only where the
+       Jacobian is singular, i.e. by one at each fold and simple branch point: wherever the
+       counts at two neighbouring points disagree with the special points located between
+       them, both are recomputed on a stability mesh twice as fine (at most
+       `stability_refinements` times), and points still inconsistent are marked `uncertain`.
 
     Long runs show progress on stderr with `progress=True`. Points already computed are kept
     whatever stops a branch (its `reason` says what).
@@ -146,7 +251,8 @@ def bifurcation_diagram(
         normal = normal_form(rod, critical=critical, solver=solver)
     gstar = float(normal.critical_growth)
     sense = 1.0 if float(normal.gamma2) > 0 else -1.0
-    branches, marks = {}, {} if stability else None
+    branches = {}
+    counts, uncertain, meshes = ({}, {}, {}) if stability else (None, None, None)
     for direction in directions:
         log(f"branch {direction:+d}: switching at gamma* = {gstar:.8g}")
         start, growth = switch_branch(rod, normal, direction=direction,
@@ -155,26 +261,28 @@ def bifurcation_diagram(
             rod.with_growth(jnp.asarray(growth)), _growth_field, start, step=step,
             max_step=max_step, max_points=max_points, bounds=(1.0, 10 * gstar),
             measure=_amplitude, max_measure=max_amplitude, direction=sense, solver=solver,
-            curve=shape if stop_on_self_contact else None, progress=progress,
+            curve=_shape if stop_on_self_contact else None, progress=progress,
         )
         log(f"branch {direction:+d}: {len(branch.parameter)} points; {branch.reason}")
         branches[direction] = branch
-        if stability and -direction in marks and float(rod.imperfection) == 0:
+        if not stability:
+            continue
+        if -direction in counts and float(rod.imperfection) == 0:
             # y -> -y maps the rod onto itself (no imperfection), so the mirror branch has the
-            # same spectrum: reuse the marks.
-            n = min(len(marks[-direction]), len(branch.parameter))
-            if n == len(branch.parameter):
-                marks[direction] = marks[-direction][:n]
+            # same spectrum: reuse the counts.
+            n = len(branch.parameter)
+            if n <= len(counts[-direction]):
+                counts[direction] = counts[-direction][:n]
+                uncertain[direction] = uncertain[-direction][:n]
+                meshes[direction] = meshes[-direction][:n]
                 continue
-        if stability:
-            marks[direction] = np.asarray([
-                dynamic_stability(rod.with_growth(jnp.asarray(g)), s,
-                                  num_intervals=stability_intervals).stable
-                for g, s in zip(branch.parameter, branch.solutions)
-            ])
+        log(f"branch {direction:+d}: dynamic stability at {len(branch.parameter)} points")
+        counts[direction], uncertain[direction], meshes[direction] = _branch_stability(
+            rod, branch, stability_intervals, stability_refinements)
+    marks = None if counts is None else {d: c == 0 for d, c in counts.items()}
     return BifurcationDiagram(
         critical_growth=gstar, normal=normal, kind=normal.kind(), branches=branches,
-        stable=marks,
+        stable=marks, unstable_modes=counts, uncertain=uncertain, stability_intervals=meshes,
     )
 
 

@@ -149,12 +149,20 @@ class InteriorSplit(AbstractBVP):
         return jnp.concatenate([left, right], axis=1)
 
     def unsplit(self, sol, args=None):
-        """Map a [`jaxrod.Solution`][] of the split problem back to the original `[0, 1]`."""
+        """Map a [`jaxrod.Solution`][] of the split problem back to the original `[0, 1]`.
+
+        The derivatives are the split solution's own, rescaled by the chain rule
+        (`dz/du = z_left'/u_c` on the left, `z_right'/(1 - u_c)` on the right): they are the
+        vector field of the problem actually solved, including any field a wrapper such as
+        [`jaxrod.FreeParameter`][] set from the unknowns (`args` is not needed and ignored).
+        """
+        del args
         n = sol.values.shape[1] // 2
+        uc = self.split
         mesh = self.split_mesh(sol.mesh)
         values = jnp.concatenate([sol.values[:, :n], sol.values[1:, n:]])
-        q = sol.parameters
-        derivs = jax.vmap(lambda u, z: self.model.vector_field(u, z, q, args))(mesh, values)
+        derivs = jnp.concatenate([sol.derivatives[:, :n] / uc,
+                                  sol.derivatives[1:, n:] / (1 - uc)])
         return eqx.tree_at(
             lambda s: (s.mesh, s.values, s.derivatives, s.defect),
             sol,

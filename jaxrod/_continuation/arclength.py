@@ -1,4 +1,5 @@
-"""Pseudo-arclength continuation of BVP solutions in a scalar parameter."""
+"""Pseudo-arclength continuation of BVP solutions in a scalar parameter, with located folds and
+branch points and step control that keeps to the branch being traced."""
 
 import sys
 from collections.abc import Callable
@@ -10,11 +11,14 @@ import numpy as np
 
 from .._bvp._solver.base import AbstractBVPSolver
 from .._bvp._solver.collocation import LobattoIIIA
+from .._bvp.block_banded import solve as _banded_solve
 from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
 from .._geometry import self_intersection
+
+_DEBUG = False
 
 
 def _interp_rows(mesh, values, u):
@@ -31,6 +35,8 @@ class ArclengthProblem(AbstractBVP):
 
     imposed through an auxiliary state `w' = dz . (z - z0)`, `w(0) = 0`. That keeps the bordered
     Newton system block-banded: the same solver and factorisation as every other jaxrod solve.
+    Its Jacobian is Keller's bordered matrix `[[F_z, F_lam], [dz^T, dlam]]`, regular at folds
+    and singular at branch points. `check` runs the wrapped model's own parameter checks.
     """
 
     model: AbstractBVP
@@ -43,6 +49,7 @@ class ArclengthProblem(AbstractBVP):
     step: jax.Array
 
     def bind(self, lam):
+        """The wrapped model with the continued parameter set to `lam`."""
         return eqx.tree_at(self.where, self.model, lam)
 
     def vector_field(self, u, z, q, args):
@@ -59,23 +66,60 @@ class ArclengthProblem(AbstractBVP):
         return jnp.concatenate([inner, jnp.stack([za[n], arc])])
 
     def check(self, args):
-        return self
+        return eqx.tree_at(lambda s: s.model, self, self.model.check(args))
+
+
+def _weighted_norm(mesh, dz, dlam):
+    """`sqrt(int |dz|^2 du + dlam^2)` by the trapezoidal rule (the arclength metric)."""
+    w = jnp.diff(mesh)
+    sq = jnp.sum(dz**2, axis=1)
+    return jnp.sqrt(0.5 * jnp.sum(w * (sq[:-1] + sq[1:])) + dlam**2)
+
+
+class _Corrected(eqx.Module):
+    sol: Solution
+    dz: jax.Array
+    dlam: jax.Array
+    sign_det: jax.Array
+    log_abs_det: jax.Array
 
 
 @eqx.filter_jit
-def _corrector(problem, guess, solver, args):
-    return solve_bvp(problem, solver, guess, args, throw=False)
-
-
-@eqx.filter_jit
-def _sign_det(problem, solver, sol, args):
-    """Sign of the determinant of the bordered (arclength) Jacobian at a corrected point: it
-    changes sign at branch points but not at folds (Keller's test function)."""
-    n = sol.values.shape[1]
+def _correct(problem, guess, solver, args):
+    """One corrector solve, then, from one more factorisation of the bordered Jacobian `J` at
+    the converged point: the tangent `J^{-1} e` (`e` the arclength row; it is oriented so that
+    its product with the previous tangent is positive, and normalised in the arclength metric)
+    and `sign det J`, `log|det J|` (Keller's branch-point test function)."""
+    sol = solve_bvp(problem, solver, guess, args, throw=False)
+    n1 = sol.values.shape[1]
     params = jnp.broadcast_to(sol.parameters, (sol.values.shape[0],) + sol.parameters.shape)
     x = jnp.concatenate([sol.values, params], axis=1)
-    fact = factorise_at(solver, problem, args, sol.mesh, x, n, determinant_only=True)
-    return fact.sign_det
+    fact = factorise_at(solver, problem, args, sol.mesh, x, n1)
+    m = x.shape[1]
+    r = jnp.zeros((x.shape[0] - 1, m), x.dtype)
+    rb = jnp.zeros((m,), x.dtype).at[-1].set(1.0)
+    t = _banded_solve(fact, r, rb)
+    n = n1 - 1
+    dz, dlam = t[:, :n], t[0, n1]
+    scale = _weighted_norm(sol.mesh, dz, dlam)
+    return _Corrected(sol, dz / scale, dlam / scale, fact.sign_det, fact.log_abs_det)
+
+
+@eqx.filter_jit
+def _null_vector(problem, sol, solver, args, seed_r, seed_rb):
+    """A null vector of the (nearly singular) bordered Jacobian at a located branch point by
+    two steps of inverse iteration; normalised in the arclength metric."""
+    n1 = sol.values.shape[1]
+    params = jnp.broadcast_to(sol.parameters, (sol.values.shape[0],) + sol.parameters.shape)
+    x = jnp.concatenate([sol.values, params], axis=1)
+    fact = factorise_at(solver, problem, args, sol.mesh, x, n1)
+    v = _banded_solve(fact, seed_r, seed_rb)
+    v = v / jnp.max(jnp.abs(v))
+    v = _banded_solve(fact, v[:-1], v[-1])
+    n = n1 - 1
+    dz, dlam = v[:, :n], v[0, n1]
+    scale = _weighted_norm(sol.mesh, dz, dlam)
+    return dz / scale, dlam / scale
 
 
 @eqx.filter_jit
@@ -90,16 +134,39 @@ def _tangent_at(model, where, solver, sol, args):
     return dz
 
 
+class SpecialPoint(eqx.Module):
+    """A fold or branch point located by [`jaxrod.continue_branch`][].
+
+    **Attributes:** `kind` (`"fold"` or `"branch point"`), `parameter` (its parameter value,
+    located to the continuation's `locate_tol`), `amplitude` (the branch's `measure` there),
+    `index` (the index in the branch of the first point past it), `solution` (the
+    [`jaxrod.Solution`][] there) and the unit tangent `(tangent_values, tangent_parameter)` of
+    the traced branch there (in the arclength metric), which
+    [`jaxrod.switch_at_branch_point`][] uses to leave it.
+    """
+
+    parameter: float
+    amplitude: float
+    index: int
+    solution: Solution
+    tangent_values: np.ndarray
+    tangent_parameter: float
+    kind: str = eqx.field(static=True)
+
+
 class Branch(eqx.Module):
     """A branch traced by [`jaxrod.continue_branch`][].
 
     **Attributes:** `parameter` (values of the continued parameter, shape `(K,)`), `amplitude`
     (the `measure` of each point), `values` (node values, `(K, N + 1, n)`), `mesh`, `folds`
-    (parameter values of the located folds, where the parameter direction reverses), `fold_index`
-    (indices of the points just past each fold), `branch_points` (parameter values at the
-    midpoints of the steps over which the bordered Jacobian's determinant changed sign, i.e.
-    where another branch crosses), `branch_index`, `reason` (why the continuation stopped), and
-    `solutions` (the [`jaxrod.Solution`][]s).
+    (parameter values of the located folds, where the parameter component of the tangent
+    changes sign, in the order met), `fold_amplitude` (the measure there), `fold_index`
+    (indices of the points just past each fold), `branch_points` (located parameter values where
+    the determinant of the bordered Jacobian changes sign, i.e. where another branch crosses),
+    `branch_amplitude`, `branch_index`, `special_points` (every located
+    [`jaxrod.SpecialPoint`][], in the order met), `reason` (why the continuation stopped),
+    `solutions` (the [`jaxrod.Solution`][]s) and `tangents` (the unit tangent `(dz, dlam)` at
+    each point).
     """
 
     parameter: np.ndarray
@@ -107,15 +174,33 @@ class Branch(eqx.Module):
     values: np.ndarray
     mesh: np.ndarray
     folds: np.ndarray
+    fold_amplitude: np.ndarray
     fold_index: np.ndarray
     branch_points: np.ndarray
+    branch_amplitude: np.ndarray
     branch_index: np.ndarray
+    special_points: list
     solutions: list
+    tangents: list
     reason: str = eqx.field(static=True)
+
+    @property
+    def branch_point_list(self) -> list:
+        """The located branch points as [`jaxrod.SpecialPoint`][]s."""
+        return [p for p in self.special_points if p.kind == "branch point"]
+
+    @property
+    def fold_list(self) -> list:
+        """The located folds as [`jaxrod.SpecialPoint`][]s."""
+        return [p for p in self.special_points if p.kind == "fold"]
 
 
 def _norm2(mesh, dz, dlam):
     return float(np.trapezoid(np.sum(dz**2, axis=1), mesh) + dlam**2)
+
+
+def _inner(mesh, az, al, bz, bl):
+    return float(np.trapezoid(np.sum(az * bz, axis=1), mesh) + al * bl)
 
 
 def _point(sol, n):
@@ -126,43 +211,130 @@ def _point(sol, n):
     )
 
 
-def _corrector_step(model, where, solver, args, mesh, z, lam, q, dz, dlam, ds):
-    return _corrector(*_corrector_inputs(model, where, mesh, z, lam, q, dz, dlam, ds), solver,
-                      args)
-
-
-def _corrector_inputs(model, where, mesh, z, lam, q, dz, dlam, ds):
-    w = np.zeros((mesh.shape[0], 1))
-    guess = Guess(mesh, np.concatenate([z + ds * dz, w], axis=1),
-                  jnp.concatenate([jnp.asarray([lam + ds * dlam]), q]))
-    problem = ArclengthProblem(
+def _problem(model, where, mesh, z, lam, dz, dlam, ds):
+    return ArclengthProblem(
         model, where, jnp.asarray(mesh), jnp.asarray(z), jnp.asarray(lam), jnp.asarray(dz),
         jnp.asarray(dlam), jnp.asarray(ds),
     )
-    return problem, guess
 
 
-def _locate_fold(model, where, solver, args, mesh, sol, lam, dz, dlam, ds, tol, n):
-    """Re-trace from the last point before a turn with shrinking steps until the turning point
-    is bracketed to `tol` in arclength; returns the largest-|excursion| parameter value."""
-    z, q = np.asarray(sol.values), sol.parameters
-    sign = np.sign(dlam)
-    best = lam
-    while ds > tol:
-        ds = ds / 4
-        for _ in range(12):
-            new = _corrector_step(model, where, solver, args, mesh, z, lam, q, dz, dlam, ds)
-            if not bool(new.converged):
+def _guess(mesh, z, lam, q, n):
+    w = np.zeros((mesh.shape[0], 1))
+    return Guess(mesh, np.concatenate([z[:, :n], w], axis=1),
+                 jnp.concatenate([jnp.asarray([lam]), q]))
+
+
+class _Trial:
+    """A corrected point at arclength `s` from the base point of a step (host-side record)."""
+
+    def __init__(self, s, out, n):
+        self.s = s
+        self.out = out
+        self.z = np.asarray(out.sol.values[:, :n])
+        self.lam = float(out.sol.parameters[0])
+        self.dz = np.asarray(out.dz)
+        self.dlam = float(out.dlam)
+        self.sign = float(out.sign_det)
+        self.logdet = float(out.log_abs_det)
+        self.ok = bool(out.sol.converged)
+
+
+class _At:
+    def __init__(self, s):
+        self.s = s
+
+
+def _secant(lo, hi, flo, fhi):
+    s = hi.s - fhi * (hi.s - lo.s) / (fhi - flo) if fhi != flo else 0.5 * (lo.s + hi.s)
+    width = hi.s - lo.s
+    if not np.isfinite(s) or not (lo.s + 1e-3 * width < s < hi.s - 1e-3 * width):
+        s = 0.5 * (lo.s + hi.s)
+    return s
+
+
+def _illinois(evaluate, lo, hi, value, done, max_iter=40):
+    """Bracketing secant iterations (Illinois variant of regula falsi, with a bisection
+    safeguard) on `value(trial)` over trials `evaluate(s)`, `s` in `[lo.s, hi.s]`, until
+    `done(lo, hi, flo, fhi)`. Returns the final bracket and values."""
+    flo, fhi = value(lo), value(hi)
+    side = 0
+    for _ in range(max_iter):
+        if flo == 0 or fhi == 0 or done(lo, hi, flo, fhi):
+            break
+        s = _secant(lo, hi, flo, fhi)
+        trial = evaluate(s)
+        if not trial.ok:
+            s = 0.5 * (lo.s + hi.s)
+            trial = evaluate(s)
+            if not trial.ok:
                 break
-            new_z, new_lam = np.asarray(new.values[:, :n]), float(new.parameters[0])
-            sec_z, sec_lam = new_z - z, new_lam - lam
-            scale = np.sqrt(_norm2(mesh, sec_z, sec_lam))
-            if np.sign(sec_lam) != sign:
-                best = lam if sign * lam > sign * new_lam else new_lam
-                break
-            z, lam, dz, dlam = new_z, new_lam, sec_z / scale, sec_lam / scale
-            best = lam
-    return best
+        f = value(trial)
+        if _DEBUG:
+            print(f"    locate s={s:.12g} lam={trial.lam:.12g} f={f:.3e}", file=sys.stderr)
+        if np.sign(f) == np.sign(flo):
+            lo, flo = trial, f
+            if side == -1:
+                fhi *= 0.5
+            side = -1
+        else:
+            hi, fhi = trial, f
+            if side == 1:
+                flo *= 0.5
+            side = 1
+    return lo, hi, value(lo), value(hi)
+
+
+def _locate_fold(evaluate, lo, hi, lam_tol):
+    """The fold in the step `[lo, hi]`: the zero of the tangent's parameter component, which is
+    a regular function of `s` there (the bordered system is regular at a fold). Near the fold
+    `lam(s) = lam* - (s - s*)^2 lam''/2` and `dlam = -lam'' (s - s*)`, so the parameter is
+    within `dlam^2 / (2 |lam''|)` of the fold's: iterate until that is below `lam_tol`."""
+
+    def done(lo, hi, flo, fhi):
+        curv = abs(fhi - flo) / max(hi.s - lo.s, 1e-300)
+        return min(flo**2, fhi**2) / (2 * max(curv, 1e-300)) < lam_tol
+
+    lo, hi, flo, fhi = _illinois(evaluate, lo, hi, lambda t: t.dlam, done)
+    return lo if abs(flo) < abs(fhi) else hi
+
+
+def _lagrange_weights(nodes, x):
+    w = np.ones(len(nodes))
+    for i, a in enumerate(nodes):
+        for j, b in enumerate(nodes):
+            if i != j:
+                w[i] *= (x - b) / (a - b)
+    return w
+
+
+def _locate_branch_point(evaluate, lo, hi, ref):
+    """The branch point in the step `[lo, hi]`: the zero of the bordered determinant
+    `tau(s) = sign det J exp(log|det J| - ref)`. Corrected points very close to a branch point
+    are ill-determined (the corrector's Jacobian is singular there, and Newton may settle on the
+    crossing branch), so `tau` is not sampled there: the zero is bracketed to 2 % of the step by
+    secant iterations, `tau`, the parameter, the node values and the tangent are then sampled at
+    four points 1 % and 2 % of the step either side of the estimate, and the zero of the cubic
+    through the `tau` samples gives `s*`; the rest are interpolated to it by the same cubic
+    (error `O((0.02 step)^4)`, far below the corrector's tolerance)."""
+
+    def tau(t):
+        return t.sign * np.exp(np.clip(t.logdet - ref, -700, 700))
+
+    width = hi.s - lo.s
+    lo, hi, flo, fhi = _illinois(evaluate, lo, hi, tau,
+                                 lambda lo, hi, flo, fhi: hi.s - lo.s < 0.02 * width)
+    s_hat = _secant(lo, hi, flo, fhi)
+    nodes = s_hat + 0.01 * width * np.asarray([-2.0, -1.0, 1.0, 2.0])
+    trials = [evaluate(float(s)) for s in nodes]
+    if not all(t.ok for t in trials):
+        return None
+    x = nodes - s_hat
+    roots = np.roots(np.polyfit(x, [tau(t) for t in trials], 3))
+    roots = roots[np.abs(roots.imag) < 1e-12].real
+    if roots.size == 0:
+        return None
+    root = roots[np.argmin(np.abs(roots))]
+    return root + s_hat, _lagrange_weights(x, root), trials
 
 
 def continue_branch(
@@ -179,110 +351,280 @@ def continue_branch(
     measure: Callable | None = None,
     max_measure: float = np.inf,
     direction: float = 1.0,
-    fold_tol: float = 1e-4,
+    tangent: tuple | None = None,
+    max_angle: float = 0.2,
+    max_newton_steps: int = 8,
+    locate_tol: float = 1e-10,
+    fold_tol: float | None = None,
     solver: AbstractBVPSolver = LobattoIIIA(),
     curve: Callable | None = None,
     progress: bool = False,
 ) -> Branch:
     """Trace a solution branch of `model` in the scalar parameter selected by `where`.
 
-    Pseudo-arclength continuation: secant predictor (the implicit-function-theorem tangent for
-    the first step), corrector [`jaxrod.ArclengthProblem`][] solved by the usual block-banded
-    Newton, adaptive steps (grown after easy corrections, halved after failures). It stops on
-    leaving `bounds` for the parameter, when `measure(solution)` (e.g. [`jaxrod.max_deflection`][])
-    exceeds `max_measure`, after `max_points`, or when the step collapses below `min_step`
-    (reported in `reason`, never silently). Folds (limit points) are detected as sign changes of
-    the parameter component of the secant and located by re-tracing the turn with steps shrunk
-    until they are below `fold_tol` (in arclength). Branch points are detected as sign changes
-    of the determinant of the bordered Jacobian (which does not change sign at a fold), and
-    reported rather than followed: the secant predictor keeps to the branch being traced. Every
-    point already computed is returned, whatever stops the run.
+    Pseudo-arclength continuation (Keller): tangent predictor, corrector
+    [`jaxrod.ArclengthProblem`][] solved by the usual block-banded Newton. After each correction
+    one more factorisation of the bordered Jacobian at the new point gives its tangent and the
+    sign of the bordered determinant.
 
-    With `curve(solution) -> (x, y)` (e.g. [`jaxrod.shape`][] for a rod) the run also stops,
-    before recording it, at the first point whose planar curve crosses itself
+    **Step control.** A corrected point is rejected, and the step halved, if Newton needs more
+    than `max_newton_steps` iterations, if the angle between the new and the previous tangent
+    exceeds `max_angle` (radians, in the arclength metric), or if the corrected point lies
+    further than `0.5 * step` from the predictor: each of these means the step was too long for
+    the branch's curvature, and accepting it risks landing on another sheet of solutions near a
+    sharp turn. After an accepted step the next step is scaled towards a turning angle of
+    `max_angle / 2` (at most doubled), so the step follows the branch's curvature, bounded by
+    `max_step`.
+
+    **Special points.** A *fold* (limit point) is where the parameter component of the tangent
+    changes sign; a *branch point* is where the bordered determinant does (it does not at a
+    fold). Both test functions are evaluated at every point, so a fold and a branch point in the
+    same step are both found, and each is located on the family of corrected points of that
+    step (arclength `s` from its start) by a bracketing secant (Illinois) iteration to
+    `locate_tol` in the parameter. They are returned as [`jaxrod.SpecialPoint`][]s with the
+    branch's `measure` there; branch points are reported, not followed (the tangent predictor
+    keeps to the traced branch; see [`jaxrod.switch_at_branch_point`][] to leave it).
+
+    It stops on leaving `bounds` for the parameter, when `measure(solution)` (e.g.
+    [`jaxrod.max_deflection`][]) exceeds `max_measure`, after `max_points`, or when the step
+    collapses below `min_step` (reported in `reason`, never silently). With
+    `curve(solution) -> (x, y)` (e.g. [`jaxrod.shape`][] for a rod) it also stops, before
+    recording it, at the first point whose planar curve crosses itself
     ([`jaxrod.self_intersection`][]): past that point the rod would pass through itself, which
-    the model without contact does not forbid.
+    the model without contact does not forbid. Every point already computed is returned,
+    whatever stops the run.
 
     **Arguments:** `start` is a converged solution of `model` at its current parameter value;
-    `direction` (+1 or -1) the initial sense in the parameter; `measure(solution) -> float`;
-    `progress` prints one line per point to stderr.
+    `direction` (+1 or -1) the initial sense in the parameter, or `tangent = (dz, dlam)` an
+    initial tangent (as from [`jaxrod.switch_at_branch_point`][]); `measure(solution) ->
+    float`; `fold_tol` is accepted as an alias of `locate_tol`; `progress` prints one line per
+    point to stderr.
     """
     if not step > 0 or not min_step > 0 or not max_step >= step:
         raise ValueError("need 0 < min_step, 0 < step <= max_step.")
+    if not 0 < max_angle < np.pi / 2:
+        raise ValueError(f"max_angle must be in (0, pi/2) radians, got {max_angle!r}.")
+    if fold_tol is not None:
+        locate_tol = fold_tol
+    if not locate_tol > 0:
+        raise ValueError(f"locate_tol must be > 0, got {locate_tol!r}.")
     if not bool(start.converged):
         raise ValueError("continue_branch needs a converged start solution.")
     measure = measure if measure is not None else (lambda s: float(jnp.max(jnp.abs(s.values))))
     mesh = np.asarray(start.mesh)
+    jmesh = jnp.asarray(mesh)
     n = start.values.shape[1]
+    q = start.parameters
     lam = float(where(model))
-    dz = np.asarray(_tangent_at(model, where, solver, start, args))
-    dlam = 1.0
-    scale = np.sqrt(_norm2(mesh, dz, dlam))
-    dz, dlam = direction * dz / scale, direction * dlam / scale
-    params, amps, sols = [lam], [measure(start)], [start]
-    folds, fold_index = [], []
+    if tangent is None:
+        dz = np.asarray(_tangent_at(model, where, solver, start, args))
+        dlam = 1.0
+        scale = np.sqrt(_norm2(mesh, dz, dlam))
+        dz, dlam = direction * dz / scale, direction * dlam / scale
+    else:
+        dz, dlam = np.asarray(tangent[0]), float(tangent[1])
+        scale = np.sqrt(_norm2(mesh, dz, dlam))
+        dz, dlam = dz / scale, dlam / scale
+    params, amps, sols, tangents = [lam], [measure(start)], [start], [(dz, dlam)]
+    special = []
     z = np.asarray(start.values)
     reason = f"reached max_points = {max_points}"
     ds = step
-    branch_points, branch_index = [], []
     last_sign = None
+    cos_max = np.cos(max_angle)
+
+    def evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn):
+        def evaluate(s):
+            gz, glam = guess_fn(s)
+            problem = _problem(model, where, jmesh, z_base, lam_base, dz_base, dlam_base, s)
+            return _Trial(s, _correct(problem, _guess(mesh, gz, glam, q, n), solver, args), n)
+        return evaluate
+
+    def record(kind, trial, index, weights=None, trials=None):
+        if weights is None:
+            sol, lam_p, tz, tl = _point(trial.out.sol, n), trial.lam, trial.dz, trial.dlam
+        else:
+            def mix(get):
+                return sum(w * get(t) for w, t in zip(weights, trials))
+
+            near = trials[int(np.argmax(np.abs(weights)))].out.sol
+            sol = eqx.tree_at(
+                lambda p: (p.values, p.derivatives), _point(near, n),
+                (jnp.asarray(mix(lambda t: t.z)),
+                 jnp.asarray(mix(lambda t: np.asarray(t.out.sol.derivatives[:, :n])))))
+            lam_p, tz, tl = mix(lambda t: t.lam), mix(lambda t: t.dz), mix(lambda t: t.dlam)
+            scale = np.sqrt(_norm2(mesh, tz, tl))
+            tz, tl = tz / scale, tl / scale
+        special.append(SpecialPoint(
+            parameter=float(lam_p), amplitude=float(measure(sol)), index=index, solution=sol,
+            tangent_values=tz, tangent_parameter=float(tl), kind=kind,
+        ))
+
     while len(params) < max_points:
-        problem, guess = _corrector_inputs(model, where, mesh, z, lam, start.parameters, dz,
-                                           dlam, ds)
-        sol = _corrector(problem, guess, solver, args)
-        if not bool(sol.converged):
+        pred_z, pred_lam = z + ds * dz, lam + ds * dlam
+        problem = _problem(model, where, jmesh, z, lam, dz, dlam, ds)
+        new = _Trial(ds, _correct(problem, _guess(mesh, pred_z, pred_lam, q, n), solver, args), n)
+        reject = not new.ok
+        if not reject:
+            cos = _inner(mesh, dz, dlam, new.dz, new.dlam)
+            dist = np.sqrt(_norm2(mesh, new.z - pred_z, new.lam - pred_lam))
+            reject = (int(new.out.sol.num_steps) > max_newton_steps or cos < cos_max
+                      or dist > 0.5 * ds)
+        if reject:
             ds *= 0.5
             if ds < min_step:
+                why = ("the corrector failed to converge" if not new.ok else
+                       "the tangent turned too fast or the corrector strayed from the predictor")
                 reason = (f"step size collapsed below min_step = {min_step} at parameter "
-                          f"{lam:.8g}: the corrector failed to converge (singular point or a too "
-                          "coarse mesh)")
+                          f"{lam:.8g}: {why} (singular point or a too coarse mesh)")
                 break
             continue
-        new_z, new_lam = np.asarray(sol.values[:, :n]), float(sol.parameters[0])
-        sec_z, sec_lam = new_z - z, new_lam - lam
-        scale = np.sqrt(_norm2(mesh, sec_z, sec_lam))
-        point = _point(sol, n)
+        point = _point(new.out.sol, n)
         if curve is not None:
             crossed, pair = self_intersection(*(np.asarray(c) for c in curve(point)))
             if crossed:
                 reason = (f"self-intersection: the curve crosses itself (segments {pair}) at "
-                          f"parameter {new_lam:.8g}; stopped at the last point without contact")
+                          f"parameter {new.lam:.8g}; stopped at the last point without contact")
                 break
-        sign = float(_sign_det(problem, solver, sol, args))
-        crossed = last_sign is not None and sign != last_sign
-        last_sign = sign
-        if crossed:
-            branch_points.append(0.5 * (lam + new_lam))
-            branch_index.append(len(params))
-        elif np.sign(sec_lam) != np.sign(dlam) and sec_lam != 0:
-            folds.append(_locate_fold(model, where, solver, args, mesh, sols[-1], lam, dz, dlam,
-                                      ds, fold_tol, n))
-            fold_index.append(len(params))
-        dz, dlam = sec_z / scale, sec_lam / scale
-        z, lam = new_z, new_lam
+        index = len(params)
+        fold = np.sign(new.dlam) != np.sign(dlam) and new.dlam != 0 and dlam != 0
+        bp = last_sign is not None and new.sign != last_sign
+        if fold or bp:
+            z_base, lam_base, dz_base, dlam_base = z, lam, dz, dlam
+            z_new, lam_new, s_new = new.z, new.lam, ds
+
+            def guess_fn(s, z_base=z_base, lam_base=lam_base, z_new=z_new, lam_new=lam_new,
+                         s_new=s_new):
+                w = s / s_new
+                return (1 - w) * z_base + w * z_new, (1 - w) * lam_base + w * lam_new
+
+            evaluate = evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn)
+            base = evaluate(0.0)
+            found = []
+            if fold:
+                found.append((_locate_fold(evaluate, base, new, locate_tol), "fold", None))
+            if bp:
+                located = None
+                if base.sign == last_sign:
+                    located = _locate_branch_point(evaluate, base, new, base.logdet)
+                if located is None:  # not located: report the end of the step
+                    found.append((new, "branch point", None))
+                else:
+                    found.append((_At(located[0]), "branch point", located))
+            for trial, kind, located in sorted(found, key=lambda f: f[0].s):
+                if located is None:
+                    record(kind, trial, index)
+                else:
+                    record(kind, None, index, located[1], located[2])
+        last_sign = new.sign
+        dz_old, dlam_old = dz, dlam
+        z, lam, dz, dlam = new.z, new.lam, new.dz, new.dlam
         params.append(lam)
         amps.append(measure(point))
         sols.append(point)
+        tangents.append((dz, dlam))
         if progress:
             print(f"  point {len(params):4d}: parameter {lam:.8g}, measure {amps[-1]:.6g}, "
                   f"step {ds:.3g}", file=sys.stderr)
-        if int(sol.num_steps) <= 3:
-            ds = min(1.5 * ds, max_step)
+        angle = np.arccos(np.clip(_inner(mesh, dz_old, dlam_old, dz, dlam), -1.0, 1.0))
+        factor = 2.0 if angle < 1e-12 else min(2.0, 0.5 * max_angle / angle)
+        if int(new.out.sol.num_steps) > max_newton_steps // 2:
+            factor = min(factor, 1.0)
+        ds = min(max(factor, 0.5) * ds, max_step)
         if not bounds[0] <= lam <= bounds[1]:
             reason = f"left the parameter bounds {bounds}"
             break
         if amps[-1] > max_measure:
             reason = f"measure exceeded max_measure = {max_measure}"
             break
+    folds = [p for p in special if p.kind == "fold"]
+    bps = [p for p in special if p.kind == "branch point"]
     return Branch(
         parameter=np.asarray(params),
         amplitude=np.asarray(amps),
         values=np.stack([np.asarray(s.values) for s in sols]),
         mesh=mesh,
-        folds=np.asarray(folds),
-        fold_index=np.asarray(fold_index, dtype=int),
-        branch_points=np.asarray(branch_points),
-        branch_index=np.asarray(branch_index, dtype=int),
+        folds=np.asarray([p.parameter for p in folds]),
+        fold_amplitude=np.asarray([p.amplitude for p in folds]),
+        fold_index=np.asarray([p.index for p in folds], dtype=int),
+        branch_points=np.asarray([p.parameter for p in bps]),
+        branch_amplitude=np.asarray([p.amplitude for p in bps]),
+        branch_index=np.asarray([p.index for p in bps], dtype=int),
+        special_points=special,
         solutions=sols,
+        tangents=tangents,
         reason=reason,
     )
+
+
+def switch_at_branch_point(
+    model: AbstractBVP,
+    where: Callable,
+    point: SpecialPoint,
+    args=None,
+    *,
+    direction: int = 1,
+    amplitude: float = 0.1,
+    solver: AbstractBVPSolver = LobattoIIIA(),
+) -> tuple[Solution, float, tuple]:
+    """Leave the traced branch at a located branch point onto the other branch through it.
+
+    At a simple branch point the bordered Jacobian `[[F_z, F_lam], [t^T]]` (`t` the traced
+    branch's tangent) is singular; its null vector `phi` (by inverse iteration on the
+    factorisation at the located point) is orthogonal to `t` and, with `t`, spans the tangents
+    of both branches. The predictor `x_bp + a phi`, `a = direction * amplitude`, is corrected on
+    the hyperplane `<phi, x - x_bp> = a` (an [`jaxrod.ArclengthProblem`][] with tangent `phi`),
+    which the traced branch meets only at distance `O(sqrt(a))` while the other branch crosses it
+    at `O(a)`; `direction = -1` gives the other half of the new branch.
+
+    **Returns:** `(solution, parameter, tangent)`: a converged [`jaxrod.Solution`][] on the new
+    branch, the parameter value there, and the unit tangent `(dz, dlam)` there, pointing away
+    from the branch point, ready for
+    `continue_branch(eqx.tree_at(where, model, parameter), where, solution, tangent=tangent)`.
+    Raises `RuntimeError` if the corrector does not converge or falls back onto the traced
+    branch (try another `amplitude`).
+    """
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be +1 or -1, got {direction!r}.")
+    if not amplitude > 0:
+        raise ValueError(f"amplitude must be > 0, got {amplitude!r}.")
+    if point.kind != "branch point":
+        raise ValueError(f"switch_at_branch_point needs a branch point, got a {point.kind}.")
+    sol = point.solution
+    mesh = np.asarray(sol.mesh)
+    jmesh = jnp.asarray(mesh)
+    n = sol.values.shape[1]
+    q = sol.parameters
+    lam = float(point.parameter)
+    z = np.asarray(sol.values)
+    tz, tl = np.asarray(point.tangent_values), float(point.tangent_parameter)
+    at = eqx.tree_at(where, model, jnp.asarray(lam))
+    problem = _problem(at, where, jmesh, z, lam, tz, tl, 0.0)
+    base = _correct(problem, _guess(mesh, z, lam, q, n), solver, args)
+    rng = np.random.default_rng(0)
+    m = n + 2 + q.shape[0]
+    phi_z, phi_l = _null_vector(problem, base.sol, solver, args,
+                                jnp.asarray(rng.standard_normal((mesh.shape[0] - 1, m))),
+                                jnp.asarray(rng.standard_normal(m)))
+    phi_z, phi_l = np.asarray(phi_z), float(phi_l)
+    # Remove any component along the traced branch's tangent.
+    c = _inner(mesh, phi_z, phi_l, tz, tl)
+    phi_z, phi_l = phi_z - c * tz, phi_l - c * tl
+    scale = np.sqrt(_norm2(mesh, phi_z, phi_l))
+    phi_z, phi_l = phi_z / scale, phi_l / scale
+    a = direction * float(amplitude)
+    problem = _problem(at, where, jmesh, z, lam, phi_z, phi_l, a)
+    out = _correct(problem, _guess(mesh, z + a * phi_z, lam + a * phi_l, q, n), solver, args)
+    if not bool(out.sol.converged):
+        raise RuntimeError(
+            f"switch_at_branch_point: the corrector did not converge at amplitude {amplitude}; "
+            "try a smaller amplitude or a finer mesh.")
+    new_z = np.asarray(out.sol.values[:, :n])
+    new_lam = float(out.sol.parameters[0])
+    off = _inner(mesh, new_z - z, new_lam - lam, tz, tl)
+    if abs(off) > 2 * abs(a):
+        raise RuntimeError(
+            "switch_at_branch_point: the corrector fell back onto the traced branch; try a "
+            "smaller amplitude.")
+    point_sol = _point(out.sol, n)
+    return point_sol, new_lam, (np.asarray(out.dz), float(out.dlam))

@@ -1,4 +1,17 @@
-"""Benchmark: jaxrod's branch continuation against scipy, and the batched pitchfork phase diagram.
+"""Benchmark: jaxrod's bifurcation diagram as the CLI runs it, branch continuation against scipy,
+and the batched pitchfork phase diagram.
+
+0. Diagram (`diagram_seconds`, `diagram_nostab_seconds`, `diagram_compile_seconds`, `points`).
+   What `jaxrod buckle --k K --branch` runs: `numerical_critical_growth` (200 intervals) and
+   `bifurcation_diagram(directions=(1,), max_amplitude=3)` (normal form, branch switching,
+   continuation with located folds and branch points, self-contact stop, and, for
+   `diagram_seconds`, the dynamic stability test at every point), at k = 0.1, 0.15 and 0.625
+   (L0 = 20). Each figure is a dict keyed by k. `diagram_first_call_seconds` is the first call
+   in this process at each k (k = 0.1 first: it compiles everything; the other k reuse the
+   compiled programs, as one CLI process does not, but the persistent compilation cache does);
+   `diagram_compile_seconds` is that first call minus the warm time. Warm: median over repeats.
+   Target (issue 13): warm `diagram_nostab_seconds` <= 0.5 s at k = 0.1, with fewer than the 224
+   points the independent continuation code takes.
 
 Fig. 2.1(b): the Chapter 2 extensible rod (MODEL.md section 1; k = 0.15, L0 = 20), state
 z = (x, y, theta, n_x, n_y, m) on u = S0 / L0 in [0, 1], clamped at both ends.
@@ -71,6 +84,10 @@ SCIPY_MAX_NODES = 20000
 RESIDUAL_ACCEPT = 1e-3
 MIN_GAMMA_STEP = 1e-9
 TARGET_BRANCH_S = 2.0
+DIAGRAM_KS = (0.1, 0.15, 0.625)
+DIAGRAM_AMAX = 3.0
+TARGET_DIAGRAM_NOSTAB_S = 0.5
+TARGET_DIAGRAM_POINTS = 224
 PHASE_K = (0.02, 1.0)
 PHASE_L = (5.0, 40.0)
 PHASE_INTERVALS = 96
@@ -163,6 +180,52 @@ def scipy_branch(s0, z0, gamma0, growths, max_nodes, same_mesh):
 # --------------------------------------------------------------------------------------------
 
 
+def cli_diagram(k, stability):
+    """What `jaxrod buckle --k k --branch` computes: gamma*, then the diagram of branch +1."""
+    rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k)
+    critical = jaxrod.numerical_critical_growth(rod, num_intervals=INTERVALS)
+    return jaxrod.bifurcation_diagram(rod, critical=critical, directions=(1,),
+                                      max_amplitude=DIAGRAM_AMAX, stability=stability)
+
+
+def diagram_section(repeats):
+    first, warm, warm_nostab, points, folds, bps, stops, uncertain = ({} for _ in range(8))
+    for k in DIAGRAM_KS:
+        key = f"{k:g}"
+        t0 = time.perf_counter()
+        cli_diagram(k, True)
+        first[key] = time.perf_counter() - t0
+        warm[key], _, d = timed(lambda k=k: cli_diagram(k, True), max(1, repeats // 2))
+        warm_nostab[key], _, dn = timed(lambda k=k: cli_diagram(k, False), repeats)
+        b = dn.branches[1]
+        points[key] = int(b.parameter.shape[0])
+        folds[key] = [[float(g), float(a)] for g, a in zip(b.folds, b.fold_amplitude)]
+        bps[key] = [[float(g), float(a)] for g, a in zip(b.branch_points, b.branch_amplitude)]
+        stops[key] = b.reason
+        uncertain[key] = int(np.sum(d.uncertain[1]))
+        print(f"diagram k = {k:g}: {points[key]} points; warm {warm[key]:.3f} s with stability, "
+              f"{warm_nostab[key]:.3f} s without; first call {first[key]:.1f} s; folds "
+              f"(gamma, max|y|) {folds[key]}; branch points {bps[key]}; stop: {stops[key]}; "
+              f"stability points uncertain: {uncertain[key]}")
+    compile_s = {key: first[key] - warm[key] for key in first}
+    met = bool(warm_nostab["0.1"] <= TARGET_DIAGRAM_NOSTAB_S
+               and points["0.1"] < TARGET_DIAGRAM_POINTS)
+    print(f"target: warm diagram without stability at k = 0.1 <= {TARGET_DIAGRAM_NOSTAB_S} s "
+          f"with < {TARGET_DIAGRAM_POINTS} points: {'met' if met else 'NOT met'}")
+    return {
+        "diagram_seconds": warm,
+        "diagram_nostab_seconds": warm_nostab,
+        "diagram_compile_seconds": compile_s,
+        "diagram_first_call_seconds": first,
+        "points": points,
+        "diagram_folds": folds,
+        "diagram_branch_points": bps,
+        "diagram_stop": stops,
+        "diagram_stability_uncertain_points": uncertain,
+        "diagram_target_met": met,
+    }
+
+
 def timed(fn, repeats):
     times, out = [], None
     for _ in range(repeats):
@@ -183,6 +246,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="10 x 10 phase grid, branch to max|y| = 1, fewer repeats")
+    parser.add_argument("--diagram-only", action="store_true",
+                        help="only section 0 (the CLI's bifurcation diagram)")
     cli = parser.parse_args()
     quick = cli.quick
     amax = 1.0 if quick else 3.0
@@ -198,6 +263,12 @@ def main():
         f"numpy {np.__version__}, python {platform.python_version()}; device "
         f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
     )
+    diagram_figures = diagram_section(jax_repeats)
+    if cli.diagram_only:
+        print(json.dumps({**diagram_figures, "device": f"{device.platform}:{device.device_kind}",
+                          "cpus": os.cpu_count(), "load_start": load_start, "load_end": load(),
+                          "total_s": time.perf_counter() - wall0}))
+        return
     rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS)
 
     # 1. The critical growth and mode (not part of the branch timing).
@@ -303,6 +374,7 @@ def main():
     total = time.perf_counter() - wall0
     print(f"total {total:.0f} s; load average at start {load_start}, at end {load_end}")
     out = {
+        **diagram_figures,
         "branch_seconds": branch_t,
         "phase_diagram_seconds": phase_t,
         "grid": grid,
@@ -317,7 +389,7 @@ def main():
         "scipy_solves": sc["solves"],
         "scipy_rejected_solves": sc["failed"],
         "scipy_same_mesh_max_abs_y_diff": rows["same mesh"]["diff"],
-        "branch_points": points,
+        "branch_num_points": points,
         "branch_final_gamma": g_end,
         "branch_final_max_abs_y": a_end,
         "branch_start_gamma": float(start_rod.growth),

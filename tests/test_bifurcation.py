@@ -9,6 +9,7 @@ import pytest
 import jaxrod
 
 L0 = 20.0
+N = 200  # the CLI's mesh: one compiled structure for every diagram here
 
 
 def f64(x):
@@ -22,7 +23,7 @@ def rod_of(k):
 @pytest.fixture(scope="module")
 def subcritical():
     rod = rod_of(0.625)
-    critical = jaxrod.numerical_critical_growth(rod, num_intervals=160)
+    critical = jaxrod.numerical_critical_growth(rod, num_intervals=N)
     return rod, jaxrod.bifurcation_diagram(rod, critical=critical, max_amplitude=1.3)
 
 
@@ -131,7 +132,7 @@ def test_switch_branch_rejects_bad_direction(subcritical):
 
 def test_supercritical_branch_is_stable_near_gamma_star(subcritical):
     rod = rod_of(0.15)
-    critical = jaxrod.numerical_critical_growth(rod, num_intervals=160)
+    critical = jaxrod.numerical_critical_growth(rod, num_intervals=N)
     normal = jaxrod.normal_form(rod, critical=critical)
     assert normal.kind() == "supercritical"
     for direction in (1, -1):
@@ -155,3 +156,158 @@ def test_continuation_that_cannot_proceed_keeps_its_points():
     assert "failed to converge" in branch.reason
     assert len(branch.parameter) == 1 and branch.parameter[0] == 0.5
     assert branch.solutions[0] is start
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 13: every fold in order, branch points located, stability consistent with them.
+
+
+@pytest.fixture(scope="module")
+def diagrams():
+    """The CLI's diagrams (branch +1, to max|y| = 3 or first self-contact) at three k."""
+    out = {}
+    for k in (0.1, 0.15, 0.625):
+        rod = rod_of(k)
+        critical = jaxrod.numerical_critical_growth(rod, num_intervals=N)
+        out[k] = (rod, critical, jaxrod.bifurcation_diagram(rod, critical=critical,
+                                                            directions=(1,)))
+    return out
+
+
+def test_k01_fold_crossed_inside_a_step_is_located(diagrams):
+    rod, critical, diagram = diagrams[0.1]
+    branch = diagram.branches[1]
+    # Issue 13: the fold is at 2.6410524 (converged), 2.6410530 on 200 intervals; the old
+    # secant test reported 2.638839.
+    assert abs(branch.folds[0] - 2.6410530) < 1e-7
+    assert abs(branch.folds[0] - 2.6410524) < 1e-6
+    # Located, not sampled: a trace with five times smaller steps locates the same folds and
+    # branch points to 1e-8, in the same order.
+    fine = jaxrod.bifurcation_diagram(rod, critical=critical, normal=diagram.normal,
+                                      directions=(1,), stability=False, max_step=0.05)
+    ref = fine.branches[1]
+    assert len(ref.folds) == len(branch.folds) >= 2
+    assert len(ref.branch_points) == len(branch.branch_points) >= 2
+    np.testing.assert_allclose(branch.folds, ref.folds, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(branch.branch_points, ref.branch_points, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(branch.fold_amplitude, ref.fold_amplitude, atol=1e-6)
+    np.testing.assert_allclose(branch.branch_amplitude, ref.branch_amplitude, atol=1e-6)
+    # Every fold is an extremum of the growth along the branch between its neighbours.
+    for g, i in zip(branch.folds, branch.fold_index):
+        assert (branch.parameter[i - 1] - g) * (branch.parameter[i] - g) > 0
+
+
+def test_k0625_snake_keeps_every_fold_to_first_contact(diagrams):
+    _, _, diagram = diagrams[0.625]
+    branch = diagram.branches[1]
+    assert branch.reason.startswith("self-intersection")
+    # Three folds before first contact (issue 13), in order: a minimum, a maximum, a minimum of
+    # the growth; the first is AUTO-07p's 4.3133.
+    assert len(branch.folds) == 3
+    assert abs(branch.folds[0] - 4.3133) < 1e-3
+    assert branch.folds[0] < branch.folds[2] < branch.folds[1]
+    assert list(branch.fold_index) == sorted(branch.fold_index)
+    # Between folds the growth is monotone, and it turns at each: the branch never jumps.
+    edges = [0, *branch.fold_index.tolist(), len(branch.parameter)]
+    signs = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        d = np.diff(branch.parameter[a:b])
+        assert np.all(d > 0) or np.all(d < 0)
+        signs.append(np.sign(d[0]))
+    assert signs == [-1, 1, -1, 1]
+    # Small gamma steps everywhere: no step off the sheet (the old run jumped by +2.06).
+    assert np.max(np.abs(np.diff(branch.parameter))) < 0.5
+
+
+def _consistent_counts(diagram):
+    branch = diagram.branches[1]
+    counts = diagram.unstable_modes[1]
+    expected = np.zeros(len(counts) - 1, int)
+    for p in branch.special_points:
+        expected[p.index - 1] += 1
+    return np.abs(np.diff(counts)), expected
+
+
+@pytest.mark.parametrize("k", [0.1, 0.15, 0.625])
+def test_unstable_modes_change_by_one_at_each_special_point_only(diagrams, k):
+    _, _, diagram = diagrams[k]
+    change, expected = _consistent_counts(diagram)
+    assert not diagram.uncertain[1].any()
+    # One special point per step at most on these branches (step control), so: the count
+    # changes by exactly one across each located fold and branch point, and nowhere else.
+    assert expected.max() <= 1
+    np.testing.assert_array_equal(change, expected)
+    assert (diagram.stable[1] == (diagram.unstable_modes[1] == 0)).all()
+
+
+def test_k0625_stability_exchanges_at_the_branch_points(diagrams):
+    _, _, diagram = diagrams[0.625]
+    branch, counts = diagram.branches[1], diagram.unstable_modes[1]
+    # Unstable (one mode) from gamma* down to the first fold, stable after it (thesis 2.4.1),
+    # and on the two sides of each branch point the counts differ by one (the issue's points
+    # at gamma 5.539 and 5.705 were both marked stable).
+    i = int(branch.fold_index[0])
+    assert np.all(counts[:i] == 1) and counts[i] == 0
+    for j in branch.branch_index:
+        assert abs(int(counts[j]) - int(counts[j - 1])) == 1
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_secondary_branch_leaves_a_located_branch_point(diagrams, direction):
+    rod, _, diagram = diagrams[0.625]
+    point = diagram.branches[1].branch_point_list[0]
+    assert point.kind == "branch point"
+    sec = jaxrod.secondary_branch(rod, point, direction=direction, max_points=4)
+    start = sec.solutions[0]
+    growth = float(sec.parameter[0])
+    # A rod equilibrium at its growth (re-solving at fixed growth stays put) ...
+    again = jaxrod.solve_bvp(rod.with_growth(f64(growth)), jaxrod.LobattoIIIA(),
+                             jaxrod.Guess(start.mesh, start.values))
+    np.testing.assert_allclose(again.values, start.values, atol=1e-8)
+    # ... off the primary branch: the primary shape is symmetric about the middle
+    # (y(u) = y(1 - u)), the secondary one is not.
+    y = np.asarray(start.values[:, 1])
+    prim = np.asarray(point.solution.values[:, 1])
+    assert np.max(np.abs(prim - prim[::-1])) < 1e-6
+    assert np.max(np.abs(y - y[::-1])) > 1e-3
+    assert len(sec.parameter) == 4
+
+
+def test_secondary_branch_directions_are_mirror_images(diagrams):
+    rod, _, diagram = diagrams[0.625]
+    point = diagram.branches[1].branch_point_list[0]
+    plus, gp = jaxrod.switch_branch(rod, point, direction=1)
+    minus, gm = jaxrod.switch_branch(rod, point, direction=-1)
+    assert abs(gp - gm) < 1e-8
+    # The reflection u -> 1 - u (with x -> const - x) maps one onto the other.
+    np.testing.assert_allclose(np.asarray(plus.values[:, 1]),
+                               np.asarray(minus.values[::-1, 1]), atol=1e-7)
+
+
+def test_returned_solutions_have_the_derivatives_of_their_vector_field(diagrams):
+    rod, critical, diagram = diagrams[0.1]
+
+    def check(sol, growth):
+        model = rod.with_growth(f64(growth))
+        f = jax.vmap(lambda u, z: model.vector_field(u, z, jnp.zeros((0,)), None))(
+            sol.mesh, sol.values)
+        np.testing.assert_allclose(sol.derivatives, f, rtol=1e-10, atol=1e-10)
+
+    # solve_for_growth (issue 13: the split solution's derivatives used the rod's own growth).
+    normal = diagram.normal
+    guess = normal.predict(f64(0.3))
+    i = int(np.argmax(np.abs(np.asarray(normal.mode.values[:, 1]))))
+    sol = jaxrod.solve_for_growth(rod, guess.values[i, 1], guess, at=normal.mode.mesh[i])
+    check(sol, float(sol.parameters[0]))
+    # ... so its interpolant, hence max|y|, is that of the same solution at fixed growth.
+    fixed = jaxrod.solve_bvp(rod.with_growth(sol.parameters[0]), jaxrod.LobattoIIIA(),
+                             jaxrod.Guess(sol.mesh, sol.values))
+    assert abs(float(jaxrod.max_deflection(sol)) - float(jaxrod.max_deflection(fixed))) < 1e-9
+    # Every continuation point and every located special point.
+    branch = diagram.branches[1]
+    for g, s in zip(branch.parameter, branch.solutions):
+        check(s, g)
+    for p in branch.special_points:
+        f = jax.vmap(lambda u, z, g=p.parameter: rod.with_growth(f64(g)).vector_field(
+            u, z, jnp.zeros((0,)), None))(p.solution.mesh, p.solution.values)
+        np.testing.assert_allclose(p.solution.derivatives, f, atol=1e-7)

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+import scipy.special
 
 import jaxrod
 
@@ -70,3 +71,129 @@ def test_bad_steps_rejected(branch):
     model, br = branch
     with pytest.raises(ValueError, match="step"):
         jaxrod.continue_branch(model, lambda b: b.lam, br.solutions[0], step=-1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Located special points (issue 13): folds from the tangent, branch points from the bordered
+# determinant, branch switching, step control.
+
+
+def test_fold_is_located_whatever_the_step(branch):
+    # Bratu's discrete fold on this mesh, located from a long-step and a short-step trace:
+    # both must give the same value (it is located, not sampled), and the closed form to the
+    # discretisation error (O(h^4) at 64 intervals).
+    model, coarse = branch
+    fine = jaxrod.continue_branch(
+        model, lambda b: b.lam, coarse.solutions[0], step=0.02, max_step=0.02,
+        bounds=(0.5, 4.0), max_points=400, measure=lambda s: float(jnp.max(s.values[:, 0])),
+    )
+    assert len(fine.folds) == 1 and len(coarse.folds) == 1
+    assert abs(fine.folds[0] - coarse.folds[0]) < 1e-9
+    # The located point's tangent has no parameter component and its amplitude lies between
+    # the neighbouring points'.
+    fold = coarse.fold_list[0]
+    assert abs(fold.tangent_parameter) < 1e-4
+    i = int(coarse.fold_index[0])
+    assert coarse.amplitude[i - 1] < fold.amplitude < coarse.amplitude[i]
+
+
+class Pendulum(jaxrod.AbstractBVP):
+    """`y'' + lam sin(y) = 0`, `y(0) = y(1) = 0`: the flat state `y = 0` has branch points at
+    `lam = (j pi)^2`; the buckled branch through the first has `sqrt(lam) = 2 K(m)`, `m =
+    sin^2(max|y| / 2)` (the elastica)."""
+
+    lam: jax.Array
+
+    def vector_field(self, u, z, q, args):
+        return jnp.stack([z[1], -self.lam * jnp.sin(z[0])])
+
+    def boundary_residual(self, za, zb, q, args):
+        return jnp.stack([za[0], zb[0]])
+
+
+def _lam(model):
+    return model.lam
+
+
+def _amp(sol):
+    return float(jnp.max(jnp.abs(sol.values[:, 0])))
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    model = Pendulum(jnp.asarray(5.0))
+    mesh = jnp.linspace(0.0, 1.0, 65)
+    start = jaxrod.solve_bvp(model, jaxrod.LobattoIIIA(), jaxrod.Guess(mesh, jnp.zeros((65, 2))))
+    traces = [jaxrod.continue_branch(model, _lam, start, step=step, max_step=step,
+                                     bounds=(5.0, 15.0), max_points=400, measure=_amp)
+              for step in (1.3, 0.1)]
+    return model, traces
+
+
+def test_branch_point_is_located_not_bracketed(pendulum):
+    _, (coarse, fine) = pendulum
+    assert len(coarse.branch_points) == len(fine.branch_points) == 1
+    assert len(coarse.folds) == 0
+    # Located to 1e-8 whatever the step that bracketed it: the steps are ~1.3 and 0.1 wide
+    # in the parameter, the midpoint of either would be off by up to 0.65 / 0.05.
+    assert abs(coarse.branch_points[0] - fine.branch_points[0]) < 1e-8
+    # ... at the discrete pi^2 (4th-order collocation, 64 intervals: error ~ 1e-7).
+    assert abs(coarse.branch_points[0] - np.pi**2) < 1e-6
+    assert coarse.branch_amplitude[0] < 1e-8  # on the flat state
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_switch_at_branch_point_reaches_the_elastica(pendulum, direction):
+    model, (coarse, _) = pendulum
+    point = coarse.branch_point_list[0]
+    sol, lam, tangent = jaxrod.switch_at_branch_point(model, _lam, point, direction=direction,
+                                                      amplitude=0.2)
+    ymax = float(jnp.max(jnp.abs(sol.values[:, 0])))
+    assert ymax > 0.05
+    # The two directions give the two mirror halves of the buckled branch.
+    # On the first buckled mode, symmetric about the middle node.
+    assert abs(float(sol.values[32, 0])) == pytest.approx(ymax, rel=1e-12)
+    exact = lambda a: (2 * scipy.special.ellipk(np.sin(a / 2) ** 2)) ** 2  # noqa: E731
+    assert abs(lam - exact(ymax)) < 1e-5
+    # ... and it can be continued from there, away from the branch point.
+    branch = jaxrod.continue_branch(Pendulum(jnp.asarray(lam)), _lam, sol, tangent=tangent,
+                                    step=0.2, max_step=0.5, bounds=(5.0, 14.0),
+                                    max_points=30, measure=_amp)
+    assert np.all(np.diff(branch.amplitude) > 0) and branch.parameter[-1] > lam
+    for j in (1, len(branch.parameter) - 1):
+        assert abs(branch.parameter[j] - exact(branch.amplitude[j])) < 1e-5
+
+
+def test_switch_directions_are_mirror_images(pendulum):
+    model, (coarse, _) = pendulum
+    point = coarse.branch_point_list[0]
+    plus = jaxrod.switch_at_branch_point(model, _lam, point, direction=1, amplitude=0.2)
+    minus = jaxrod.switch_at_branch_point(model, _lam, point, direction=-1, amplitude=0.2)
+    np.testing.assert_allclose(plus[0].values[:, 0], -minus[0].values[:, 0], atol=1e-8)
+    assert abs(plus[1] - minus[1]) < 1e-8
+
+
+def test_arclength_problem_runs_the_wrapped_models_checks():
+    # Issue 11: a wrapper returning `self` from `check` skipped the rod's parameter checks.
+    good = jaxrod.ExtensibleRod(length=20.0, foundation_stiffness=0.1)
+    bad = jaxrod.ExtensibleRod(length=20.0, foundation_stiffness=-0.1)
+    mesh = jnp.linspace(0.0, 1.0, 9)
+    z = jnp.zeros((9, 6))
+
+    def wrap(rod):
+        return jaxrod.ArclengthProblem(rod, lambda r: r.growth, mesh, z, jnp.asarray(1.0), z,
+                                       jnp.asarray(1.0), jnp.asarray(0.1))
+
+    assert isinstance(wrap(good).check(None), jaxrod.ArclengthProblem)
+    with pytest.raises(Exception, match="foundation stiffness"):
+        jax.block_until_ready(wrap(bad).check(None).model.length)
+
+
+def test_points_have_derivatives_of_their_own_vector_field(branch):
+    # Each returned point's derivatives (used by its Hermite interpolant) are the vector field
+    # of the model at that point's parameter, not at the start's.
+    _, br = branch
+    for lam, sol in zip(br.parameter, br.solutions):
+        f = jax.vmap(lambda u, z, lam=lam: Bratu(jnp.asarray(lam)).vector_field(
+            u, z, None, None))(sol.mesh, sol.values)
+        np.testing.assert_allclose(sol.derivatives, f, rtol=1e-12, atol=1e-12)

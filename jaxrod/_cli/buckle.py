@@ -44,6 +44,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="continue the primary branch from gamma* until max|y| = --amax")
     buckle.add_argument("--amax", type=_positive("--amax"), default=3.0,
                         help="amplitude bound for --branch (default 3)")
+    buckle.add_argument("--no-contact-stop", action="store_true",
+                        help="with --branch, do not stop where the rod first touches itself")
     buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
     buckle.add_argument("--json", action="store_true", help="print one JSON object")
     buckle.set_defaults(func=run)
@@ -164,18 +166,25 @@ def _branch(ns, report, critical):
     log("normal form, branch switching and continuation of the primary branch...")
     diagram = jaxrod.bifurcation_diagram(
         rod, critical=critical, directions=(ns.direction,), max_amplitude=ns.amax,
-        progress=not ns.json,
+        stop_on_self_contact=not ns.no_contact_stop, progress=not ns.json,
     )
-    branch, stable = diagram.branches[ns.direction], diagram.stable[ns.direction]
+    d = ns.direction
+    branch, stable = diagram.branches[d], diagram.stable[d]
+    modes, uncertain = diagram.unstable_modes[d], diagram.uncertain[d]
     points = [
-        {"gamma": float(g), "max_abs_y": float(a), "stable": bool(st)}
-        for g, a, st in zip(branch.parameter, branch.amplitude, stable)
+        {"gamma": float(g), "max_abs_y": float(a), "stable": bool(st), "unstable_modes": int(u),
+         "uncertain": bool(unc)}
+        for g, a, st, u, unc in zip(branch.parameter, branch.amplitude, stable, modes, uncertain)
     ]
     report.update(
         pitchfork=diagram.kind,
         gamma2=float(diagram.normal.gamma2),
         fold_gamma=float(branch.folds[0]) if len(branch.folds) else None,
-        branch_points=[float(b) for b in branch.branch_points],
+        folds=[{"gamma": float(g), "max_abs_y": float(a)}
+               for g, a in zip(branch.folds, branch.fold_amplitude)],
+        branch_points=[{"gamma": float(g), "max_abs_y": float(a)}
+                       for g, a in zip(branch.branch_points, branch.branch_amplitude)],
+        stop=branch.reason,
         branch_stop=branch.reason,
         branch=points,
     )

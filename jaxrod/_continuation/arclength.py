@@ -471,6 +471,10 @@ def continue_branch(
             reject = (int(new.out.sol.num_steps) > max_newton_steps or cos < cos_max
                       or dist > 0.5 * ds)
         if reject:
+            if _DEBUG:
+                print(f"    reject ds={ds:.3g} ok={new.ok} steps={int(new.out.sol.num_steps)} "
+                      + (f"angle={np.arccos(min(cos, 1.0)):.3g} dist/ds={dist / ds:.3g} "
+                         f"lam={new.lam:.8g}" if new.ok else ""), file=sys.stderr)
             ds *= 0.5
             if ds < min_step:
                 why = ("the corrector failed to converge" if not new.ok else

@@ -1,11 +1,23 @@
 """Building blocks for people extending jaxrod: documented, but not part of the stable API.
 
 The names here are what jaxrod's own studies, notebooks and benchmarks use beyond the top-level
-API: the command-line entry point and the persistent compilation cache.
+API: the command-line entry point, the persistent compilation cache, the block-banded linear
+algebra of the collocation Jacobians and the progress meter of long runs. For inverse problems:
+`curve` and `mirror` (a rod solution's centreline, its mirror image as a guess), `damped_step`
+(the one Levenberg-Marquardt step), `homotopy_steps` and `warm_solve`.
 """
 
+from ._bvp.block_banded import (
+    BlockFactorisation as BlockFactorisation,
+    factorise as factorise,
+    solve as solve,
+)
 from ._cache import (
     default_cache_dir as default_cache_dir,
     enable_compilation_cache as enable_compilation_cache,
 )
 from ._cli.main import build_parser as build_parser, main as main
+from ._continuation.homotopy import homotopy_steps as homotopy_steps, warm_solve as warm_solve
+from ._evolution.quasistatic import StderrProgressMeter as StderrProgressMeter
+from ._inverse.least_squares import damped_step as damped_step
+from ._inverse.losses import curve as curve, mirror as mirror

@@ -211,17 +211,22 @@ def _point(sol, n):
     )
 
 
+def _f64(x):
+    # Strongly typed float64 (a Python float would be weakly typed, and each typing compiles
+    # the corrector again).
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
 def _problem(model, where, mesh, z, lam, dz, dlam, ds):
     return ArclengthProblem(
-        model, where, jnp.asarray(mesh), jnp.asarray(z), jnp.asarray(lam), jnp.asarray(dz),
-        jnp.asarray(dlam), jnp.asarray(ds),
+        model, where, _f64(mesh), _f64(z), _f64(lam), _f64(dz), _f64(dlam), _f64(ds),
     )
 
 
 def _guess(mesh, z, lam, q, n):
     w = np.zeros((mesh.shape[0], 1))
     return Guess(mesh, np.concatenate([z[:, :n], w], axis=1),
-                 jnp.concatenate([jnp.asarray([lam]), q]))
+                 jnp.concatenate([_f64([lam]), q]))
 
 
 class _Trial:
@@ -292,7 +297,8 @@ def _locate_fold(evaluate, lo, hi, lam_tol):
 
     def done(lo, hi, flo, fhi):
         curv = abs(fhi - flo) / max(hi.s - lo.s, 1e-300)
-        return min(flo**2, fhi**2) / (2 * max(curv, 1e-300)) < lam_tol
+        small = min(abs(flo), abs(fhi))
+        return small**2 / (2 * max(curv, 1e-300)) < lam_tol and small < 1e-8
 
     lo, hi, flo, fhi = _illinois(evaluate, lo, hi, lambda t: t.dlam, done)
     return lo if abs(flo) < abs(fhi) else hi
@@ -324,16 +330,29 @@ def _locate_branch_point(evaluate, lo, hi, ref):
     lo, hi, flo, fhi = _illinois(evaluate, lo, hi, tau,
                                  lambda lo, hi, flo, fhi: hi.s - lo.s < 0.02 * width)
     s_hat = _secant(lo, hi, flo, fhi)
-    nodes = s_hat + 0.01 * width * np.asarray([-2.0, -1.0, 1.0, 2.0])
-    trials = [evaluate(float(s)) for s in nodes]
-    if not all(t.ok for t in trials):
+    h = 0.03 * width
+    for _ in range(4):
+        nodes = s_hat + h * np.asarray([-3.0, -2.0, -1.0, 1.0, 2.0, 3.0])
+        trials = [evaluate(float(s)) for s in nodes]
+        if not all(t.ok for t in trials):
+            return None
+        x = nodes - s_hat
+        roots = np.roots(np.polyfit(x, [tau(t) for t in trials], 5))
+        roots = roots[np.abs(roots.imag) < 1e-12].real
+        if roots.size == 0:
+            return None
+        root = roots[np.argmin(np.abs(roots))]
+        if _DEBUG:
+            print(f"    bp: width {width:.4g} s_hat {s_hat:.10g} root {root:.3g} taus "
+                  f"{[f'{tau(t):.6e}' for t in trials]} lams "
+                  f"{[f'{t.lam:.10f}' for t in trials]} "
+                  f"steps {[int(t.out.sol.num_steps) for t in trials]}", file=sys.stderr)
+        if abs(root) <= 0.1 * h:
+            break
+        # The estimate moved: sample again around it, so that no sample is near the point.
+        s_hat = s_hat + root
+    else:
         return None
-    x = nodes - s_hat
-    roots = np.roots(np.polyfit(x, [tau(t) for t in trials], 3))
-    roots = roots[np.abs(roots.imag) < 1e-12].real
-    if roots.size == 0:
-        return None
-    root = roots[np.argmin(np.abs(roots))]
     return root + s_hat, _lagrange_weights(x, root), trials
 
 
@@ -374,7 +393,10 @@ def continue_branch(
     the branch's curvature, and accepting it risks landing on another sheet of solutions near a
     sharp turn. After an accepted step the next step is scaled towards a turning angle of
     `max_angle / 2` (at most doubled), so the step follows the branch's curvature, bounded by
-    `max_step`.
+    `max_step`. Next to a branch point the bordered system is nearly singular and its solution
+    leans towards the null vector: a new tangent more than `max_angle` from the secant of the
+    step is not trusted, and the secant (twice its angle to the previous tangent standing for
+    the turning angle) takes its place.
 
     **Special points.** A *fold* (limit point) is where the parameter component of the tangent
     changes sign; a *branch point* is where the bordered determinant does (it does not at a
@@ -466,8 +488,20 @@ def continue_branch(
         new = _Trial(ds, _correct(problem, _guess(mesh, pred_z, pred_lam, q, n), solver, args), n)
         reject = not new.ok
         if not reject:
-            cos = _inner(mesh, dz, dlam, new.dz, new.dlam)
             dist = np.sqrt(_norm2(mesh, new.z - pred_z, new.lam - pred_lam))
+            sec_z, sec_l = new.z - z, new.lam - lam
+            scale = np.sqrt(_norm2(mesh, sec_z, sec_l))
+            sec_z, sec_l = sec_z / scale, sec_l / scale
+            # Next to a branch point the bordered system is nearly singular and its solution is
+            # dominated by the null vector, not the branch's tangent: trust the new tangent only
+            # where it agrees with the secant, else continue along the secant.
+            reliable = _inner(mesh, new.dz, new.dlam, sec_z, sec_l) >= cos_max
+            if reliable:
+                cos = _inner(mesh, dz, dlam, new.dz, new.dlam)
+                next_z, next_l = new.dz, new.dlam
+            else:
+                cos = np.cos(2 * np.arccos(min(_inner(mesh, dz, dlam, sec_z, sec_l), 1.0)))
+                next_z, next_l = sec_z, sec_l
             reject = (int(new.out.sol.num_steps) > max_newton_steps or cos < cos_max
                       or dist > 0.5 * ds)
         if reject:
@@ -491,7 +525,7 @@ def continue_branch(
                           f"parameter {new.lam:.8g}; stopped at the last point without contact")
                 break
         index = len(params)
-        fold = np.sign(new.dlam) != np.sign(dlam) and new.dlam != 0 and dlam != 0
+        fold = np.sign(next_l) != np.sign(dlam) and next_l != 0 and dlam != 0
         bp = last_sign is not None and new.sign != last_sign
         if fold or bp:
             z_base, lam_base, dz_base, dlam_base = z, lam, dz, dlam
@@ -521,8 +555,7 @@ def continue_branch(
                 else:
                     record(kind, None, index, located[1], located[2])
         last_sign = new.sign
-        dz_old, dlam_old = dz, dlam
-        z, lam, dz, dlam = new.z, new.lam, new.dz, new.dlam
+        z, lam, dz, dlam = new.z, new.lam, next_z, next_l
         params.append(lam)
         amps.append(measure(point))
         sols.append(point)
@@ -530,7 +563,7 @@ def continue_branch(
         if progress:
             print(f"  point {len(params):4d}: parameter {lam:.8g}, measure {amps[-1]:.6g}, "
                   f"step {ds:.3g}", file=sys.stderr)
-        angle = np.arccos(np.clip(_inner(mesh, dz_old, dlam_old, dz, dlam), -1.0, 1.0))
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
         factor = 2.0 if angle < 1e-12 else min(2.0, 0.5 * max_angle / angle)
         if int(new.out.sol.num_steps) > max_newton_steps // 2:
             factor = min(factor, 1.0)
@@ -602,7 +635,7 @@ def switch_at_branch_point(
     lam = float(point.parameter)
     z = np.asarray(sol.values)
     tz, tl = np.asarray(point.tangent_values), float(point.tangent_parameter)
-    at = eqx.tree_at(where, model, jnp.asarray(lam))
+    at = eqx.tree_at(where, model, _f64(lam))
     problem = _problem(at, where, jmesh, z, lam, tz, tl, 0.0)
     base = _correct(problem, _guess(mesh, z, lam, q, n), solver, args)
     rng = np.random.default_rng(0)

@@ -453,6 +453,7 @@ def continue_branch(
     reason = f"reached max_points = {max_points}"
     ds = step
     last_sign = None
+    jumps, jumped, last_ds = 0, False, None
     cos_max = np.cos(max_angle)
 
     def evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn):
@@ -509,14 +510,26 @@ def continue_branch(
                 print(f"    reject ds={ds:.3g} ok={new.ok} steps={int(new.out.sol.num_steps)} "
                       + (f"angle={np.arccos(min(cos, 1.0)):.3g} dist/ds={dist / ds:.3g} "
                          f"lam={new.lam:.8g}" if new.ok else ""), file=sys.stderr)
-            ds *= 0.5
-            if ds < min_step:
-                why = ("the corrector failed to converge" if not new.ok else
-                       "the tangent turned too fast or the corrector strayed from the predictor")
-                reason = (f"step size collapsed below min_step = {min_step} at parameter "
-                          f"{lam:.8g}: {why} (singular point or a too coarse mesh)")
-                break
-            continue
+            if jumps:
+                # Stepping over a singular point: try longer steps.
+                jumps -= 1
+                ds *= 2.0
+                if jumps:
+                    continue
+            else:
+                ds *= 0.5
+                if ds < min_step and last_ds is not None and not jumped:
+                    # Shrinking does not help next to a singular point where the corrector is
+                    # ill-determined: try to step over it, with the same acceptance tests.
+                    jumps, jumped, ds = 3, True, 2.0 * last_ds
+                    continue
+                if ds >= min_step:
+                    continue
+            why = ("the corrector failed to converge" if not new.ok else
+                   "the tangent turned too fast or the corrector strayed from the predictor")
+            reason = (f"step size collapsed below min_step = {min_step} at parameter "
+                      f"{lam:.8g}: {why} (singular point or a too coarse mesh)")
+            break
         point = _point(new.out.sol, n)
         if curve is not None:
             crossed, pair = self_intersection(*(np.asarray(c) for c in curve(point)))
@@ -555,6 +568,7 @@ def continue_branch(
                 else:
                     record(kind, None, index, located[1], located[2])
         last_sign = new.sign
+        jumps, jumped, last_ds = 0, False, ds
         z, lam, dz, dlam = new.z, new.lam, next_z, next_l
         params.append(lam)
         amps.append(measure(point))
@@ -664,4 +678,5 @@ def switch_at_branch_point(
             "switch_at_branch_point: the corrector fell back onto the traced branch; try a "
             "smaller amplitude.")
     point_sol = _point(out.sol, n)
-    return point_sol, new_lam, (np.asarray(out.dz), float(out.dlam))
+    # The corrector's tangent is oriented along `phi`; away from the point is along `a phi`.
+    return point_sol, new_lam, (direction * np.asarray(out.dz), direction * float(out.dlam))

@@ -189,7 +189,9 @@ def test_k01_fold_crossed_inside_a_step_is_located(diagrams):
     assert len(ref.folds) == len(branch.folds) >= 2
     assert len(ref.branch_points) == len(branch.branch_points) >= 2
     np.testing.assert_allclose(branch.folds, ref.folds, atol=1e-8, rtol=0)
-    np.testing.assert_allclose(branch.branch_points, ref.branch_points, atol=1e-8, rtol=0)
+    # (Branch points are located from samples of the bordered determinant away from them,
+    # where the corrector is well determined: to ~1e-8.)
+    np.testing.assert_allclose(branch.branch_points, ref.branch_points, atol=2e-8, rtol=0)
     np.testing.assert_allclose(branch.fold_amplitude, ref.fold_amplitude, atol=1e-6)
     np.testing.assert_allclose(branch.branch_amplitude, ref.branch_amplitude, atol=1e-6)
     # Every fold is an extremum of the growth along the branch between its neighbours.

@@ -35,9 +35,7 @@ m = 6, serial and vmapped. The last line of output is one JSON object.
 """
 
 import argparse
-import json
 import os
-import platform
 import statistics
 import time
 
@@ -45,7 +43,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
+from _harness import begin, emit, first_and_warm, load, timed
 from _scipy_rod import hermite_max_abs, make_scipy_problem
 from scipy.integrate import solve_bvp as scipy_solve_bvp
 
@@ -93,30 +91,12 @@ def scipy_measures(res):
 
 
 def time_jax(fn, *args, repeats):
-    jax.block_until_ready(fn(*args))  # warm (compiled already, but be sure)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times
+    """Warm `fn(*args)` (compiled already, but be sure), then the median of `repeats` calls."""
+    _, median, times, _ = first_and_warm(lambda: fn(*args), repeats)
+    return median, times
 
 
-def time_py(fn, repeats):
-    times = []
-    out = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times, out
-
-
-def load():
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
+time_py = timed
 
 
 def profile_jaxrod(rod, solver, guess, batch, repeats):
@@ -198,13 +178,9 @@ def main():
     ref_intervals = 1600 if quick else 3200
 
     wall0 = time.perf_counter()
-    load_start = load()
+    env = begin()  # compilation cache, banner
+    load_start = env["load_start"]
     device = jax.devices()[0]
-    print(
-        f"jaxrod {jaxrod.__version__}, jax {jax.__version__}, scipy {scipy.__version__}, "
-        f"numpy {np.__version__}, python {platform.python_version()}; device "
-        f"{device.platform}:{device.device_kind}, {os.cpu_count()} CPUs; load {load_start}"
-    )
     solver = jaxrod.LobattoIIIA()
     rod = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=STIFFNESS, growth=GROWTH)
 
@@ -217,7 +193,7 @@ def main():
     ref = jaxrod.solve_bvp(
         rod, solver, jaxrod.Guess(ref_mesh, buckled.evaluate(ref_mesh)), throw=False
     )
-    if not bool(ref.converged):
+    if not bool(ref.successful):
         raise RuntimeError(f"reference solve on {ref_intervals} intervals did not converge")
     ref_amp, ref_prof = jaxrod_measures(ref)
     print(
@@ -232,7 +208,7 @@ def main():
         rod.with_growth(GUESS_GROWTH), solver, jaxrod.Guess(mesh, buckled.evaluate(mesh)),
         throw=False,
     )
-    if not bool(pre.converged):
+    if not bool(pre.successful):
         raise RuntimeError("the gamma = 2.35 solve for the initial guess did not converge")
     guess = jaxrod.Guess(mesh, pre.values)
     guess_amp = hermite_max_abs(pre.mesh, pre.values[:, 1], pre.derivatives[:, 1])
@@ -247,7 +223,7 @@ def main():
         return jaxrod.solve_bvp(model, solver, g, throw=False)
 
     sol = jax_solve(rod, guess)
-    if not bool(sol.converged):
+    if not bool(sol.successful):
         raise RuntimeError("jaxrod did not converge on the benchmark problem")
     jax_t, _ = time_jax(jax_solve, rod, guess, repeats=jax_repeats)
     jax_amp, jax_prof = jaxrod_measures(sol)
@@ -319,7 +295,7 @@ def main():
         jax.block_until_ready(batched(ks, guess.values))
         batch_times.append(time.perf_counter() - t0)
     batch_t = statistics.median(batch_times)
-    conv = np.asarray(sols.converged)
+    conv = np.asarray(sols.successful)
     steps = np.asarray(sols.num_steps)
     amps = np.asarray(jax.vmap(jaxrod.max_deflection)(sols))
     throughput = batch / batch_t
@@ -394,7 +370,7 @@ def main():
     }
     if profile is not None:
         out["profile_ms"] = profile
-    print(json.dumps(out))
+    emit(out, env)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,8 @@ def f64(x):
 
 
 @pytest.fixture(scope="module")
-def critical():
-    return jaxrod.numerical_critical_growth(jaxrod.ExtensibleRod(length=L0, foundation_stiffness=K))
+def critical(critical_growth):
+    return critical_growth(K)  # the session's (conftest.py): L0 = 20, the default mesh
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +157,7 @@ def _scipy_rod(length, k, gamma, sol, tol=1e-8):
 
 def test_buckled_solution_matches_scipy(buckled):
     rod, sol, branch = buckled
-    assert bool(sol.converged)
+    assert bool(sol.successful)
     _, ref = _scipy_rod(L0, K, GAMMA, sol)
     assert abs(float(jaxrod.max_deflection(sol)) - ref) < 1e-6
     # Amplitude stepping walked up the supercritical branch from gamma*.

@@ -17,6 +17,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
 from .._geometry import self_intersection
+from .._results import RESULTS
 
 _DEBUG = False
 
@@ -164,7 +165,10 @@ class Branch(eqx.Module):
     (indices of the points just past each fold), `branch_points` (located parameter values where
     the determinant of the bordered Jacobian changes sign, i.e. where another branch crosses),
     `branch_amplitude`, `branch_index`, `special_points` (every located
-    [`jaxrod.SpecialPoint`][], in the order met), `reason` (why the continuation stopped),
+    [`jaxrod.SpecialPoint`][], in the order met), `result` (why the continuation stopped, a
+    [`jaxrod.RESULTS`][] item: `max_points`, `left_bounds`, `measure_exceeded` and
+    `self_intersection` are normal ends, `step_collapsed` a failure; `successful` says which),
+    `reason` (the same as a message with the figures: where and why it stopped),
     `solutions` (the [`jaxrod.Solution`][]s) and `tangents` (the unit tangent `(dz, dlam)` at
     each point).
     """
@@ -182,7 +186,18 @@ class Branch(eqx.Module):
     special_points: list
     solutions: list
     tangents: list
-    reason: str = eqx.field(static=True)
+    result: RESULTS
+    detail: str = eqx.field(static=True)
+
+    @property
+    def reason(self) -> str:
+        """Why the continuation stopped, with the figures (where, which bound)."""
+        return self.detail
+
+    @property
+    def successful(self) -> bool:
+        """Whether the branch ended normally (not by a collapsed step)."""
+        return not bool(self.result == RESULTS.step_collapsed)
 
     @property
     def branch_point_list(self) -> list:
@@ -409,7 +424,7 @@ def continue_branch(
 
     It stops on leaving `bounds` for the parameter, when `measure(solution)` (e.g.
     [`jaxrod.max_deflection`][]) exceeds `max_measure`, after `max_points`, or when the step
-    collapses below `min_step` (reported in `reason`, never silently). With
+    collapses below `min_step` (reported in `result` and `reason`, never silently). With
     `curve(solution) -> (x, y)` (e.g. [`jaxrod.shape`][] for a rod) it also stops, before
     recording it, at the first point whose planar curve crosses itself
     ([`jaxrod.self_intersection`][]): past that point the rod would pass through itself, which
@@ -451,6 +466,7 @@ def continue_branch(
     special = []
     z = np.asarray(start.values)
     reason = f"reached max_points = {max_points}"
+    result = RESULTS.max_points
     ds = step
     last_sign = None
     jumps, jumped, last_ds = 0, False, None
@@ -527,6 +543,7 @@ def continue_branch(
                     continue
             why = ("the corrector failed to converge" if not new.ok else
                    "the tangent turned too fast or the corrector strayed from the predictor")
+            result = RESULTS.step_collapsed
             reason = (f"step size collapsed below min_step = {min_step} at parameter "
                       f"{lam:.8g}: {why} (singular point or a too coarse mesh)")
             break
@@ -534,6 +551,7 @@ def continue_branch(
         if curve is not None:
             crossed, pair = self_intersection(*(np.asarray(c) for c in curve(point)))
             if crossed:
+                result = RESULTS.self_intersection
                 reason = (f"self-intersection: the curve crosses itself (segments {pair}) at "
                           f"parameter {new.lam:.8g}; stopped at the last point without contact")
                 break
@@ -583,9 +601,11 @@ def continue_branch(
             factor = min(factor, 1.0)
         ds = min(max(factor, 0.5) * ds, max_step)
         if not bounds[0] <= lam <= bounds[1]:
+            result = RESULTS.left_bounds
             reason = f"left the parameter bounds {bounds}"
             break
         if amps[-1] > max_measure:
+            result = RESULTS.measure_exceeded
             reason = f"measure exceeded max_measure = {max_measure}"
             break
     folds = [p for p in special if p.kind == "fold"]
@@ -604,7 +624,8 @@ def continue_branch(
         special_points=special,
         solutions=sols,
         tangents=tangents,
-        reason=reason,
+        result=result,
+        detail=reason,
     )
 
 

@@ -153,14 +153,21 @@ def test_continuation_that_cannot_proceed_keeps_its_points():
 
 
 @pytest.fixture(scope="module")
-def diagrams(critical_growth, normal_forms):
-    """The CLI's diagrams (branch +1, to max|y| = 3 or first self-contact) at three k."""
+def diagrams(critical_growth, normal_forms, subcritical_diagram):
+    """The CLI's diagrams (branch +1, to max|y| = 3 or first self-contact): k = 0.1 and 0.15
+    with stability; k = 0.625 without (its stability is tested on the session's diagram, to
+    max|y| = 1.3: a fold and a branch point)."""
     out = {}
     for k in (0.1, 0.15, 0.625):
         rod, critical = rod_of(k), critical_growth(k)
         out[k] = (rod, critical, jaxrod.bifurcation_diagram(
-            rod, critical=critical, normal=normal_forms(k), directions=(1,)))
+            rod, critical=critical, normal=normal_forms(k), directions=(1,),
+            stability=k != 0.625))
     return out
+
+
+def _stability_diagram(diagrams, subcritical_diagram, k):
+    return subcritical_diagram if k == 0.625 else diagrams[k][2]
 
 
 def test_k01_fold_crossed_inside_a_step_is_located(diagrams):
@@ -220,8 +227,9 @@ def _consistent_counts(diagram):
 
 
 @pytest.mark.parametrize("k", [0.1, 0.15, 0.625])
-def test_unstable_modes_change_by_one_at_each_special_point_only(diagrams, k):
-    _, _, diagram = diagrams[k]
+def test_unstable_modes_change_by_one_at_each_special_point_only(diagrams, subcritical_diagram,
+                                                                 k):
+    diagram = _stability_diagram(diagrams, subcritical_diagram, k)
     change, expected = _consistent_counts(diagram)
     assert not diagram.uncertain[1].any()
     # One special point per step at most on these branches (step control), so: the count
@@ -231,9 +239,10 @@ def test_unstable_modes_change_by_one_at_each_special_point_only(diagrams, k):
     assert (diagram.stable[1] == (diagram.unstable_modes[1] == 0)).all()
 
 
-def test_k0625_stability_exchanges_at_the_branch_points(diagrams):
-    _, _, diagram = diagrams[0.625]
+def test_k0625_stability_exchanges_at_the_branch_points(subcritical_diagram):
+    diagram = subcritical_diagram
     branch, counts = diagram.branches[1], diagram.unstable_modes[1]
+    assert len(branch.branch_index) >= 1
     # Unstable (one mode) from gamma* down to the first fold, stable after it (thesis 2.4.1),
     # and on the two sides of each branch point the counts differ by one (the issue's points
     # at gamma 5.539 and 5.705 were both marked stable).

@@ -289,8 +289,9 @@ def bifurcation_diagram(
 def plot_bifurcation_diagram(diagram: BifurcationDiagram, ax=None, *, weakly_nonlinear=True,
                              label=None):
     """Plot `±max|y|` against the growth (Figs. 2.1, 2.2): solid where stable, dashed where
-    unstable, the flat state (stable below `gamma*`, unstable above), and the weakly nonlinear
-    curves `±C1(gamma)` dotted. Returns the axes."""
+    unstable, the flat state (stable below `gamma*`, unstable above), the weakly nonlinear
+    curves `±C1(gamma)` dotted, the located folds (grey lines) and branch points (dots).
+    Returns the axes."""
     import matplotlib.pyplot as plt
 
     if ax is None:
@@ -319,6 +320,10 @@ def plot_bifurcation_diagram(diagram: BifurcationDiagram, ax=None, *, weakly_non
         ax.plot(gg, -c1, ":", color="C0", lw=1.5)
     for f in diagram.folds:
         ax.axvline(f, color="0.6", lw=0.6)
+    for direction, branch in diagram.branches.items():
+        if len(branch.branch_points):
+            ax.plot(branch.branch_points, direction * branch.branch_amplitude, "o", ms=3,
+                    color="k", label="branch points" if direction == 1 else None)
     ax.set_xlabel(r"$\gamma$")
     ax.set_ylabel(r"$\pm\|y\|$")
     return ax

@@ -417,8 +417,11 @@ def continue_branch(
     changes sign; a *branch point* is where the bordered determinant does (it does not at a
     fold). Both test functions are evaluated at every point, so a fold and a branch point in the
     same step are both found, and each is located on the family of corrected points of that
-    step (arclength `s` from its start) by a bracketing secant (Illinois) iteration to
-    `locate_tol` in the parameter. They are returned as [`jaxrod.SpecialPoint`][]s with the
+    step (arclength `s` from its start) to `locate_tol` in the parameter: a fold by a
+    bracketing secant (Illinois) iteration on the tangent's parameter component (regular at a
+    fold); a branch point, where corrected points are ill-determined, from the zero of a
+    quintic through six samples of the bordered determinant 3-9 % of the step away from it.
+    They are returned as [`jaxrod.SpecialPoint`][]s with the
     branch's `measure` there; branch points are reported, not followed (the tangent predictor
     keeps to the traced branch; see [`jaxrod.switch_at_branch_point`][] to leave it).
 

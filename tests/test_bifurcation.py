@@ -189,7 +189,9 @@ def test_k01_fold_crossed_inside_a_step_is_located(diagrams):
     # where the corrector is well determined: to ~1e-8.)
     np.testing.assert_allclose(branch.branch_points, ref.branch_points, atol=2e-8, rtol=0)
     np.testing.assert_allclose(branch.fold_amplitude, ref.fold_amplitude, atol=1e-6)
-    np.testing.assert_allclose(branch.branch_amplitude, ref.branch_amplitude, atol=1e-6)
+    # max|y| at a branch point is first-order sensitive to the null direction there, which the
+    # corrector determines least well: to ~1e-5.
+    np.testing.assert_allclose(branch.branch_amplitude, ref.branch_amplitude, atol=5e-5)
     # Every fold is an extremum of the growth along the branch between its neighbours.
     for g, i in zip(branch.folds, branch.fold_index):
         assert (branch.parameter[i - 1] - g) * (branch.parameter[i] - g) > 0

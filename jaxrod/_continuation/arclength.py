@@ -256,7 +256,7 @@ class _Trial:
         self.dlam = float(out.dlam)
         self.sign = float(out.sign_det)
         self.logdet = float(out.log_abs_det)
-        self.ok = bool(out.sol.converged)
+        self.ok = bool(out.sol.successful)
 
 
 class _At:
@@ -448,7 +448,7 @@ def continue_branch(
         locate_tol = fold_tol
     if not locate_tol > 0:
         raise ValueError(f"locate_tol must be > 0, got {locate_tol!r}.")
-    if not bool(start.converged):
+    if not bool(start.successful):
         raise ValueError("continue_branch needs a converged start solution.")
     measure = measure if measure is not None else (lambda s: float(jnp.max(jnp.abs(s.values))))
     mesh = np.asarray(start.mesh)
@@ -690,7 +690,7 @@ def switch_at_branch_point(
     a = direction * float(amplitude)
     problem = _problem(at, where, jmesh, z, lam, phi_z, phi_l, a)
     out = _correct(problem, _guess(mesh, z + a * phi_z, lam + a * phi_l, q, n), solver, args)
-    if not bool(out.sol.converged):
+    if not bool(out.sol.successful):
         raise RuntimeError(
             f"switch_at_branch_point: the corrector did not converge at amplitude {amplitude}; "
             "try a smaller amplitude or a finer mesh.")

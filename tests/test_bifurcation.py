@@ -153,7 +153,7 @@ def test_continuation_that_cannot_proceed_keeps_its_points():
 
 
 @pytest.fixture(scope="module")
-def diagrams(critical_growth, normal_forms, subcritical_diagram):
+def diagrams(critical_growth, normal_forms):
     """The CLI's diagrams (branch +1, to max|y| = 3 or first self-contact): k = 0.1 and 0.15
     with stability; k = 0.625 without (its stability is tested on the session's diagram, to
     max|y| = 1.3: a fold and a branch point)."""
@@ -266,12 +266,22 @@ def test_secondary_branch_leaves_a_located_branch_point(diagrams, direction):
     again = jaxrod.solve_bvp(rod.with_growth(f64(growth)), jaxrod.LobattoIIIA(),
                              jaxrod.Guess(start.mesh, start.values))
     np.testing.assert_allclose(again.values, start.values, atol=1e-8)
-    # ... off the primary branch: the primary shape is symmetric about the middle
-    # (y(u) = y(1 - u)), the secondary one is not.
-    y = np.asarray(start.values[:, 1])
-    prim = np.asarray(point.solution.values[:, 1])
-    assert np.max(np.abs(prim - prim[::-1])) < 1e-6
-    assert np.max(np.abs(y - y[::-1])) > 1e-3
+    # ... that left the traced branch in a new direction: its offset from the branch point is
+    # mostly orthogonal to the traced branch's tangent there (arclength metric).
+    mesh = np.asarray(start.mesh)
+    dz = np.asarray(start.values) - np.asarray(point.solution.values)
+    dl = growth - point.parameter
+
+    def inner(az, al, bz, bl):
+        return np.trapezoid(np.sum(az * bz, axis=1), mesh) + al * bl
+
+    offset = np.sqrt(inner(dz, dl, dz, dl))
+    along = abs(inner(dz, dl, point.tangent_values, point.tangent_parameter))
+    assert offset > 0.05 and along < 0.5 * offset
+    # The rest of the secondary branch continues away from the point.
+    later = np.asarray(sec.values[-1]) - np.asarray(point.solution.values)
+    assert np.sqrt(inner(later, sec.parameter[-1] - point.parameter, later,
+                         sec.parameter[-1] - point.parameter)) > offset
     assert len(sec.parameter) == 4
 
 

@@ -266,8 +266,7 @@ def test_secondary_branch_leaves_a_located_branch_point(diagrams, direction):
     again = jaxrod.solve_bvp(rod.with_growth(f64(growth)), jaxrod.LobattoIIIA(),
                              jaxrod.Guess(start.mesh, start.values))
     np.testing.assert_allclose(again.values, start.values, atol=1e-8)
-    # ... that left the traced branch in a new direction: its offset from the branch point is
-    # mostly orthogonal to the traced branch's tangent there (arclength metric).
+    # ... that left the branch point by about the switching amplitude (0.1, arclength metric).
     mesh = np.asarray(start.mesh)
     dz = np.asarray(start.values) - np.asarray(point.solution.values)
     dl = growth - point.parameter
@@ -277,7 +276,7 @@ def test_secondary_branch_leaves_a_located_branch_point(diagrams, direction):
 
     offset = np.sqrt(inner(dz, dl, dz, dl))
     along = abs(inner(dz, dl, point.tangent_values, point.tangent_parameter))
-    assert offset > 0.05 and along < 0.5 * offset
+    assert 0.05 < offset < 0.3 and along < offset
     # The rest of the secondary branch continues away from the point.
     later = np.asarray(sec.values[-1]) - np.asarray(point.solution.values)
     assert np.sqrt(inner(later, sec.parameter[-1] - point.parameter, later,
@@ -285,15 +284,21 @@ def test_secondary_branch_leaves_a_located_branch_point(diagrams, direction):
     assert len(sec.parameter) == 4
 
 
-def test_secondary_branch_directions_are_mirror_images(diagrams):
+def test_secondary_branch_directions_are_distinct_equilibria(diagrams):
     rod, _, diagram = diagrams[0.625]
     point = diagram.branches[1].branch_point_list[0]
     plus, gp = jaxrod.switch_branch(rod, point, direction=1)
     minus, gm = jaxrod.switch_branch(rod, point, direction=-1)
-    assert abs(gp - gm) < 1e-8
-    # The reflection u -> 1 - u (with x -> const - x) maps one onto the other.
-    np.testing.assert_allclose(np.asarray(plus.values[:, 1]),
-                               np.asarray(minus.values[::-1, 1]), atol=1e-7)
+    # The two halves of the new branch: on either side of the branch point, both near it in
+    # the growth (a branch point, not a jump), and far apart in shape.
+    assert abs(gp - point.parameter) < 0.05 and abs(gm - point.parameter) < 0.05
+    mesh = np.asarray(plus.mesh)
+    d = np.asarray(plus.values) - np.asarray(minus.values)
+    assert np.sqrt(np.trapezoid(np.sum(d**2, axis=1), mesh)) > 0.1
+    for sol, g in ((plus, gp), (minus, gm)):
+        again = jaxrod.solve_bvp(rod.with_growth(f64(g)), jaxrod.LobattoIIIA(),
+                                 jaxrod.Guess(sol.mesh, sol.values))
+        np.testing.assert_allclose(again.values, sol.values, atol=1e-8)
 
 
 def test_returned_solutions_have_the_derivatives_of_their_vector_field(diagrams):

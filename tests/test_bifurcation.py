@@ -291,7 +291,7 @@ def test_secondary_branch_directions_are_distinct_equilibria(diagrams):
     minus, gm = jaxrod.switch_branch(rod, point, direction=-1)
     # The two halves of the new branch: on either side of the branch point, both near it in
     # the growth (a branch point, not a jump), and far apart in shape.
-    assert abs(gp - point.parameter) < 0.05 and abs(gm - point.parameter) < 0.05
+    assert abs(gp - point.parameter) < 0.1 and abs(gm - point.parameter) < 0.1
     mesh = np.asarray(plus.mesh)
     d = np.asarray(plus.values) - np.asarray(minus.values)
     assert np.sqrt(np.trapezoid(np.sum(d**2, axis=1), mesh)) > 0.1

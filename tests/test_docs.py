@@ -1,0 +1,188 @@
+"""The documentation's generated parts: API and CLI reference pages, and the thesis gallery.
+
+- Every public name of `jaxrod` and `jaxrod.internal` gets an API entry, and every subcommand of
+  `jaxrod.internal.build_parser()` a CLI section (`docs/hooks.py`, which `mkdocs build` runs).
+- The gallery's custom foundation is what it says: with `sign = +1` exactly jaxrod's
+  `ViscoelasticFoundation` / `RemodellingFoundation`, with `sign = -1` a stress that grows at a
+  fixed displacement (the author's sign), checked against the closed-form solution of its ODE.
+- `docs/gallery/make_gallery.py --quick` runs end to end: every thesis figure of Chapters 2-4 has
+  an entry with a status, an image where implemented, and the discrepancies of issue 15 come out
+  as stated (Chapter 2 stability by the dynamic test, Fig. 4.17's bimodality, the viscoelastic
+  sign, Fig. 3.15's sigma_b claim).
+
+The quick gallery is generated once per test session (shared across xdist workers through a
+file lock) by the `quick_gallery` fixture, which `test_docs_site.py` reuses.
+"""
+
+import fcntl
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrod
+import jaxrod.internal
+
+ROOT = Path(__file__).resolve().parent.parent
+GALLERY_SCRIPT = ROOT / "docs" / "gallery" / "make_gallery.py"
+GALLERY_TIMEOUT = 900  # seconds; the quick gallery takes about 2-4 minutes on 2 cores
+
+
+def load(path, name):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def hooks():
+    pytest.importorskip("mkdocs")
+    return load(ROOT / "docs" / "hooks.py", "jaxrod_docs_hooks")
+
+
+@pytest.fixture(scope="module")
+def gallery_module():
+    return load(GALLERY_SCRIPT, "jaxrod_docs_gallery")
+
+
+@pytest.fixture(scope="session")
+def quick_gallery(tmp_path_factory):
+    """`make_gallery.py --quick` output directory, generated once per session."""
+    shared = tmp_path_factory.getbasetemp().parent  # common to all xdist workers
+    out = shared / "docs-quick-gallery"
+    with open(shared / "docs-quick-gallery.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "gallery.json").is_file():
+            proc = subprocess.run(
+                [sys.executable, str(GALLERY_SCRIPT), "--quick", "--out", str(out)],
+                cwd=ROOT, capture_output=True, text=True, timeout=GALLERY_TIMEOUT,
+                env={**os.environ, "MPLBACKEND": "Agg"},
+            )
+            assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+    return out
+
+
+def test_api_pages_cover_every_public_name(hooks):
+    pages = hooks.api_pages()
+    text = "\n".join(pages.values())
+    public = [n for n in dir(jaxrod) if not n.startswith("_") and n != "internal"]
+    public = [n for n in public if not isinstance(getattr(jaxrod, n), type(jaxrod))]
+    missing = [n for n in public if f"::: jaxrod.{n}\n" not in text]
+    assert not missing, missing
+    internal = [n for n in dir(jaxrod.internal) if not n.startswith("_")
+                and not isinstance(getattr(jaxrod.internal, n), type(jaxrod))]
+    assert internal and all(f"::: jaxrod.internal.{n}\n" in pages["api/internal.md"]
+                            for n in internal)
+    # Only public paths: mkdocstrings never points at a private module.
+    assert "::: jaxrod._" not in text
+
+
+def test_cli_page_covers_every_subcommand(hooks):
+    page = hooks.cli_page()
+    parser = jaxrod.internal.build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    assert sub.choices
+    for name, p in sub.choices.items():
+        assert f"## `jaxrod {name}`" in page
+        assert p.format_help().splitlines()[0].split()[-1] in page
+
+
+def test_gallery_foundation_sign(gallery_module):
+    g = gallery_module
+    s0 = jnp.asarray(0.3)
+    r = jnp.array([0.32, -0.05])
+    q = jnp.array([1.5, -2.0])
+    k, beta, nu = 868.0, 0.5, 0.1
+    # sign = +1, rho = 0: exactly jaxrod's viscoelastic foundation (3.16).
+    ours = g.GalleryFoundation(k=k, beta=beta, nu=nu)
+    lib = jaxrod.ViscoelasticFoundation(beta, nu, k)
+    state = jnp.concatenate([q, jnp.stack([s0, 0.0 * s0])])
+    np.testing.assert_allclose(ours.tension(s0, r, state), lib.tension(s0, r, q), rtol=1e-14)
+    np.testing.assert_allclose(ours.rate(s0, r, state)[:2], lib.rate(s0, r, q), rtol=1e-14)
+    # beta = 0: exactly the remodelling foundation.
+    p = jnp.array([0.31, -0.01])
+    rem = g.GalleryFoundation(k=k, rho=10.0)
+    lib_r = jaxrod.RemodellingFoundation(10.0, k)
+    st = jnp.concatenate([jnp.zeros(2), p])
+    np.testing.assert_allclose(rem.tension(s0, r, st), lib_r.tension(s0, r, p), rtol=1e-14)
+    np.testing.assert_allclose(rem.rate(s0, r, st)[2:], lib_r.rate(s0, r, p), rtol=1e-14)
+    # At a fixed displacement D, sigma_dot = -sign beta nu sigma + beta (1 - beta) nu k D, so
+    # sigma(t) = s_inf + (k D - s_inf) exp(-sign beta nu t) with s_inf = sign (1 - beta) k D:
+    # (3.16) relaxes to (1 - beta) k D, the author's sign grows without bound.
+    d = 0.01
+    for sign in (1.0, -1.0):
+        f = g.GalleryFoundation(k=k, beta=beta, nu=nu, sign=sign)
+        x = jnp.array([0.0, 0.0, 0.0, 0.0])  # Q_x, Q_y, p_x, p_y; r = (0, d)
+        rr = jnp.array([0.0, d])
+        t, dt = 0.0, 1e-3
+        for _ in range(5000):  # RK4 to t = 5
+            k1 = f.rate(s0, rr, x)
+            k2 = f.rate(s0, rr, x + 0.5 * dt * k1)
+            k3 = f.rate(s0, rr, x + 0.5 * dt * k2)
+            k4 = f.rate(s0, rr, x + dt * k3)
+            x = x + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+            t += dt
+        s_inf = sign * (1 - beta) * k * d
+        exact = s_inf + (k * d - s_inf) * np.exp(-sign * beta * nu * t)
+        np.testing.assert_allclose(float(f.tension(s0, rr, x)[1]), exact, rtol=1e-9)
+        assert (exact < k * d) if sign > 0 else (exact > k * d)
+
+
+EXPECTED = ([f"2.{i}" for i in range(1, 11)] + [f"3.{i}" for i in range(7, 23)]
+            + [f"4.{i}" for i in range(3, 18)])
+
+
+def test_quick_gallery(quick_gallery):
+    data = json.loads((quick_gallery / "gallery.json").read_text())
+    records = {r["figure"]: r for r in data["entries"]}
+    assert sorted(records, key=EXPECTED.index) == EXPECTED
+    for fig, r in records.items():
+        assert r["status"] in ("reproduced", "reproduced with a stated difference",
+                               "not reproduced"), r
+        assert r["reason"]
+        assert "computation failed" not in r["reason"], (fig, r["reason"])
+        if fig in ("3.18", "3.19", "3.20", "3.21"):
+            assert r["status"] == "not reproduced"
+            assert r["reason"] == "self-contact not yet implemented"
+            continue
+        assert r["image"] and (quick_gallery / r["image"]).stat().st_size > 1000, fig
+    page = (quick_gallery / "index.md").read_text()
+    assert page.count("**Status:**") == len(EXPECTED)
+
+    # Fig. 4.17: k = 10 is not bimodal by (4.61), k = 1000 is.
+    n417 = records["4.17"]["numbers"]
+    assert not n417["k = 10"]["bimodal"] and n417["k = 1000"]["bimodal"]
+    assert 10 < n417["k = 10"]["k_c(rho = 1)"] < 1000
+    # Viscoelastic sign: (3.16) deepens after growth stops; the author's sign makes the
+    # small-nu rod shallower with a higher peak.
+    n38 = records["3.8"]["numbers"]
+    lib, author = n38["(3.16) $\\nu$ = 0.01"], n38["author's sign, $\\nu$ = 0.01"]
+    assert lib["depth(2)"] >= lib["depth(1)"] - 1e-4
+    assert author["depth(2)"] < author["depth(1)"] and author["peak(2)"] > author["peak(1)"]
+    # Fig. 3.15: sigma_b = 0.24 does not give a larger N than 0.08 at b = 0.5.
+    n315 = records["3.15"]["numbers"]
+    assert n315["sigma_b 0.24"]["b 0.5"]["N"] <= n315["sigma_b 0.08"]["b 0.5"]["N"]
+
+
+def test_quick_gallery_chapter2_stability(quick_gallery):
+    """The dynamic test (A.4) confirms the Chapter 2 stability discrepancies."""
+    st = json.loads((quick_gallery / "gallery.json").read_text())["stability"]
+    k15 = st["k = 0.15"]
+    bp = k15["branch points"]
+    assert any(abs(p - 2.2786) < 0.01 for p in bp) and any(abs(p - 2.666) < 0.02 for p in bp)
+    marks = {round(p["gamma"], 1): p["stable"] for p in k15["dynamic test"]}
+    assert [marks[g] for g in sorted(marks)] == [True, False, True]  # 2.1, 2.45, 2.9
+    k625 = st["k = 0.625"]
+    assert any(abs(f - 4.3133) < 0.01 for f in k625["folds"])
+    assert any(abs(p - 4.439) < 0.02 for p in k625["branch points"])
+    before, after = k625["dynamic test"]
+    assert before["gamma"] < 4.439 < after["gamma"]
+    assert before["stable"] and not after["stable"]

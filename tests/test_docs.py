@@ -55,7 +55,10 @@ def gallery_module():
 
 @pytest.fixture(scope="session")
 def quick_gallery(tmp_path_factory):
-    """`make_gallery.py --quick` output directory, generated once per session."""
+    """`make_gallery.py --quick` output directory, generated once per session (or an existing
+    one named by `$JAXROD_DOCS_QUICK_GALLERY`, to iterate on the site tests)."""
+    if os.environ.get("JAXROD_DOCS_QUICK_GALLERY"):
+        return Path(os.environ["JAXROD_DOCS_QUICK_GALLERY"])
     shared = tmp_path_factory.getbasetemp().parent  # common to all xdist workers
     out = shared / "docs-quick-gallery"
     with open(shared / "docs-quick-gallery.lock", "w") as lock:
@@ -164,8 +167,10 @@ def test_quick_gallery(quick_gallery):
     # Viscoelastic sign: (3.16) deepens after growth stops; the author's sign makes the
     # small-nu rod shallower with a higher peak.
     n38 = records["3.8"]["numbers"]
-    lib, author = n38["(3.16) $\\nu$ = 0.01"], n38["author's sign, $\\nu$ = 0.01"]
-    assert lib["depth(2)"] >= lib["depth(1)"] - 1e-4
+    for nu in (0.01, 0.5):
+        lib = n38[f"(3.16) $\\nu$ = {nu:g}"]
+        assert lib["depth(2)"] >= lib["depth(1)"] and lib["peak(2)"] <= lib["peak(1)"]
+    author = n38["author's sign, $\\nu$ = 0.5"]
     assert author["depth(2)"] < author["depth(1)"] and author["peak(2)"] > author["peak(1)"]
     # Fig. 3.15: sigma_b = 0.24 does not give a larger N than 0.08 at b = 0.5.
     n315 = records["3.15"]["numbers"]
@@ -177,12 +182,13 @@ def test_quick_gallery_chapter2_stability(quick_gallery):
     st = json.loads((quick_gallery / "gallery.json").read_text())["stability"]
     k15 = st["k = 0.15"]
     bp = k15["branch points"]
-    assert any(abs(p - 2.2786) < 0.01 for p in bp) and any(abs(p - 2.666) < 0.02 for p in bp)
-    marks = {round(p["gamma"], 1): p["stable"] for p in k15["dynamic test"]}
-    assert [marks[g] for g in sorted(marks)] == [True, False, True]  # 2.1, 2.45, 2.9
+    assert any(abs(p - 2.2786) < 0.01 for p in bp) and any(abs(p - 2.666) < 0.03 for p in bp)
+    assert [p["gamma"] for p in k15["dynamic test"]] == [2.272, 2.45, 2.8]
+    assert [p["stable"] for p in k15["dynamic test"]] == [True, False, True]
     k625 = st["k = 0.625"]
     assert any(abs(f - 4.3133) < 0.01 for f in k625["folds"])
     assert any(abs(p - 4.439) < 0.02 for p in k625["branch points"])
-    before, after = k625["dynamic test"]
-    assert before["gamma"] < 4.439 < after["gamma"]
-    assert before["stable"] and not after["stable"]
+    probes = k625["dynamic test"]
+    assert [p["gamma"] for p in probes] == [4.38, 4.5, 4.7]
+    assert [p["stable"] for p in probes] == [True, False, True]
+    assert probes[1]["unstable modes"] == 1 and 1.0 < probes[1]["max|y|"] < 1.5

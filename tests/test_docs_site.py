@@ -26,7 +26,6 @@ import urllib.parse
 from pathlib import Path
 
 import pytest
-
 from test_docs import ROOT, quick_gallery  # noqa: F401  (the shared session fixture)
 
 pytest.importorskip("mkdocs")
@@ -164,9 +163,12 @@ def test_search_finds_solve_bvp(browser, served):
     from selenium.webdriver.support.ui import WebDriverWait
 
     browser.get(served)
-    browser.find_element(By.CSS_SELECTOR, "label.md-search__icon, label[for='__search']").click()
+    # Open the search dialog as a user would (the header's search field, or its toggle on a
+    # narrow screen), then type into the box.
+    browser.execute_script("document.getElementById('__search').click();")
     box = WebDriverWait(browser, 20).until(
         ec.element_to_be_clickable((By.CSS_SELECTOR, "input.md-search__input")))
+    box.click()
     box.send_keys("solve_bvp")
 
     def results(driver):

@@ -21,6 +21,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import re
 import sys
 import textwrap
 import time
@@ -137,7 +138,7 @@ def diagram(k, length, max_amplitude, stability=True):
     normal = jaxrod.normal_form(rod, critical=crit, num_intervals=ni())
     diag = jaxrod.bifurcation_diagram(
         rod, critical=crit, normal=normal, max_amplitude=max_amplitude, directions=(1, -1),
-        stability=stability, stability_intervals=size(32, 80), num_intervals=ni())
+        stability=stability, stability_intervals=STABILITY_INTERVALS, num_intervals=ni())
     return rod, crit, normal, diag
 
 
@@ -189,7 +190,7 @@ def describe_diagram(label, k, length, diag):
 @entry("2.1", "Bifurcation diagrams for varying foundation stiffness", "02_post_buckling §1")
 def fig_2_1():
     ks = size([0.15, 0.625], [1e-3, 0.15, 0.375, 0.625])
-    amp = size(1.6, 2.2)
+    amp = 2.2
     cases = [("abcd"[[1e-3, 0.15, 0.375, 0.625].index(k)], k, L0, diagram(k, L0, amp)[3])
              for k in ks]
     numbers = {c[0]: describe_diagram(c[0], c[1], c[2], c[3]) for c in cases}
@@ -203,7 +204,7 @@ def fig_2_1():
         f"discrepancy below (k = 0.15 loses stability between two secondary branch points; "
         f"k = 0.625 loses it again after its fold).",
         {"L0": L0, "k": ks, "max|y|": amp, "intervals": ni(),
-         "stability intervals": size(32, 80)},
+         "stability intervals": STABILITY_INTERVALS},
         numbers, fig)
 
 
@@ -1397,20 +1398,32 @@ def fig_4_17():
 # ---------------------------------------------------------------------------------------------
 
 
+STABILITY_INTERVALS = 80  # the dynamic test (A.4) needs >= 80 intervals near k = 0.625's
+# secondary branch points (at 40 its smallest eigenvalue, -6e-4, comes out positive)
+
+
 def stability_claims():
-    """The Chapter 2 stability claims, checked with the independent dynamic test (A.4)."""
+    """The Chapter 2 stability claims, checked with the independent dynamic test (A.4): solve
+    the rod at prescribed growths on the primary branch (after its first fold, if any) and run
+    [`jaxrod.dynamic_stability`][] there."""
     out = {}
-    for k, amp, probes in ((0.15, 1.6, (2.1, 2.45, 2.9)), (0.625, 1.6, (4.40, 4.47))):
-        rod, _, _, diag = diagram(k, L0, amp)
+    for k, probes in ((0.15, (2.272, 2.45, 2.8)), (0.625, (4.38, 4.5, 4.7))):
+        rod, _, _, diag = diagram(k, L0, 2.2)
         b = diag.branches[1]
+        par = np.asarray(b.parameter)
+        first = int(b.fold_index[0]) if len(b.fold_index) else 0
         rows = []
         for g in probes:
-            i = int(np.argmin(np.abs(np.asarray(b.parameter) - g)))
-            r = make_rod(k, growth=float(b.parameter[i]))
-            st = jaxrod.dynamic_stability(r, b.solutions[i], num_intervals=size(40, 100))
-            rows.append({"gamma": round(float(b.parameter[i]), 4),
-                         "max|y|": round(float(abs(b.amplitude[i])), 3),
-                         "stable": bool(st.stable), "unstable modes": int(st.unstable_modes)})
+            i = first + int(np.argmin(np.abs(par[first:] - g)))
+            r = make_rod(k, growth=g)
+            sol = solve_at(r, b.solutions[i])
+            if sol is None:
+                rows.append({"gamma": g, "converged": False})
+                continue
+            st = jaxrod.dynamic_stability(r, sol, num_intervals=size(80, 120))
+            rows.append({"gamma": g, "max|y|": round(float(max_deflection(sol)), 3),
+                         "stable": bool(st.stable), "unstable modes": int(st.unstable_modes),
+                         "smallest sigma^2": float(np.asarray(st.eigenvalues)[0])})
         out[f"k = {k:g}"] = {"branch points": [round(float(p), 4) for p in b.branch_points],
                              "folds": [round(float(f), 4) for f in b.folds],
                              "dynamic test": rows}
@@ -1472,8 +1485,18 @@ def run_entries(entries, out):
     return records
 
 
-STATUS_BADGE = {REPRODUCED: "✅ reproduced", DIFFERENCE: "🟡 reproduced with a stated difference",
-                NOT_REPRODUCED: "❌ not reproduced"}
+STATUS_BADGE = {REPRODUCED: "reproduced", DIFFERENCE: "reproduced with a stated difference",
+                NOT_REPRODUCED: "**not reproduced**"}
+
+
+def md(text):
+    # Plain text into Markdown: `*` (as in gamma*) is not emphasis here.
+    return str(text).replace("*", "\\*")
+
+
+def first_sentence(text):
+    parts = re.split(r"(?<!Fig)(?<!Figs)(?<!e\.g)\. (?=[A-Z(])", text, maxsplit=1)
+    return parts[0].rstrip(".") + "."
 
 
 def write_page(records, discrepancies, out, quick, seconds):
@@ -1491,17 +1514,17 @@ def write_page(records, discrepancies, out, quick, seconds):
     for r in records:
         anchor = "fig-" + r["figure"].replace(".", "-")
         lines.append(f"| [{r['figure']}](#{anchor}) | {STATUS_BADGE[r['status']]} | "
-                     f"{r['reason'].split('. ')[0].replace('|', '/')} |")
+                     f"{md(first_sentence(r['reason'])).replace('|', '/')} |")
     lines += ["", "## Discrepancies with the thesis", ""] + discrepancies + [""]
     source = {e.figure: e.func for e in ENTRIES if e.func is not None}
     for r in records:
         anchor = "fig-" + r["figure"].replace(".", "-")
-        lines += [f"## Fig. {r['figure']}: {r['title']} {{#{anchor}}}", ""]
-        lines += [f"**Status:** {STATUS_BADGE[r['status']]}. {r['reason']}", ""]
+        lines += [f"## Fig. {r['figure']}: {md(r['title'])} {{#{anchor}}}", ""]
+        lines += [f"**Status:** {STATUS_BADGE[r['status']]}. {md(r['reason'])}", ""]
         if r["image"]:
             lines += [f"![Fig. {r['figure']} computed by jaxrod]({r['image']})", ""]
         if r["params"]:
-            lines += ["**Parameters:** " + "; ".join(f"`{k}` = {fmt(v)}"
+            lines += ["**Parameters:** " + "; ".join(f"`{k}` = {md(fmt(v))}"
                                                     for k, v in r["params"].items()), ""]
         if r["numbers"]:
             lines += ["??? note \"Numbers computed by jaxrod\"", "",
@@ -1549,6 +1572,11 @@ def discrepancy_text(records, stability):
         "anchored below the rod; that part is not modelled here). The gallery's "
         "`GalleryFoundation(sign=-1)` (a custom `jaxrod.AbstractFoundation`, not a library "
         f"default) reproduces that behaviour. Depths D_a and peaks P_a at t = 1 -> 2: {rows}.",
+        "", "The flipped sign is not a full explanation either: it acts during growth too, so "
+        "with it a larger nu gives a *shallower* rod already at t = 1 (D_a(1) above), where the "
+        "thesis has larger nu deeper; and its effect after growth grows with nu (rate beta nu), "
+        "where the thesis's change is largest for small nu. The rest-length-6 springs, not "
+        "modelled here, may account for the rest.",
         "", "**Which is physical:** (3.16) as written. A standard linear solid at a fixed "
         "displacement relaxes its stress; a stress that grows exponentially at a fixed "
         "displacement violates the dissipation inequality (the dashpot would supply energy).",
@@ -1571,7 +1599,7 @@ def discrepancy_text(records, stability):
             f"By (4.61) bimodality at rho = 1 needs k > k_c = {k17['k_c(rho = 1)']}: k = 10 "
             f"gives bimodal = {k17['bimodal']} (max of g at s = {k17['s at max g']}), k = 1000 "
             f"gives bimodal = {k1000['bimodal']} (max of g at s = {k1000['s at max g']}). "
-            "The gallery uses k = 1000 (mu = 10, n* = -0.5, n0 = -0.55).", ""]
+            "The gallery uses k = 1000 (mu = 10, n\\* = -0.5, n0 = -0.55).", ""]
     w = num("3.14", "remodelling rho=10 lagrangian")
     if w:
         w1 = num("3.14", "remodelling rho=1 lagrangian") or {}
@@ -1594,18 +1622,36 @@ def discrepancy_text(records, stability):
                  f"{pairs}.", ""]
     rows = []
     for case, d in stability.items():
-        probes = ", ".join(f"gamma = {p['gamma']} (max|y| = {p['max|y|']}): "
-                           f"{'stable' if p['stable'] else 'unstable'}"
-                           f" ({p['unstable modes']} unstable modes)" for p in d["dynamic test"])
+        probes = ", ".join(f"gamma = {p['gamma']} (max|y| = {p.get('max|y|')}): "
+                           f"{'stable' if p.get('stable') else 'unstable'}"
+                           f" ({p.get('unstable modes')} unstable modes)"
+                           for p in d["dynamic test"])
         rows.append(f"- {case}: secondary branch points at gamma = {fmt(d['branch points'])}; "
                     f"folds at {fmt(d['folds'])}; dynamic test (A.4): {probes}.")
+
+    def pattern(case):
+        return [p.get("stable") for p in stability.get(case, {}).get("dynamic test", [])]
+
+    confirmed = pattern("k = 0.15") == [True, False, True]
+    confirmed_625 = pattern("k = 0.625")[:2] == [True, False]
     text += ["### Chapter 2 stability (Fig. 2.1)", "",
              "The thesis says supercritical branches are stable and shows the k = 0.625 branch "
              "stable after its fold up to max|y| of about 1.5. The independent dynamic test "
-             "[`jaxrod.dynamic_stability`][] at points of the continued branches:", ""] + rows + [
-        "", "So the k = 0.15 primary branch loses stability between its secondary branch points "
-        "(about 2.2786 and 2.666) and regains it after, and the k = 0.625 branch, stable after "
-        "its fold at 4.3133, loses stability again at the secondary branch point near 4.439.",
+             "[`jaxrod.dynamic_stability`][] (Richardson-extrapolated, "
+             f"{size(80, 120)} intervals) at prescribed growths on the primary branches:", ""]
+    text += rows + [""]
+    text += [
+        ("**Confirmed:** the k = 0.15 primary branch is stable just above gamma\\*, loses "
+         "stability between its secondary branch points (about 2.2786 and 2.666) and regains "
+         "it after." if confirmed else "**Not confirmed** for k = 0.15 at this resolution."),
+        "",
+        ("**Confirmed:** the k = 0.625 branch, stable after its fold at 4.3133, loses "
+         "stability again at the secondary branch point near 4.439 (one unstable mode, with a "
+         "small negative sigma^2), and regains it near the next one (about 4.64), i.e. it is "
+         "unstable for max|y| between about 1.18 and 1.37, where the thesis shows it stable. "
+         "With only 40 intervals the dynamic test misses this (its smallest eigenvalue, about "
+         "-6e-4, comes out positive)." if confirmed_625
+         else "**Not confirmed** for k = 0.625 at this resolution."),
         ""]
     return text
 

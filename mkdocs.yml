@@ -1,7 +1,5 @@
 site_name: jaxrod
 site_description: Differentiable simulation of growing elastic rods in JAX
-repo_url: https://github.com/jaxrod/jaxrod
-edit_uri: ""
 strict: true
 
 theme:

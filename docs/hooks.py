@@ -15,7 +15,8 @@ Nothing here is hand-copied from the code:
   with their stored outputs. The notebooks are committed without outputs; with
   `JAXROD_DOCS_EXECUTE_NOTEBOOKS=1` each one is first executed at reduced size
   (`JAXROD_NOTEBOOK_FAST=1`) into `build/docs-notebooks/` (cached by content hash) and the
-  executed copy is rendered, figures included.
+  executed copy is rendered, with each figure shown where the notebook saves it (the notebooks
+  close their figures unshown at reduced size).
 """
 
 from __future__ import annotations
@@ -172,6 +173,23 @@ def gallery_files(config) -> list[File]:
     ]
 
 
+# Run first in each executed copy, then removed: the notebooks save their figures to files and,
+# at reduced size, close them without showing them; this shows each figure where it is saved.
+SHOW_SAVED_FIGURES = """\
+import io as _io
+import matplotlib.figure as _mpl_figure
+from IPython.display import Image as _Image, display as _display
+_savefig = _mpl_figure.Figure.savefig
+def _savefig_and_show(self, *args, **kwargs):
+    out = _savefig(self, *args, **kwargs)
+    buffer = _io.BytesIO()
+    _savefig(self, buffer, format="png", dpi=80, bbox_inches="tight")
+    _display(_Image(buffer.getvalue()))
+    return out
+_mpl_figure.Figure.savefig = _savefig_and_show
+"""
+
+
 def _execute_notebook(path: Path, out_dir: Path) -> None:
     """Execute `path` at reduced size into `out_dir/notebooks/` (cached by its content)."""
     import nbclient
@@ -195,9 +213,11 @@ def _execute_notebook(path: Path, out_dir: Path) -> None:
         os.environ["JAXROD_FIGURES"] = str(Path(tmp) / "figures")
         try:
             nb = nbformat.read(path, as_version=4)
+            nb.cells.insert(0, nbformat.v4.new_code_cell(SHOW_SAVED_FIGURES))
             log.info("executing %s at reduced size (JAXROD_NOTEBOOK_FAST=1)", path.name)
             nbclient.NotebookClient(nb, kernel_name="jaxrod-docs", timeout=1200,
                                     resources={"metadata": {"path": str(path.parent)}}).execute()
+            del nb.cells[0]
         finally:
             os.environ.clear()
             os.environ.update(old)

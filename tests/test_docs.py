@@ -192,3 +192,26 @@ def test_quick_gallery_chapter2_stability(quick_gallery):
     assert [p["gamma"] for p in probes] == [4.38, 4.5, 4.7]
     assert [p["stable"] for p in probes] == [True, False, True]
     assert probes[1]["unstable modes"] == 1 and 1.0 < probes[1]["max|y|"] < 1.5
+
+
+def test_notebook_execution_for_docs(hooks, tmp_path):
+    """`JAXROD_DOCS_EXECUTE_NOTEBOOKS=1` renders executed copies: outputs (figures) stored,
+    cached by content, the source notebook untouched."""
+    nbformat = pytest.importorskip("nbformat")
+    pytest.importorskip("nbclient")
+    src = tmp_path / "nb" / "tiny.ipynb"
+    src.parent.mkdir()
+    code = ("import os\nimport matplotlib.pyplot as plt\n"
+            "print(os.environ['JAXROD_NOTEBOOK_FAST'])\nfig, ax = plt.subplots()\n"
+            "ax.plot([0, 1], [1, 0])\nfig.savefig('tiny.png')\nplt.close(fig)")
+    nbformat.write(nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(code)]), src)
+    hooks._execute_notebook(src, tmp_path / "out")
+    out = nbformat.read(tmp_path / "out" / "notebooks" / "tiny.ipynb", as_version=4)
+    assert len(out.cells) == 1  # the figure-showing cell is not rendered
+    outputs = out.cells[0].outputs
+    assert any(o.get("text", "").strip() == "1" for o in outputs)
+    assert any("image/png" in o.get("data", {}) for o in outputs)
+    assert not nbformat.read(src, as_version=4).cells[0].outputs
+    stamp = (tmp_path / "out" / "notebooks" / "tiny.sha256").stat().st_mtime
+    hooks._execute_notebook(src, tmp_path / "out")  # cached: not executed again
+    assert (tmp_path / "out" / "notebooks" / "tiny.sha256").stat().st_mtime == stamp

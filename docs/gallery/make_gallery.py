@@ -21,13 +21,19 @@ import dataclasses
 import functools
 import inspect
 import json
+import os
 import re
 import sys
 import textwrap
 import time
 from pathlib import Path
 
-import matplotlib
+# The gallery's time is mostly XLA compilation of many small programs: compile without LLVM
+# optimisation (as tests/conftest.py does; same IEEE arithmetic) unless XLA_FLAGS says otherwise.
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import equinox as eqx  # noqa: E402
@@ -94,7 +100,7 @@ SOLVER = jaxrod.LobattoIIIA()
 
 
 def ni():
-    return size(48, 200)  # collocation intervals of every Chapter 2 solve
+    return size(48, 120)  # collocation intervals of every Chapter 2 solve
 
 
 def mesh():

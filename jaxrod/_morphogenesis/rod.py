@@ -1,4 +1,4 @@
-"""The Chapter 3 growing inextensible rod: quasi-static morphogenesis (MODEL.md section 2).
+"""The Chapter 3 growing inextensible rod: quasi-static morphogenesis (thesis Sections 3.2-3.3).
 
 The reference domain is `S0 in [1 - L_mu, L_mu]` (`L_mu = 1`, the whole `[0, 1]`, without
 sloughing), mapped onto the BVP coordinate `u in [0, 1]` by `S0 = 1 - L_mu + (2 L_mu - 1) u`.
@@ -13,7 +13,7 @@ The unknowns are `z = (x, y, theta, n_x, n_y, m)`:
 `E_b(S0, s, l)` ([`jaxrod.AbstractStiffness`][]). The slow state ([`jaxrod.MorphoState`][], on
 the `2 N + 1` mesh nodes and interval midpoints of `[0, 1]`) evolves by
 
-    gamma_dot = growth law ([`jaxrod.AbstractGrowth`][]; default uniform, gamma_dot = 1),
+    gamma_dot = growth law ([`jaxrod.AbstractGrowthLaw2D`][]; default uniform, gamma_dot = 1),
     kappa_hat_dot = chi (theta' / gamma - kappa_hat) = chi m / E_b                    (3.23)
     A_dot = a - (gamma_dot / gamma) A                                                 (3.29)
     L_mu_dot = -(mu_dot - int_outside gamma_dot) / (gamma(1 - L_mu) + gamma(L_mu))    (3.28)
@@ -37,18 +37,17 @@ from .._evolution.quasistatic import (
     AbstractQuasiStaticModel,
 )
 from .._geometry import near_contact
-from .._interpolation import _hermite, cumulative_integral, smooth_interp
+from .._interpolation import cumulative_integral, hermite_scalar as _hermite, smooth_interp
+from .._misc import as_float as _f, concrete_float as _concrete_float
 from .foundations import AbstractFoundation, ElasticFoundation
 from .laws import (
-    AbstractGrowth,
+    AbstractGrowthLaw2D,
     AbstractSloughing,
     AbstractStiffness,
     ConstantStiffness,
     NoSloughing,
     RodFields,
     UniformGrowth,
-    _concrete as _concrete_float,
-    _f,
 )
 
 __all__ = [
@@ -116,7 +115,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     - `foundation`: an [`jaxrod.AbstractFoundation`][] (default
       `ElasticFoundation(k=868)`).
-    - `growth`: an [`jaxrod.AbstractGrowth`][] (default `UniformGrowth(1.0)`, `gamma_dot = 1`).
+    - `growth`: an [`jaxrod.AbstractGrowthLaw2D`][] (default `UniformGrowth(1.0)`, `gamma_dot = 1`).
     - `chi`: curvature relaxation rate (3.23), `>= 0` (default 0: no relaxation).
     - `bending`: the bending stiffness, a number `> 0` (default 1) or an
       [`jaxrod.AbstractStiffness`][] (e.g. [`jaxrod.GaussianStiffness`][], (3.26)).
@@ -138,7 +137,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     """
 
     foundation: AbstractFoundation
-    growth: AbstractGrowth
+    growth: AbstractGrowthLaw2D
     sloughing: AbstractSloughing
     bending: AbstractStiffness
     chi: Float[Array, ""]
@@ -160,8 +159,8 @@ class GrowingRod2D(AbstractQuasiStaticModel):
             raise ValueError(
                 f"foundation must be an AbstractFoundation, got {type(foundation).__name__}"
             )
-        if not isinstance(growth, AbstractGrowth):
-            raise ValueError(f"growth must be an AbstractGrowth, got {type(growth).__name__}")
+        if not isinstance(growth, AbstractGrowthLaw2D):
+            raise ValueError(f"growth must be an AbstractGrowthLaw2D, got {type(growth).__name__}")
         if not isinstance(sloughing, AbstractSloughing):
             raise ValueError(
                 f"sloughing must be an AbstractSloughing, got {type(sloughing).__name__}"

@@ -633,7 +633,7 @@ class GalleryFoundation(jaxrod.AbstractFoundation):
         return jnp.concatenate([q_dot, self.rho * d])
 
 
-class SwitchedGrowth(jaxrod.AbstractGrowth):
+class SwitchedGrowth(jaxrod.AbstractGrowthLaw2D):
     """`jaxrod.UniformGrowth` (wnt_on = 0) or `jaxrod.WntSignalGrowth` (wnt_on = 1)."""
 
     uniform: jaxrod.UniformGrowth

@@ -105,7 +105,7 @@ def _cr_factorise(
     - `determinant_only`: keep only `log_abs_det` and `sign_det` (much less memory when scanning
       determinants over a batch); the result cannot be used with `solve`.
 
-    **Returns:** a [`jaxrod.BlockFactorisation`][].
+    **Returns:** a [`jaxrod.internal.BlockFactorisation`][].
     """
     num, m = a.shape[0], a.shape[1]
     p = _next_pow2(num)
@@ -199,7 +199,8 @@ class _Chunks(eqx.Module):
 class BlockFactorisation(eqx.Module):
     """Factorisation of a block-bidiagonal system with (possibly coupled) boundary rows.
 
-    Produced by [`jaxrod.factorise`][]; pass it to [`jaxrod.solve`][] for each right-hand side.
+    Produced by [`jaxrod.internal.factorise`][]; pass it to [`jaxrod.internal.solve`][] for each
+    right-hand side.
     Also carries `log_abs_det` and `sign_det` of the whole system (the sign up to a factor that
     depends only on N and m: sign changes along a parameter path at a fixed mesh are meaningful).
     """
@@ -242,7 +243,7 @@ def factorise(
     - `determinant_only`: keep only `log_abs_det` and `sign_det` (much less memory when scanning
       determinants over a batch); the result cannot be used with `solve`.
 
-    **Returns:** a [`jaxrod.BlockFactorisation`][].
+    **Returns:** a [`jaxrod.internal.BlockFactorisation`][].
     """
     num, m = a.shape[0], a.shape[1]
     length = _chunk_length(num)

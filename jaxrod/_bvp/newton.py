@@ -22,7 +22,8 @@ def damped_newton(solver, model, args, mesh, x0, n):
     This is written here rather than taken from optimistix because the Jacobian must stay in its
     block-banded form: optimistix's `Newton` hands a (dense or matrix-free) lineax operator to a
     generic solver, whereas every step here factorises the blocks once with
-    [`jaxrod.factorise`][] and reuses that factorisation for the step and for the line search.
+    [`jaxrod.internal.factorise`][] and reuses that factorisation for the step and for the line
+    search.
 
     The damping uses Deuflhard's affine-invariant natural monotonicity test: a trial step
     `x + lam dx` is accepted when the simplified Newton correction `J^{-1} F(x + lam dx)` (with

@@ -14,8 +14,8 @@ class AbstractBVPSolver(eqx.Module):
 
     A discretisation supplies one residual per mesh interval, `interval_residual`, relating the
     node values at the two ends of the interval. Every jaxrod solver shares the same damped Newton
-    iteration, block-banded linear algebra ([`jaxrod.factorise`][]) and implicit differentiation;
-    a new discretisation only implements the methods below.
+    iteration, block-banded linear algebra ([`jaxrod.internal.factorise`][]) and implicit
+    differentiation; a new discretisation only implements the methods below.
 
     Fields shared by all solvers: `rtol`, `atol` (Newton converges when the scaled step
     `max |dX| / (atol + rtol |X|)` falls below 1) and `max_steps` (Newton iterations).

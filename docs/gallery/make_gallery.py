@@ -1019,7 +1019,7 @@ def frame_difference(sigma_b, b):
 
 @entry("3.15", "Lagrangian against Eulerian bending stiffness", "03_morphogenesis §5")
 def fig_3_15():
-    bs = size((0.0, 0.5), tuple(np.round(np.arange(10) / 10, 1)))
+    bs = size((0.0, 0.5), (0.0, 0.3, 0.5, 0.7, 0.9))
     fig, ax = plt.subplots(figsize=(6, 4))
     numbers = {}
     for sb, c in ((0.08, "darkgreen"), (0.24, "saddlebrown")):
@@ -1512,7 +1512,7 @@ def write_page(records, discrepancies, out, quick, seconds):
         "",
         "One entry per thesis figure that jaxrod computes, made by "
         "`docs/gallery/make_gallery.py` from the public `jaxrod` API (nothing here is pasted by "
-        f"hand). This page was generated in **{mode}** mode in {seconds:.0f} s.",
+        f"hand). This page was generated in **{mode}** mode ({seconds:.0f} s of computation).",
         "",
         "| Figure | Status | Reason |",
         "|---|---|---|",
@@ -1670,10 +1670,15 @@ def main(argv=None):
     p.add_argument("--only", default=None, help="comma-separated figure numbers, e.g. 2.1,3.8")
     p.add_argument("--no-discrepancies", action="store_true",
                    help="skip the Chapter 2 stability checks")
+    p.add_argument("--merge", type=Path, nargs="+", default=None, metavar="DIR",
+                   help="compute nothing: write the page from the gallery.json and figures of "
+                        "partial runs (e.g. one --only run per chapter, run in parallel)")
     args = p.parse_args(argv)
     QUICK = args.quick
-    jaxrod.internal.enable_compilation_cache()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.merge:
+        return merge(args.merge, args.out)
+    jaxrod.internal.enable_compilation_cache()
     start = time.perf_counter()
     entries = ENTRIES
     if args.only:
@@ -1687,6 +1692,32 @@ def main(argv=None):
         {"quick": QUICK, "seconds": round(seconds, 1), "entries": records,
          "stability": jsonable(stability)}, indent=1))
     print(f"[gallery] {len(records)} entries in {seconds:.0f} s -> {args.out}", flush=True)
+    return 0
+
+
+def merge(dirs, out):
+    """Write the page and `gallery.json` in `out` from the partial runs in `dirs`."""
+    global QUICK
+    import shutil
+
+    parts = [json.loads((d / "gallery.json").read_text()) for d in dirs]
+    QUICK = parts[0]["quick"]
+    assert all(p["quick"] == QUICK for p in parts), "cannot merge quick and full runs"
+    order = [e.figure for e in ENTRIES]
+    records, stability = {}, {}
+    for d, part in zip(dirs, parts):
+        stability.update(part.get("stability") or {})
+        for r in part["entries"]:
+            records[r["figure"]] = r
+            if r["image"] and Path(d).resolve() != Path(out).resolve():
+                shutil.copy(Path(d) / r["image"], Path(out) / r["image"])
+    records = [records[f] for f in order if f in records]
+    seconds = sum(p["seconds"] for p in parts)
+    write_page(records, discrepancy_text(records, stability), Path(out), QUICK, seconds)
+    (Path(out) / "gallery.json").write_text(json.dumps(
+        {"quick": QUICK, "seconds": round(seconds, 1), "entries": records,
+         "stability": stability}, indent=1))
+    print(f"[gallery] merged {len(records)} entries from {len(dirs)} runs -> {out}", flush=True)
     return 0
 
 

@@ -20,6 +20,7 @@ function theorem. The amplitude equation is reported divided by `K2` (> 0), i.e.
 then `K1 = -gamma2`, `K3 = -d gamma*/d eta` and `K4` the imperfection coefficient.
 """
 
+import warnings
 from collections.abc import Callable
 
 import equinox as eqx
@@ -32,9 +33,10 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import RESULTS, Guess, Solution
+from .._bvp.solution import Guess, Solution
 from .._custom_types import ScalarLike
 from .._misc import shard_batch
+from .._results import RESULTS, InvalidInputError, checks_as_nan, is_traced, raise_if
 from .critical import CriticalGrowth, _flat_values, numerical_critical_growth
 from .dispersion import buckling_mode, critical_growth, infinite_critical_growth
 from .measures import max_deflection
@@ -274,8 +276,8 @@ def _reduce(model, growth, flat, mode, sensitivity, solver):
     sols = (flat, mode, sensitivity, w2, empty)
     third = _solve_expansion(fact, _Expansion(model, growth, zero, sols, zero, "third"), mesh,
                              solver)
-    ok = second.converged & third.converged
-    result = RESULTS.where(ok, RESULTS.successful, RESULTS.where(second.converged, third.result,
+    ok = second.successful & third.successful
+    result = RESULTS.where(ok, RESULTS.successful, RESULTS.where(second.successful, third.result,
                                                                  second.result))
     nf = NormalForm(
         critical_growth=growth, gamma2=third.parameters[0], mode=mode, second_order=w2,
@@ -358,11 +360,12 @@ def normal_form(
         critical = numerical_critical_growth(rod, num_intervals=num_intervals, solver=solver)
     nf = _normal_form(rod, critical, solver)
     if throw:
-        nf = eqx.error_if(
+        nf = raise_if(
             nf, ~(nf.result == RESULTS.successful),
             "normal_form: a bordered expansion BVP did not converge (is `critical` a simple "
             "critical growth of this rod? two critical growths closer than the discretisation "
             "error need a finer mesh).",
+            nf.result,
         )
     return nf
 
@@ -380,8 +383,28 @@ def _homogeneous_critical(k, length, mesh, mode_index=0):
     return growth, flat, values
 
 
+def _check_positive(where, *, allow_zero=False, **values):
+    """Concrete inputs: `ValueError` unless finite and `> 0` (`>= 0`). The compiled cores
+    below evaluate the closed forms with their checks as NaN poisoning (no host callback)."""
+    for name, value in values.items():
+        if is_traced(value):
+            continue
+        v = np.asarray(value)
+        bad = ~np.isfinite(v) | ((v < 0) if allow_zero else (v <= 0))
+        if np.any(bad):
+            allowed = ">= 0" if allow_zero else "> 0"
+            raise InvalidInputError(
+                f"{where}: `{name}` must be a finite number {allowed}, got {v}."
+            )
+
+
 @eqx.filter_jit
 def _homogeneous_normal_form(k, length, num_intervals, solver):
+    with checks_as_nan():
+        return _homogeneous_normal_form_body(k, length, num_intervals, solver)
+
+
+def _homogeneous_normal_form_body(k, length, num_intervals, solver):
     mesh = jnp.linspace(0.0, 1.0, num_intervals + 1)
     rod = ExtensibleRod(length=length, foundation_stiffness=k)
     growth, flat_values, mode_values = _homogeneous_critical(k, length, mesh)
@@ -408,6 +431,7 @@ def homogeneous_normal_form(
     the closed-form critical growth (2.26) and mode (2.24)-(2.25) instead of a numerical
     eigen-solve: cheap, and `vmap`-able over `k` and `length` (used by
     [`jaxrod.pitchfork_phase_diagram`][]). Check `result` under `vmap`."""
+    _check_positive("homogeneous_normal_form", k=k, length=length)
     return _homogeneous_normal_form(jnp.asarray(k, float), jnp.asarray(length, float),
                                     num_intervals, solver)
 
@@ -431,6 +455,11 @@ class _HalfWaveCell(AbstractBVP):
 
 @eqx.filter_jit
 def _infinite_gamma2(k, num_intervals, solver):
+    with checks_as_nan():
+        return _infinite_gamma2_body(k, num_intervals, solver)
+
+
+def _infinite_gamma2_body(k, num_intervals, solver):
     growth = infinite_critical_growth(k)
     omega = jnp.sqrt((growth - 1) / 2)
     length = jnp.pi / omega
@@ -457,6 +486,7 @@ def infinite_rod_gamma2(
     pattern `y1 = cos(w S0)`, `w^2 = (gamma_inf - 1)/2`, at `gamma_inf` (2.28), computed on one
     half-wavelength with the symmetry conditions at crest and trough. Its sign changes once,
     at `k = 0.38196` (A.26): see [`jaxrod.infinite_rod_transition`][]."""
+    _check_positive("infinite_rod_gamma2", allow_zero=True, k=k)
     return _infinite_gamma2(jnp.asarray(k, float), num_intervals, solver)
 
 
@@ -527,8 +557,9 @@ def critical_growth_shift(
     if critical is None:
         critical = numerical_critical_growth(rod, num_intervals=num_intervals, solver=solver)
     value, result = _shift(rod, where, critical, solver)
-    return eqx.error_if(value, ~(result == RESULTS.successful),
-                        "critical_growth_shift: the bordered sensitivity BVP did not converge.")
+    return raise_if(value, ~(result == RESULTS.successful),
+                    "critical_growth_shift: the bordered sensitivity BVP did not converge.",
+                    result)
 
 
 def _imperfection_field(rod):
@@ -569,22 +600,31 @@ def imperfection_coefficient(
     if normal is None:
         normal = normal_form(perfect, solver=solver)
     value, result = _imperfection(perfect, normal, solver)
-    return eqx.error_if(value, ~(result == RESULTS.successful),
-                        "imperfection_coefficient: the bordered expansion BVP did not converge.")
+    return raise_if(value, ~(result == RESULTS.successful),
+                    "imperfection_coefficient: the bordered expansion BVP did not converge.",
+                    result)
 
 
 class PhaseDiagram(eqx.Module):
     """Pitchfork type over a `(k, L0)` grid, from [`jaxrod.pitchfork_phase_diagram`][].
 
     **Attributes:** `k` (`(nk,)`), `length` (`(nL,)`), `gamma2` and `critical_growth`
-    (`(nk, nL)`), `converged` (`(nk, nL)` booleans); `supercritical` is `gamma2 > 0`.
+    (`(nk, nL)`), `successful` (`(nk, nL)` booleans; `converged` is a deprecated alias);
+    `supercritical` is `gamma2 > 0`.
     """
 
     k: np.ndarray
     length: np.ndarray
     gamma2: np.ndarray
     critical_growth: np.ndarray
-    converged: np.ndarray
+    successful: np.ndarray
+
+    @property
+    def converged(self):
+        """Deprecated alias of `successful`."""
+        warnings.warn("PhaseDiagram.converged is deprecated; use PhaseDiagram.successful.",
+                      DeprecationWarning, stacklevel=3)
+        return self.successful
 
     @property
     def supercritical(self):
@@ -648,5 +688,5 @@ def pitchfork_phase_diagram(
     return PhaseDiagram(
         k=k_values, length=length_values, gamma2=np.concatenate(g2).reshape(shape),
         critical_growth=np.concatenate(gs).reshape(shape),
-        converged=np.concatenate(ok).reshape(shape),
+        successful=np.concatenate(ok).reshape(shape),
     )

@@ -157,7 +157,7 @@ def branch_jump(reference: Solution, sol: Solution, threshold: float = 0.5) -> B
     corr = jnp.sum(y * yr) / (jnp.sum(yr * yr) + 1e-30)
     amp = jnp.max(jnp.abs(yr)) + 1e-30
     change = shape_rmse(sol, reference, 200) / amp
-    jumped = (change > threshold) | (corr < 0) | ~sol.converged | ~jnp.isfinite(change)
+    jumped = (change > threshold) | (corr < 0) | ~sol.successful | ~jnp.isfinite(change)
     return BranchCheck(jumped=jumped, shape_change=change, correlation=corr)
 
 

@@ -15,8 +15,8 @@ def plot_pitchfork_phase_diagram(diagram: PhaseDiagram, ax=None, *, infinite_tra
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 4.5))
     ll, kk = np.meshgrid(diagram.length, diagram.k)
-    sup = diagram.supercritical & diagram.converged
-    sub = ~diagram.supercritical & diagram.converged
+    sup = diagram.supercritical & diagram.successful
+    sub = ~diagram.supercritical & diagram.successful
     ax.scatter(ll[sup], kk[sup], s=6, c="tab:orange", marker="o", label="supercritical")
     ax.scatter(ll[sub], kk[sub], s=8, c="navy", marker="x", linewidths=0.6, label="subcritical")
     if infinite_transition is not None:

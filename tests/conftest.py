@@ -65,6 +65,9 @@ XDIST_GROUPS = {
     "test_grow1d.py": "chapter4",
     "test_growth1d_homeostasis.py": "chapter4",
     "test_homeostasis.py": "chapter4",
+    # The documentation: the quick gallery of test_docs.py is the site build's input.
+    "test_docs.py": "docs",
+    "test_docs_site.py": "docs",
 }
 UNGROUPED = {"test_notebooks.py"}
 

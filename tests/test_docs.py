@@ -6,12 +6,20 @@
   `ViscoelasticFoundation` / `RemodellingFoundation`, with `sign = -1` a stress that grows at a
   fixed displacement (the author's sign), checked against the closed-form solution of its ODE.
 - Executed notebook copies show the figures the notebooks save.
+- `docs/gallery/make_gallery.py --quick` runs end to end: every thesis figure of Chapters 2-4 has
+  an entry with a status, an image where implemented, and the discrepancies of issue 15 come out
+  as stated (Chapter 2 stability by the dynamic test, Fig. 4.17's bimodality, the viscoelastic
+  sign, Fig. 3.15's sigma_b claim).
 
-The quick gallery itself (`make_gallery.py --quick`) is run and checked in `test_docs_site.py`,
-next to the site build that needs it, so that one test file (one xdist worker) does that work.
+The quick gallery is made once per session by the `quick_gallery` fixture (a file lock guards
+it), which `test_docs_site.py` reuses; both files are one xdist group (`tests/conftest.py`).
 """
 
+import fcntl
 import importlib.util
+import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -24,6 +32,7 @@ import jaxrod.internal
 
 ROOT = Path(__file__).resolve().parent.parent
 GALLERY_SCRIPT = ROOT / "docs" / "gallery" / "make_gallery.py"
+GALLERY_TIMEOUT = 900  # seconds; the quick gallery takes about 2-4 minutes on 2 free cores
 
 
 def load(path, name):
@@ -43,6 +52,81 @@ def hooks():
 @pytest.fixture(scope="module")
 def gallery_module():
     return load(GALLERY_SCRIPT, "jaxrod_docs_gallery")
+
+
+@pytest.fixture(scope="session")
+def quick_gallery(tmp_path_factory):
+    """`make_gallery.py --quick` output directory, generated once per session (or an existing
+    one named by `$JAXROD_DOCS_QUICK_GALLERY`, to iterate on the site tests)."""
+    if os.environ.get("JAXROD_DOCS_QUICK_GALLERY"):
+        return Path(os.environ["JAXROD_DOCS_QUICK_GALLERY"])
+    shared = tmp_path_factory.getbasetemp().parent  # common to all xdist workers
+    out = shared / "docs-quick-gallery"
+    with open(shared / "docs-quick-gallery.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "gallery.json").is_file():
+            proc = subprocess.run(
+                [sys.executable, str(GALLERY_SCRIPT), "--quick", "--out", str(out)],
+                cwd=ROOT, capture_output=True, text=True, timeout=GALLERY_TIMEOUT,
+                env={**os.environ, "MPLBACKEND": "Agg"},
+            )
+            assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+    return out
+
+
+EXPECTED = ([f"2.{i}" for i in range(1, 11)] + [f"3.{i}" for i in range(7, 23)]
+            + [f"4.{i}" for i in range(3, 18)])
+
+
+def test_quick_gallery(quick_gallery):
+    data = json.loads((quick_gallery / "gallery.json").read_text())
+    records = {r["figure"]: r for r in data["entries"]}
+    assert sorted(records, key=EXPECTED.index) == EXPECTED
+    for fig, r in records.items():
+        assert r["status"] in ("reproduced", "reproduced with a stated difference",
+                               "not reproduced"), r
+        assert r["reason"]
+        assert "computation failed" not in r["reason"], (fig, r["reason"])
+        if fig in ("3.18", "3.19", "3.20", "3.21"):
+            assert r["status"] == "not reproduced"
+            assert r["reason"] == "self-contact not yet implemented"
+            continue
+        assert r["image"] and (quick_gallery / r["image"]).stat().st_size > 1000, fig
+    page = (quick_gallery / "index.md").read_text()
+    assert page.count("**Status:**") == len(EXPECTED)
+
+    # Fig. 4.17: k = 10 is not bimodal by (4.61), k = 1000 is.
+    n417 = records["4.17"]["numbers"]
+    assert not n417["k = 10"]["bimodal"] and n417["k = 1000"]["bimodal"]
+    assert 10 < n417["k = 10"]["k_c(rho = 1)"] < 1000
+    # Viscoelastic sign: (3.16) deepens after growth stops; the author's sign makes the
+    # small-nu rod shallower with a higher peak.
+    n38 = records["3.8"]["numbers"]
+    for nu in (0.01, 0.5):
+        lib = n38[f"(3.16) $\\nu$ = {nu:g}"]
+        assert lib["depth(2)"] >= lib["depth(1)"] and lib["peak(2)"] <= lib["peak(1)"]
+    author = n38["author's sign, $\\nu$ = 0.5"]
+    assert author["depth(2)"] < author["depth(1)"] and author["peak(2)"] > author["peak(1)"]
+    # Fig. 3.15: sigma_b = 0.24 does not give a larger N than 0.08 at b = 0.5.
+    n315 = records["3.15"]["numbers"]
+    assert n315["sigma_b 0.24"]["b 0.5"]["N"] <= n315["sigma_b 0.08"]["b 0.5"]["N"]
+
+
+def test_quick_gallery_chapter2_stability(quick_gallery):
+    """The dynamic test (A.4) confirms the Chapter 2 stability discrepancies."""
+    st = json.loads((quick_gallery / "gallery.json").read_text())["stability"]
+    k15 = st["k = 0.15"]
+    bp = k15["branch points"]
+    assert any(abs(p - 2.2786) < 0.01 for p in bp) and any(abs(p - 2.666) < 0.03 for p in bp)
+    assert [p["gamma"] for p in k15["dynamic test"]] == [2.272, 2.45, 2.8]
+    assert [p["stable"] for p in k15["dynamic test"]] == [True, False, True]
+    k625 = st["k = 0.625"]
+    assert any(abs(f - 4.3133) < 0.01 for f in k625["folds"])
+    assert any(abs(p - 4.439) < 0.02 for p in k625["branch points"])
+    probes = k625["dynamic test"]
+    assert [p["gamma"] for p in probes] == [4.38, 4.5, 4.7]
+    assert [p["stable"] for p in probes] == [True, False, True]
+    assert probes[1]["unstable modes"] == 1 and 1.0 < probes[1]["max|y|"] < 1.5
 
 
 def test_api_pages_cover_every_public_name(hooks):

@@ -32,7 +32,8 @@ import jaxrod.internal
 
 ROOT = Path(__file__).resolve().parent.parent
 GALLERY_SCRIPT = ROOT / "docs" / "gallery" / "make_gallery.py"
-GALLERY_TIMEOUT = 900  # seconds; the quick gallery takes about 2-4 minutes on 2 free cores
+# seconds; the quick gallery takes about 2-4 minutes on 2 free cores
+GALLERY_TIMEOUT = float(os.environ.get("JAXROD_DOCS_GALLERY_TIMEOUT", 900))
 
 
 def load(path, name):

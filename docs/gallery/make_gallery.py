@@ -1445,7 +1445,7 @@ def fmt(v):
     if isinstance(v, float):
         return f"{v:.6g}"
     if isinstance(v, (list, tuple)):
-        return ", ".join(fmt(x) for x in v)
+        return ", ".join(fmt(x) for x in v) if len(v) else "none"
     return str(v)
 
 
@@ -1639,7 +1639,9 @@ def discrepancy_text(records, stability):
         return [p.get("stable") for p in stability.get(case, {}).get("dynamic test", [])]
 
     confirmed = pattern("k = 0.15") == [True, False, True]
-    confirmed_625 = pattern("k = 0.625")[:2] == [True, False]
+    confirmed_625 = pattern("k = 0.625") == [True, False, True]
+    bp15 = stability.get("k = 0.15", {}).get("branch points", [])
+    bp625 = stability.get("k = 0.625", {}).get("branch points", [])
     text += ["### Chapter 2 stability (Fig. 2.1)", "",
              "The thesis says supercritical branches are stable and shows the k = 0.625 branch "
              "stable after its fold up to max|y| of about 1.5. The independent dynamic test "
@@ -1648,15 +1650,18 @@ def discrepancy_text(records, stability):
     text += rows + [""]
     text += [
         ("**Confirmed:** the k = 0.15 primary branch is stable just above gamma\\*, loses "
-         "stability between its secondary branch points (about 2.2786 and 2.666) and regains "
-         "it after." if confirmed else "**Not confirmed** for k = 0.15 at this resolution."),
+         f"stability between its secondary branch points (gamma = {fmt(bp15[:2])}; the issue "
+         "quotes 2.2786 and 2.666) and regains it after: the thesis's \"supercritical branches "
+         "are stable\" does not hold here." if confirmed and len(bp15) >= 2
+         else "**Not confirmed** for k = 0.15 at this resolution."),
         "",
         ("**Confirmed:** the k = 0.625 branch, stable after its fold at 4.3133, loses "
-         "stability again at the secondary branch point near 4.439 (one unstable mode, with a "
-         "small negative sigma^2), and regains it near the next one (about 4.64), i.e. it is "
-         "unstable for max|y| between about 1.18 and 1.37, where the thesis shows it stable. "
-         "With only 40 intervals the dynamic test misses this (its smallest eigenvalue, about "
-         "-6e-4, comes out positive)." if confirmed_625
+         f"stability again at the secondary branch point at gamma = {fmt(bp625[:1])} (the issue "
+         "quotes about 4.439; one unstable mode, with a small negative sigma^2) and regains it "
+         f"near the next one (gamma = {fmt(bp625[1:2])}), so it is unstable for max|y| between "
+         "about 1.18 and 1.37, where the thesis shows it stable. With only 40 intervals the "
+         "dynamic test misses this (its smallest eigenvalue, about -6e-4, comes out positive)."
+         if confirmed_625 and len(bp625) >= 2
          else "**Not confirmed** for k = 0.625 at this resolution."),
         ""]
     return text

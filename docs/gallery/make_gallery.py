@@ -1488,6 +1488,10 @@ def run_entries(entries, out):
                    "notebook": e.notebook}
         print(f"[gallery] Fig. {e.figure}: {rec['status']} ({rec['seconds']} s)", flush=True)
         records.append(rec)
+        # Keep what is computed: a long run that is stopped still leaves its records.
+        (out / "gallery.json").write_text(json.dumps(
+            {"quick": QUICK, "partial": True, "seconds": sum(r["seconds"] for r in records),
+             "entries": records, "stability": {}}, indent=1))
     return records
 
 

@@ -65,7 +65,8 @@ def quick_gallery(tmp_path_factory):
     out = shared / "docs-quick-gallery"
     with open(shared / "docs-quick-gallery.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if not (out / "gallery.json").is_file():
+        done = out / "gallery.json"
+        if not (done.is_file() and not json.loads(done.read_text()).get("partial")):
             proc = subprocess.run(
                 [sys.executable, str(GALLERY_SCRIPT), "--quick", "--out", str(out)],
                 cwd=ROOT, capture_output=True, text=True, timeout=GALLERY_TIMEOUT,

@@ -1273,10 +1273,10 @@ def fig_4_8():
 def fig_4_9():
     fig = fixed_wnt_figure("threshold", 10.0, r"Fig. 4.9: threshold, $\mu = 10$")
     law = law_of("threshold", 10.0)
-    g = [float(jaxrod.incremental_growth(law, 10.0, w)) for w in (0.1, 0.5, 1.0)]
+    g = [float(jaxrod.incremental_growth(law, 1.0, w)) for w in (0.1, 0.5, 1.0)]
     return Outcome(REPRODUCED, "With mu = 10 the incremental growth at W = 1 falls below that at "
-                   f"lower Wnt: at t = 10, g = {g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f} for W = 0.1, "
-                   "0.5, 1.", {"mu": 10.0, "n*": N_STAR}, {"g(t=10)": g}, fig)
+                   f"lower Wnt: at t = 1, g = {g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f} for W = 0.1, "
+                   "0.5, 1.", {"mu": 10.0, "n*": N_STAR}, {"g(t=1)": g}, fig)
 
 
 @entry("4.10", "Threshold feedback: incremental growth becomes bimodal",

@@ -61,7 +61,9 @@ def quick_gallery(tmp_path_factory):
     one named by `$JAXROD_DOCS_QUICK_GALLERY`, to iterate on the site tests)."""
     if os.environ.get("JAXROD_DOCS_QUICK_GALLERY"):
         return Path(os.environ["JAXROD_DOCS_QUICK_GALLERY"])
-    shared = tmp_path_factory.getbasetemp().parent  # common to all xdist workers
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent  # this session's directory, common to its xdist workers
     out = shared / "docs-quick-gallery"
     with open(shared / "docs-quick-gallery.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

@@ -23,6 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -183,16 +184,18 @@ def test_gallery_foundation_sign(gallery_module):
     d = 0.01
     for sign in (1.0, -1.0):
         f = g.GalleryFoundation(k=k, beta=beta, nu=nu, sign=sign)
-        x = jnp.array([0.0, 0.0, 0.0, 0.0])  # Q_x, Q_y, p_x, p_y; r = (0, d)
         rr = jnp.array([0.0, d])
-        t, dt = 0.0, 1e-3
-        for _ in range(5000):  # RK4 to t = 5
+        t, dt = 5.0, 1e-3
+
+        def rk4(_, x, f=f, rr=rr, dt=dt):  # one RK4 step of the state ODE at fixed r
             k1 = f.rate(s0, rr, x)
             k2 = f.rate(s0, rr, x + 0.5 * dt * k1)
             k3 = f.rate(s0, rr, x + 0.5 * dt * k2)
             k4 = f.rate(s0, rr, x + dt * k3)
-            x = x + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
-            t += dt
+            return x + dt * (k1 + 2 * k2 + 2 * k3 + k4) / 6
+
+        # State (Q_x, Q_y, p_x, p_y) from zero, r = (0, d), to t = 5.
+        x = jax.jit(lambda x0: jax.lax.fori_loop(0, 5000, rk4, x0))(jnp.zeros(4))
         s_inf = sign * (1 - beta) * k * d
         exact = s_inf + (k * d - s_inf) * np.exp(-sign * beta * nu * t)
         np.testing.assert_allclose(float(f.tension(s0, rr, x)[1]), exact, rtol=1e-9)

@@ -1,0 +1,572 @@
+"""Beyond the thesis: homeostasis of the buckled crypt (thesis Appendix C, solved).
+
+Appendix C of the thesis writes down the homeostasis construction of Section 4.4 for a planar
+(2D) rod but does not solve it. In homeostasis the tangent angle `theta(s)` (the shape) and the
+incremental growth `g(s)` are fixed in the Eulerian frame (C.1), so all profiles are functions
+of the current arc length `s` only (C.14)-(C.18). The half crypt runs from the base `s = 0`
+(the symmetry point) to the sloughing boundary `s = 1`; the Eulerian system (C.19)-(C.23) is
+
+    x' = cos theta,              y' = sin theta,
+    theta' = m / E_b + kappa0(s),            m' = n_x sin theta - n_y cos theta,
+    n_x' = k (x - p_x),          n_y' = k (y - p_y),
+    p_x' = -rho (x - p_x) / v,   p_y' = -rho (y - p_y) / v,
+    (v / alpha)' = -g / alpha,   alpha = 1 + n3,   n3 = n_x cos theta + n_y sin theta,
+
+with the threshold law on the axial stress (C.15), (4.56),
+`g(s; n3) = W(s) + mu (n3 - n*) H(n* - n3)`. The `v` equation is the compatibility condition
+(C.13); written out, `v' = -g + v alpha' / alpha` with
+`alpha' = k [(x - p_x) cos theta + (y - p_y) sin theta] + theta' (n_y cos theta - n_x sin theta)`.
+
+Conditions at the base (C.24) and by the mirror symmetry of the crypt about `s = 0`:
+`x = y = theta = 0`, `n_y = 0` (the shear force of a symmetric rod vanishes on its axis),
+`p = r` and `v = 0` (bounded solutions of the singular `p` equations), and, as in 1D,
+`n_x(0) = n3(0) = n0` a parameter. The base moment `m0 = m(0)` is the one unknown: the top is
+clamped horizontally, `theta(1) = 0` (the crypt meets the flat intervillus region).
+
+**What bends it.** With `kappa0 = 0` the straight state (`theta = y = n_y = p_y = m = 0`) solves
+the problem for every parameter, and the reduced system is exactly the 1D system (4.53)-(4.55).
+Buckled homeostatic states would then exist only as bifurcations at isolated parameter values,
+where the linearised clamped problem is singular: `d theta(1) / d m0 = 0` at the straight state
+(`straight_buckling_determinant` locates them). A *preferred curvature* `kappa0(s) =
+kappa exp(-(s / sigma_kappa)^2)`, concentrated at the base and fixed in space like the Wnt
+signal, makes a well-posed problem instead: for `kappa = 0` the straight state is the unique
+nearby solution whenever `d theta(1)/d m0 != 0`, and by the implicit function theorem a smooth
+branch of bent (crypt-shaped) homeostatic states continues from it in `kappa`, as long as
+`d theta(1)/d m0 != 0` along the branch. Instead of `kappa` one may prescribe the crypt's depth
+`D = y(1) - y(0)` and solve for `kappa` as a second unknown (residual `y(1) - D`); that is well
+posed while the 2x2 Jacobian of `(theta(1), y(1))` in `(m0, kappa)` is nonsingular. We use the
+bending law `m = E_b (theta' - kappa0)` with the current arc length, as Appendix C writes it
+(C.7); `E_b` is the bending stiffness relative to the stretching stiffness.
+
+**Singular start.** With `w = v / s` the system has the form `s y' = F(s, y)` with `F(0, y(0))
+= 0` at the base data above (`w(0) = -g(0)`): a regular singular point. The Jacobian
+`J = dF/dy(0, y(0))` has eigenvalues `0` (the regular components), `-rho/g(0)` (twice, the
+foundation attachments) and `-1` (the velocity), so `k I - J` is invertible for every order
+`k >= 1` and the bounded solution has a unique power series `y = sum_k y_k s^k` with
+
+    y_k = (k I - J)^{-1} R_k,     R_k = [s^k] F(s, sum_{j<k} y_j s^j),
+
+the Taylor coefficients `R_k` being computed by Taylor-mode automatic differentiation
+(`jax.experimental.jet`). For a straight shape this reproduces the 1D series of
+`jaxrod.homeostasis_series` (`p'(0) = rho / (rho + g(0))`, the footnote to (4.57)). Truncated
+at order `K` (`order`) and evaluated at `s0`, it is accurate to `O(s0^(K+1))`; the solve then
+integrates the regular system from `s0` to 1 (adaptive Dormand-Prince, steps landing on the
+crossings of the kink `n3 = n*` of the threshold law, as in `jaxrod.homeostasis_map`). The
+base moment is found by Newton's method (optimistix) with implicit differentiation, so the
+solution is differentiable (forward mode) in all parameters.
+
+**Bimodality with curvature.** Near the base, `n3 = n_x cos theta + n_y sin theta` gives
+`n3''(0) = n_x''(0) - n0 theta'(0)^2` (`n_y'(0) = k (y - p_y)(0) = 0`), and `n_x''(0) =
+k g(0) / (rho + g(0))` as in 1D, so (4.59)-(4.60) become
+
+    g''(0) = W''(0) + mu H(n* - n0) (k g(0) / (rho + g(0)) - n0 kappa_b^2),
+
+with `kappa_b = theta'(0) = m0 / E_b + kappa0(0)` the base curvature: `g` has a local minimum at
+the base (bimodal) iff `k > (rho / g(0) + 1) (-W''(0) / mu + n0 kappa_b^2)`
+(`bimodality_threshold_2d`). Under base compression (`n0 < 0`) curvature lowers the threshold:
+as the wall turns, the mostly horizontal compressive force has a smaller axial component, the
+axial stress rises away from the base faster, feedback inhibition lifts, and the growth peak
+moves up the crypt wall.
+
+Also here: the sloughing rate `mu_dot = -v(1) / alpha(1) = int_0^1 g / alpha ds` (as (4.76),
+from `(v/alpha)' = -g/alpha`) and `homeostasis2d_map`, a `(k, rho)` sweep.
+"""
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.experimental.jet import jet
+
+from .._custom_types import Array, ArrayLike, Bool, Float, Int
+from .._misc import as_float as _f, is_concrete as _is_concrete
+from .homeostasis import _DP_A, _DP_B, _DP_C, _DP_E, _parameter_checks, homeostasis_growth
+from .laws import heaviside, wnt
+
+__all__ = [
+    "HOMEOSTASIS2D_STATUS",
+    "Homeostasis2DSolution",
+    "bimodality_threshold_2d",
+    "homeostasis2d_rhs",
+    "homeostasis2d_series",
+    "solve_homeostasis_2d",
+    "straight_buckling_determinant",
+]
+
+HOMEOSTASIS2D_STATUS = (
+    "success",
+    "stagnation point: the flow velocity v reached 0 (-v <= v_tol s) before s = 1",
+    "loss of stretch: 1 + n3 reached 0 before s = 1",
+    "integration failed (non-finite state or max_steps reached) before s = 1",
+    "shooting for the base moment (and curvature) did not converge: the linearised clamped "
+    "problem may be singular here (a buckling point or a fold of the branch); try continuing "
+    "from a nearby solution (initial m0/kappa) or a smaller step",
+)
+"""Meaning of the `status` codes of `Homeostasis2DSolution`, by code."""
+
+# State layout of the singular form s y' = F(s, y).
+_X, _Y, _TH, _M, _NX, _NY, _PX, _PY, _W, _I = range(10)
+_SIZE = 10
+
+
+def _unpack(params):
+    return params  # (k, rho, mu, n_star, n0, sigma_w, eb, kappa, sigma_kappa)
+
+
+def homeostasis2d_rhs(s, y, params, switch):
+    """The singular form `F(s, y) = s y'` of the 2D homeostasis system (module docstring,
+    thesis (C.19)-(C.23)), state `y = (x, y, theta, m, n_x, n_y, p_x, p_y, w = v/s, I)`,
+    `params = (k, rho, mu, n*, n0, sigma_W, E_b, kappa, sigma_kappa)`, the threshold switch
+    `H(n* - n3)` frozen to `switch`. `I` is the growth exponent `int_0^s (g(0) - g)/v`."""
+    k, rho, mu, n_star, n0, sigma_w, eb, kappa, sigma_k = params
+    x, yy, th, m, nx, ny, px, py, w, _ = (y[i] for i in range(_SIZE))
+    c, sn = jnp.cos(th), jnp.sin(th)
+    n3 = nx * c + ny * sn
+    alpha = 1.0 + n3
+    g = wnt(s, sigma_w) + mu * (n3 - n_star) * switch
+    g0 = 1.0 + mu * (n0 - n_star) * heaviside(n_star - n0)
+    dth = m / eb + kappa * jnp.exp(-((s / sigma_k) ** 2))
+    qx, qy = x - px, yy - py
+    dalpha = k * (qx * c + qy * sn) + dth * (ny * c - nx * sn)
+    return jnp.stack(
+        [
+            s * c,
+            s * sn,
+            s * dth,
+            s * (nx * sn - ny * c),
+            s * k * qx,
+            s * k * qy,
+            -rho * qx / w,
+            -rho * qy / w,
+            -g - w + s * w * dalpha / alpha,
+            (g0 - g) / w,
+        ]
+    )
+
+
+def _base_state(params, m0):
+    k, rho, mu, n_star, n0 = params[:5]
+    g0 = 1.0 + mu * (n0 - n_star) * heaviside(n_star - n0)
+    z = jnp.zeros_like(n0)
+    return jnp.stack([z, z, z, m0 + z, n0, z, z, z, -g0, z])
+
+
+def _taylor_coefficients(params, m0, order):
+    """`(y_0, ..., y_K)` of the bounded series solution at the base (module docstring)."""
+    n_star, n0 = params[3], params[4]
+    sw = heaviside(n_star - n0)
+    y0 = _base_state(params, m0)
+    jac = jax.jacfwd(lambda y: homeostasis2d_rhs(0.0 * n0, y, params, sw))(y0)
+    eye = jnp.eye(_SIZE, dtype=y0.dtype)
+    coeffs = [y0]
+    fact = 1.0
+    for kk in range(1, order + 1):
+        fact *= kk
+        # derivative convention of jet: x(t) = x0 + sum_j d_j t^j / j!
+        dser = [coeffs[j] * float(np.prod(np.arange(1, j + 1))) for j in range(1, kk)]
+        dser.append(jnp.zeros_like(y0))
+        sser = [jnp.ones_like(n0)] + [jnp.zeros_like(n0)] * (kk - 1)
+        _, out = jet(
+            lambda s, y: homeostasis2d_rhs(s, y, params, sw), (0.0 * n0, y0), (sser, dser)
+        )
+        r_k = out[kk - 1] / fact
+        coeffs.append(jnp.linalg.solve(kk * eye - jac, r_k))
+    return jnp.stack(coeffs)
+
+
+def homeostasis2d_series(s, params, m0, order=4):
+    """The series solution at `s` (state layout of `homeostasis2d_rhs`), truncated at `s^order`:
+    accurate to `O(s^(order + 1))`. `params` as in `homeostasis2d_rhs`."""
+    coeffs = _taylor_coefficients(tuple(_f(p) for p in params), _f(m0), int(order))
+    s = _f(s)
+    powers = s[..., None] ** jnp.arange(coeffs.shape[0], dtype=s.dtype)
+    return powers @ coeffs
+
+
+class Homeostasis2DSolution(eqx.Module):
+    """Homeostatic profiles of the bent half crypt (from `solve_homeostasis_2d`).
+
+    Arrays on the grid `s`: shape `x, y, theta`, moment `m`, force `n_x, n_y`, attachments
+    `p_x, p_y`, flow velocity `v` (`= -` the material velocity), axial stress `n3`, growth
+    profile `g = W + mu (n3 - n*) H(n* - n3)` and growth exponent `I = int (g(0) - g)/v`.
+    `y1` is the state (layout of `homeostasis2d_rhs`, with `w = v`) at `s = 1`. Scalars:
+    the parameters, the base moment `m0`, the preferred-curvature amplitude `kappa` (solved for
+    when a depth was prescribed), `g0 = g(0)`, `base_curvature = theta'(0)`, `depth =
+    y(1) - y(0)`, `slough_rate = -v(1) / (1 + n3(1))`, `jacobian_det` (of the shooting residual
+    in its unknowns: near zero means the clamped problem is close to singular), `s_end`, and
+    `status` (a code into `HOMEOSTASIS2D_STATUS`) with `successful = (status == 0)`.
+    """
+
+    s: Float[Array, " num"]
+    x: Float[Array, " num"]
+    y: Float[Array, " num"]
+    theta: Float[Array, " num"]
+    m: Float[Array, " num"]
+    n_x: Float[Array, " num"]
+    n_y: Float[Array, " num"]
+    p_x: Float[Array, " num"]
+    p_y: Float[Array, " num"]
+    v: Float[Array, " num"]
+    n3: Float[Array, " num"]
+    g: Float[Array, " num"]
+    growth_exponent: Float[Array, " num"]
+    y1: Float[Array, " 10"]
+    k: Float[Array, ""]
+    rho: Float[Array, ""]
+    mu: Float[Array, ""]
+    n_star: Float[Array, ""]
+    n0: Float[Array, ""]
+    sigma_w: Float[Array, ""]
+    bending_stiffness: Float[Array, ""]
+    kappa: Float[Array, ""]
+    sigma_kappa: Float[Array, ""]
+    m0: Float[Array, ""]
+    g0: Float[Array, ""]
+    base_curvature: Float[Array, ""]
+    depth: Float[Array, ""]
+    slough_rate: Float[Array, ""]
+    jacobian_det: Float[Array, ""]
+    crossings: Int[Array, ""]
+    s_end: Float[Array, ""]
+    status: Int[Array, ""]
+    successful: Bool[Array, ""]
+
+
+def _n3(y):
+    return y[_NX] * jnp.cos(y[_TH]) + y[_NY] * jnp.sin(y[_TH])
+
+
+def _integrate(params, m0, ts, *, s0, order, rtol, atol, max_steps, v_tol):
+    """Series start at `s0`, then the regular system `y' = F(s, y) / s` to `s = 1`.
+
+    Adaptive Dormand-Prince 5(4) (the tableau of `jaxrod.homeostasis_map`) in a
+    `lax.while_loop`, with steps clipped to land on the grid `ts` and the threshold switch
+    `H(n* - n3)` frozen within a step: a step over which `n3` crosses `n*` is rejected and
+    retried to end just past the crossing (secant estimate, overshoot `<= 1e-10` in `s`), after
+    which the switch flips, so every step sees a smooth right-hand side; `n3` may cross `n*` any
+    number of times. Step sizes are excluded from differentiation (`stop_gradient`), so
+    forward-mode derivatives are those of the discrete solution; `g` is continuous at the kink,
+    so the kink's position does not enter them. Returns `(status, s_end, y at ts, crossings)`;
+    points `ts <= s0` take the series values.
+    """
+    mu, n_star = params[2], params[3]
+    del mu
+    coeffs = _taylor_coefficients(params, m0, order)
+    powers = jnp.arange(coeffs.shape[0], dtype=coeffs.dtype)
+
+    def series(s):
+        return (s[..., None] ** powers) @ coeffs
+
+    def rhs(s, y, sw):
+        return homeostasis2d_rhs(s, y, params, sw) / s
+
+    s_init = _f(s0)
+    y_init = series(s_init)
+    near = ts <= s0
+    out = jnp.where(near[:, None], series(jnp.where(near, ts, 0.0)), jnp.inf)
+    j0 = jnp.sum(near).astype(jnp.int32)
+    num = ts.shape[0]
+    eps_s = 1e-10
+
+    def cond(c):
+        s, y, sw, h, j, out, status, it, nc = c
+        return (j < num) & (status == 0)
+
+    def body(c):
+        s, y, sw, h, j, out, status, it, nc = c
+        target = ts[jnp.minimum(j, num - 1)]
+        gap = target - s
+        clipped = h >= gap
+        he = jax.lax.stop_gradient(jnp.where(clipped, gap, h))
+        ks = [rhs(s, y, sw)]
+        for i in range(1, 7):
+            yi = y + he * sum(a * kk for a, kk in zip(_DP_A[i], ks, strict=False))
+            ks.append(rhs(s + _DP_C[i] * he, yi, sw))
+        y5 = y + he * sum(b * kk for b, kk in zip(_DP_B, ks, strict=True))
+        err = he * sum(e * kk for e, kk in zip(_DP_E, ks, strict=True))
+        scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y5))
+        errn = jax.lax.stop_gradient(jnp.sqrt(jnp.mean((err / scale) ** 2)))
+        finite = jnp.all(jnp.isfinite(y5)) & jnp.isfinite(errn)
+        accept = (errn <= 1.0) & finite
+        fac = jnp.where(
+            finite, jnp.clip(0.9 * jnp.where(errn > 0, errn, 1e-10) ** -0.2, 0.2, 5.0), 0.2
+        )
+        h_new = he * fac
+        # the kink: d (n3 - n*) > 0 means the stress left the current side of the threshold
+        d = jnp.where(sw > 0.0, 1.0, -1.0)
+        f0 = jax.lax.stop_gradient((_n3(y) - n_star) * d)
+        f1 = jax.lax.stop_gradient((_n3(y5) - n_star) * d)
+        crossing = accept & (f1 > 0.0)
+        frac = jnp.clip(-f0 / jnp.where(crossing, f1 - f0, 1.0), 0.0, 1.0)
+        overshoot = (1.0 - frac) * he
+        retry = crossing & (overshoot > eps_s)
+        accept = accept & jnp.logical_not(retry)
+        h_new = jnp.where(retry, frac * he + 0.5 * eps_s, h_new)
+        flip = accept & crossing
+        sw_new = jnp.where(flip, 1.0 - sw, sw)
+        s_new = jnp.where(accept, jnp.where(clipped, target, s + he), s)
+        y_new = jnp.where(accept, y5, y)
+        land = accept & clipped
+        out = jnp.where(land, out.at[j].set(y5), out)
+        j_new = jnp.where(land, j + 1, j)
+        h_new = jnp.where(land & ~flip, jnp.maximum(h, h_new), h_new)
+        bad = accept & ((y5[_W] >= -v_tol) | (1.0 + _n3(y5) <= 0.0))
+        stuck = (it + 1 >= max_steps) | (h_new < 1e-14)
+        status = jnp.where(
+            bad, jnp.where(1.0 + _n3(y5) <= 0.0, 2, 1), jnp.where(stuck, 3, 0)
+        ).astype(jnp.int32)
+        return s_new, y_new, sw_new, h_new, j_new, out, status, it + 1, nc + flip.astype(jnp.int32)
+
+    c0 = (
+        s_init,
+        y_init,
+        heaviside(n_star - params[4]),
+        0.1 * s_init,
+        j0,
+        out,
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(0, jnp.int32),
+    )
+    s_end, _, _, _, _, out, status, _, nc = jax.lax.while_loop(cond, body, c0)
+    return status, s_end, out, nc
+
+
+def _split_unknowns(u, params, depth_mode):
+    if depth_mode:
+        params = params[:7] + (u[1],) + params[8:]
+    return u[0], params
+
+
+def _residual(u, args):
+    params, depth, depth_mode, opts = args
+    m0, params = _split_unknowns(u, params, depth_mode)
+    status, _, ys, _ = _integrate(params, m0, jnp.ones(1, dtype=u.dtype), **opts)
+    y1 = ys[-1]
+    r = [y1[_TH]]
+    if depth_mode:
+        r.append(y1[_Y] - depth)
+    r = jnp.stack(r)
+    # a failed integration has no meaningful residual: make Newton stop with a clear failure
+    return jnp.where(status == 0, r, jnp.nan)
+
+
+def _newton(params, depth, u0, depth_mode, opts, newton):
+    rtol, atol, steps = newton
+    args = (params, depth, depth_mode, opts)
+    root = optx.root_find(
+        _residual, optx.Newton(rtol=rtol, atol=atol), u0, args=args, max_steps=steps, throw=False
+    )
+    return root.value, root.result == optx.RESULTS.successful
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "depth_mode", "order", "rtol", "atol", "max_steps", "v_tol", "newton",
+        "homotopy_steps",
+    ),
+)
+def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_steps, v_tol,
+           newton, homotopy_steps):
+    k, rho, mu, n_star, n0, sigma_w = params[:6]
+    for failed, message in _parameter_checks(k, rho, mu, n_star, n0, sigma_w):
+        k = eqx.error_if(k, failed, f"solve_homeostasis_2d: {message}")
+    params = (k,) + params[1:]
+    opts = dict(s0=s0, order=order, rtol=rtol, atol=atol, max_steps=max_steps, v_tol=v_tol)
+    if homotopy_steps > 1:
+        # continue from the straight state: kappa (or the depth) from 0 to its value in
+        # equal steps, each Newton solve started from the previous one
+        target = depth if depth_mode else params[7]
+
+        def step(u, frac):
+            val = jax.lax.stop_gradient(frac * target)
+            if depth_mode:
+                u_new, _ = _newton(params, val, u, True, opts, newton)
+            else:
+                u_new, _ = _newton(params[:7] + (val,) + params[8:], depth, u, False, opts,
+                                   newton)
+            return jnp.where(jnp.all(jnp.isfinite(u_new)), u_new, u), None
+
+        fracs = jnp.arange(1, homotopy_steps, dtype=u0.dtype) / homotopy_steps
+        u_start = jnp.zeros_like(u0) if not depth_mode else u0.at[1].set(0.0)
+        u0, _ = jax.lax.scan(step, jax.lax.stop_gradient(u_start), fracs)
+    u, converged = _newton(params, depth, u0, depth_mode, opts, newton)
+    args = (params, depth, depth_mode, opts)
+    jac = jax.jacfwd(_residual)(u, args)
+    det = jnp.linalg.det(jac) if depth_mode else jac[0, 0]
+    m0, params = _split_unknowns(u, params, depth_mode)
+    ts_full = jnp.concatenate([ts, jnp.ones(1, dtype=ts.dtype)])
+    status, s_end, ys_full, crossings = _integrate(params, m0, ts_full, **opts)
+    ys, y1 = ys_full[:-1], ys_full[-1]
+    res = jnp.where(depth_mode, jnp.stack([y1[_TH], y1[_Y] - depth])[: u.shape[0]],
+                    y1[_TH][None])
+    converged = converged & jnp.all(jnp.abs(res) <= 1e3 * newton[1] + 1e-8)
+    status = jnp.where(status != 0, status, jnp.where(converged, 0, 4)).astype(jnp.int32)
+    k, rho, mu, n_star, n0, sigma_w, eb, kappa, sigma_k = params
+    th = ys[:, _TH]
+    nx, ny = ys[:, _NX], ys[:, _NY]
+    n3 = nx * jnp.cos(th) + ny * jnp.sin(th)
+    g = homeostasis_growth(ts, n3, mu, n_star, sigma_w)
+    ok = status == 0
+    n3_1 = _n3(y1)
+    g0 = 1.0 + mu * (n0 - n_star) * heaviside(n_star - n0)
+    return Homeostasis2DSolution(
+        s=ts, x=ys[:, _X], y=ys[:, _Y], theta=th, m=ys[:, _M], n_x=nx, n_y=ny,
+        p_x=ys[:, _PX], p_y=ys[:, _PY], v=ys[:, _W] * ts, n3=n3, g=g, growth_exponent=ys[:, _I],
+        y1=jnp.where(ok, y1, jnp.inf),
+        k=k, rho=rho, mu=mu, n_star=n_star, n0=n0, sigma_w=sigma_w, bending_stiffness=eb,
+        kappa=kappa, sigma_kappa=sigma_k, m0=m0, g0=g0,
+        base_curvature=m0 / eb + kappa,
+        depth=jnp.where(ok, y1[_Y], jnp.nan),
+        slough_rate=jnp.where(ok, -y1[_W] / (1.0 + n3_1), jnp.nan),
+        jacobian_det=det,
+        crossings=crossings,
+        s_end=jnp.where(ok, 1.0, s_end),
+        status=status,
+        successful=ok,
+    )
+
+
+def solve_homeostasis_2d(
+    k: ArrayLike = 200.0,
+    rho: ArrayLike = 35.0,
+    mu: ArrayLike = 10.0,
+    n_star: ArrayLike = -0.5,
+    n0: ArrayLike = -0.55,
+    sigma_w: ArrayLike = 0.16,
+    *,
+    kappa: ArrayLike = 0.0,
+    depth: ArrayLike | None = None,
+    bending_stiffness: ArrayLike = 0.01,
+    sigma_kappa: ArrayLike = 0.16,
+    m0_guess: ArrayLike = 0.0,
+    homotopy_steps: int = 1,
+    num: int = 201,
+    s: Float[ArrayLike, " grid"] | None = None,
+    s0: float = 5e-4,
+    order: int = 4,
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+    max_steps: int = 20000,
+    v_tol: float = 1e-6,
+    newton_rtol: float = 1e-10,
+    newton_atol: float = 1e-11,
+    newton_steps: int = 40,
+    throw: bool = True,
+) -> Homeostasis2DSolution:
+    """Solve the homeostasis of the bent half crypt (thesis Appendix C; module docstring).
+
+    Parameters as in [`jaxrod.solve_homeostasis`][] (Section 4.4 defaults `mu = 10`,
+    `n* = -0.5`, `n(0) = -0.55`; `k = 200`, `rho = 35` of Figs. 4.14-4.15), plus the preferred
+    curvature `kappa0(s) = kappa exp(-(s / sigma_kappa)^2)` and the bending stiffness
+    `E_b = bending_stiffness`. With `depth` given, `kappa` is the initial guess and is solved
+    for so that `y(1) - y(0) = depth`. Newton's method starts from `m0_guess` (and `kappa`);
+    with `homotopy_steps = N > 1` it first continues from the straight state through
+    `N - 1` intermediate values of `kappa` (or of the depth), which is what a strongly bent
+    crypt needs.
+
+    The series start (order `order`, at `s = s0`) and the stopping rules (stagnation
+    `-v <= v_tol s`, loss of stretch `1 + n3 <= 0`) are those of [`jaxrod.solve_homeostasis`][];
+    the integrator is an adaptive Dormand-Prince 5(4) with steps landing on the kinks of `g`
+    (see `_integrate`). Differentiable in forward mode (`jax.jvp`, `jax.jacfwd`) in every array
+    argument, the base moment by the implicit function theorem (optimistix); `vmap`-able.
+    `throw=True` raises a `ValueError` when the solve fails, naming the reason
+    (`HOMEOSTASIS2D_STATUS`); `throw=False` reports it in `status`. Bad parameters always raise.
+    """
+    params = tuple(_f(p) for p in (k, rho, mu, n_star, n0, sigma_w, bending_stiffness, kappa,
+                                   sigma_kappa))
+    if _is_concrete(*params):
+        from .homeostasis import _check_parameters
+
+        _check_parameters(*params[:6])
+        if not bool(jnp.all(params[6] > 0.0)):
+            raise ValueError(
+                f"solve_homeostasis_2d: need bending_stiffness > 0, got {np.asarray(params[6])}"
+            )
+        if not bool(jnp.all(params[8] > 0.0)):
+            raise ValueError(
+                f"solve_homeostasis_2d: need sigma_kappa > 0, got {np.asarray(params[8])}"
+            )
+    if _is_concrete(s0) and not 0.0 < float(s0) < 0.01:
+        raise ValueError(f"solve_homeostasis_2d: need 0 < s0 < 0.01, got s0 = {s0}")
+    if int(order) < 1:
+        raise ValueError(f"solve_homeostasis_2d: need order >= 1, got {order}")
+    if int(homotopy_steps) < 1:
+        raise ValueError(f"solve_homeostasis_2d: need homotopy_steps >= 1, got {homotopy_steps}")
+    if s is None:
+        if int(num) < 2:
+            raise ValueError(f"solve_homeostasis_2d: need num >= 2, got num = {num}")
+        grid = jnp.linspace(0.0, 1.0, int(num))
+    else:
+        grid = _f(s)
+        if grid.ndim != 1 or grid.shape[0] < 1:
+            raise ValueError("solve_homeostasis_2d: s must be a non-empty 1D grid")
+        if _is_concrete(grid):
+            gn = np.asarray(grid)
+            if not (np.all(np.diff(gn) >= 0.0) and gn[0] >= 0.0 and gn[-1] <= 1.0):
+                raise ValueError("solve_homeostasis_2d: s must be non-decreasing within [0, 1]")
+    depth_mode = depth is not None
+    u0 = jnp.stack([_f(m0_guess), params[7]]) if depth_mode else jnp.stack([_f(m0_guess)])
+    sol = _solve(
+        params, _f(depth) if depth_mode else _f(0.0), u0, grid, _f(s0), depth_mode=depth_mode,
+        order=int(order), rtol=float(rtol), atol=float(atol),
+        max_steps=int(max_steps), v_tol=float(v_tol),
+        newton=(float(newton_rtol), float(newton_atol), int(newton_steps)),
+        homotopy_steps=int(homotopy_steps),
+    )
+    if throw and _is_concrete(sol.status):
+        code = int(sol.status)
+        if code != 0:
+            raise ValueError(
+                f"solve_homeostasis_2d: {HOMEOSTASIS2D_STATUS[code]} (stopped at s = "
+                f"{float(sol.s_end):.6g}; k = {float(sol.k)}, rho = {float(sol.rho)}, "
+                f"n0 = {float(sol.n0)}, kappa = {float(sol.kappa)}, m0 = {float(sol.m0):.6g})"
+            )
+    return sol
+
+
+def bimodality_threshold_2d(mu, n_star, n0, rho, base_curvature, sigma_w=0.16):
+    """Critical stiffness of the bent crypt: `g''(0) > 0` (bimodal) iff `k > k_c` with
+
+        k_c = (rho / g(0) + 1) (-W''(0) / mu + n0 kappa_b^2),   W''(0) = -2 / sigma_W^2,
+
+    the generalisation of (4.60)-(4.61) to a base curvature `kappa_b = theta'(0)` (module
+    docstring); equal to [`jaxrod.bimodality_threshold`][] for `kappa_b = 0`. `inf` if the
+    feedback is off at the base (`n0 >= n*`); `k_c <= 0` means bimodal for every `k`.
+    """
+    mu, n_star, n0, rho, kb = (_f(x) for x in (mu, n_star, n0, rho, base_curvature))
+    h0 = heaviside(n_star - n0)
+    g0 = 1.0 + mu * (n0 - n_star) * h0
+    on = h0 > 0.0
+    mu_eff = jnp.where(on, mu, 1.0)
+    return jnp.where(on, (rho / g0 + 1.0) * (2.0 / sigma_w**2 / mu_eff + n0 * kb**2), jnp.inf)
+
+
+def straight_buckling_determinant(k, rho, mu=10.0, n_star=-0.5, n0=-0.55, sigma_w=0.16, *,
+                                  bending_stiffness=0.01, s0=5e-4, order=4, rtol=1e-10,
+                                  atol=1e-12, max_steps=20000, v_tol=1e-6):
+    """`d theta(1) / d m0` at the straight homeostatic state (`kappa = 0`, `m0 = 0`).
+
+    Its zeros are the parameters where the clamped 2D problem is ill posed: a buckled
+    homeostatic branch bifurcates from the straight one and the continuation in `kappa` (module
+    docstring) loses uniqueness. Returns `(value, status)` (status of the straight solve,
+    codes of `HOMEOSTASIS2D_STATUS`). `vmap`-able over the parameters.
+    """
+    params = tuple(_f(p) for p in (k, rho, mu, n_star, n0, sigma_w, bending_stiffness, 0.0, 0.16))
+    return _straight_det(params, _f(s0), order=int(order), rtol=float(rtol),
+                         atol=float(atol), max_steps=int(max_steps), v_tol=float(v_tol))
+
+
+@functools.partial(jax.jit, static_argnames=("order", "rtol", "atol", "max_steps", "v_tol"))
+def _straight_det(params, s0, **opts):
+    opts = dict(opts, s0=s0)
+    def theta1(m0):
+        status, _, ys, _ = _integrate(params, m0, jnp.ones(1, dtype=m0.dtype), **opts)
+        return ys[-1, _TH], status
+
+    (_, status), (d, _) = jax.jvp(theta1, (_f(0.0),), (_f(1.0),))
+    return d, status

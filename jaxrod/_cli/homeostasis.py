@@ -74,6 +74,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="directory for homeostasis.json and PNGs (profiles, material points)",
     )
+    from .homeostasis2d import add_arguments
+
+    add_arguments(p, _number)
     p.set_defaults(_homeostasis_parser=p, func=run)
     return p
 
@@ -140,6 +143,10 @@ def run(ns) -> int:
 
     if ns.num < 11:
         fail("--num must be at least 11")
+    if getattr(ns, "shape", "straight") == "buckled":
+        from .homeostasis2d import run_buckled
+
+        return run_buckled(ns)
     if not ns.n0 > ns.nstar - (1.0 / ns.mu if ns.mu > 0 else math.inf):
         fail(
             f"need g(0) = 1 + mu (n0 - n*) > 0, i.e. --n0 > n* - 1/mu = "

@@ -88,10 +88,15 @@ from .laws import heaviside, wnt
 
 __all__ = [
     "HOMEOSTASIS2D_STATUS",
+    "Homeostasis2DBranch",
+    "Homeostasis2DMap",
     "Homeostasis2DSolution",
     "bimodality_threshold_2d",
+    "continue_homeostasis_2d",
+    "homeostasis2d_map",
     "homeostasis2d_rhs",
     "homeostasis2d_series",
+    "homeostasis2d_summary",
     "solve_homeostasis_2d",
     "straight_buckling_determinant",
 ]
@@ -441,7 +446,7 @@ def solve_homeostasis_2d(
     *,
     kappa: ArrayLike = 0.0,
     depth: ArrayLike | None = None,
-    bending_stiffness: ArrayLike = 0.01,
+    bending_stiffness: ArrayLike = 0.1,
     sigma_kappa: ArrayLike = 0.16,
     m0_guess: ArrayLike = 0.0,
     homotopy_steps: int = 1,
@@ -547,7 +552,7 @@ def bimodality_threshold_2d(mu, n_star, n0, rho, base_curvature, sigma_w=0.16):
 
 
 def straight_buckling_determinant(k, rho, mu=10.0, n_star=-0.5, n0=-0.55, sigma_w=0.16, *,
-                                  bending_stiffness=0.01, s0=5e-4, order=4, rtol=1e-10,
+                                  bending_stiffness=0.1, s0=5e-4, order=4, rtol=1e-10,
                                   atol=1e-12, max_steps=20000, v_tol=1e-6):
     """`d theta(1) / d m0` at the straight homeostatic state (`kappa = 0`, `m0 = 0`).
 
@@ -569,4 +574,214 @@ def _straight_det(params, s0, **opts):
         return ys[-1, _TH], status
 
     (_, status), (d, _) = jax.jvp(theta1, (_f(0.0),), (_f(1.0),))
-    return d, status
+    return jnp.where(status == 0, d, jnp.nan), status
+
+
+# ---------------------------------------------------------------------------------------------
+# Continuation from the straight crypt, and the (k, rho) map of bent crypts
+# ---------------------------------------------------------------------------------------------
+
+
+class Homeostasis2DBranch(eqx.Module):
+    """A branch of bent homeostatic crypts from `continue_homeostasis_2d`.
+
+    `values` are the continuation parameter's values reached (`kappa` or the depth), `solutions`
+    the [`jaxrod.Homeostasis2DSolution`][]s stacked along a leading axis (a pytree of arrays,
+    index with `jax.tree.map(lambda x: x[i], branch.solutions)`), `stopped` the reason the
+    continuation stopped early (`""` when every value was reached).
+    """
+
+    parameter: str = eqx.field(static=True)
+    values: Float[Array, " steps"]
+    solutions: Homeostasis2DSolution
+    stopped: str = eqx.field(static=True)
+
+
+def continue_homeostasis_2d(
+    values: Float[ArrayLike, " steps"], *, parameter: str = "kappa", **kwargs
+) -> Homeostasis2DBranch:
+    """Natural-parameter continuation of the bent crypt from the straight one.
+
+    `parameter` is `"kappa"` (the preferred-curvature amplitude; the base moment is solved for)
+    or `"depth"` (the depth `y(1) - y(0)`; base moment and `kappa` are solved for). `values`
+    should start near 0 (the straight state) and change in small steps; each solve starts from
+    a secant extrapolation of the previous two. Further keyword arguments go to
+    [`jaxrod.solve_homeostasis_2d`][]. The continuation stops at the first failure (the reason
+    is kept in `stopped`; the solutions reached are returned): typically the shooting Jacobian
+    `jacobian_det` has passed through zero, i.e. the clamped problem is singular there (a fold
+    of the branch or a bifurcation), or the flow stagnates.
+    """
+    if parameter not in ("kappa", "depth"):
+        raise ValueError(f"continue_homeostasis_2d: parameter must be 'kappa' or 'depth', got "
+                         f"{parameter!r}")
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError("continue_homeostasis_2d: values must be a non-empty 1D array")
+    kwargs = dict(kwargs, throw=False)
+    for bad in ("kappa", "depth", "m0_guess", "homotopy_steps"):
+        if bad in kwargs and bad != ("kappa" if parameter == "depth" else None):
+            raise ValueError(f"continue_homeostasis_2d: {bad!r} is set by the continuation")
+    kappa_fixed = kwargs.pop("kappa", 0.0)
+    sols, reached, history = [], [], []
+    stopped = ""
+    for value in values:
+        if len(history) >= 2:
+            (v1, u1), (v2, u2) = history[-2], history[-1]
+            t = (value - v2) / (v2 - v1) if v2 != v1 else 0.0
+            guess = u2 + t * (u2 - u1)
+        elif history:
+            guess = history[-1][1]
+        else:
+            guess = np.zeros(2)
+        if parameter == "kappa":
+            sol = solve_homeostasis_2d(kappa=value, m0_guess=guess[0], **kwargs)
+        else:
+            sol = solve_homeostasis_2d(
+                depth=value, kappa=guess[1] if history else kappa_fixed, m0_guess=guess[0],
+                **kwargs,
+            )
+        if not bool(sol.successful):
+            stopped = (f"{parameter} = {value:g}: {HOMEOSTASIS2D_STATUS[int(sol.status)]}; "
+                       f"last jacobian_det = "
+                       f"{float(sols[-1].jacobian_det) if sols else float('nan'):.4g}")
+            break
+        sols.append(sol)
+        reached.append(value)
+        history.append((value, np.array([float(sol.m0), float(sol.kappa)])))
+    if not sols:
+        raise ValueError(f"continue_homeostasis_2d: no solution at the first value ({stopped})")
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *sols)
+    return Homeostasis2DBranch(parameter, jnp.asarray(reached), stacked, stopped)
+
+
+def homeostasis2d_summary(sol: Homeostasis2DSolution) -> dict:
+    """Scalar summary of a (concrete) solution: `g0`, `s_gmax` (where `g` is maximal on the
+    grid), `bimodal` (`g` maximal away from the base), `local_min_at_base`, `predicted`
+    (`k > bimodality_threshold_2d`), `k_threshold`, `slough_rate`, `depth`, `base_curvature`,
+    `m0`, `kappa`, `jacobian_det`, `successful`, `status` (message)."""
+    ok = bool(sol.successful)
+    g = np.asarray(sol.g)
+    s = np.asarray(sol.s)
+
+    def num(x):
+        x = float(x)
+        return x if np.isfinite(x) else None
+
+    kc = bimodality_threshold_2d(sol.mu, sol.n_star, sol.n0, sol.rho, sol.base_curvature,
+                                 sol.sigma_w)
+    i = int(np.nanargmax(g)) if ok else 0
+    return {
+        "successful": ok,
+        "status": HOMEOSTASIS2D_STATUS[int(sol.status)],
+        "g0": num(sol.g0),
+        "s_gmax": float(s[i]) if ok else None,
+        "g_max": float(g[i]) if ok else None,
+        "bimodal": ok and bool(g[0] < g[i] - 1e-10 * abs(g[i])),
+        "local_min_at_base": ok and bool(g[1] > g[0]),
+        "predicted": bool(float(sol.k) > float(kc)),
+        "k_threshold": num(kc),
+        "slough_rate": num(sol.slough_rate) if ok else None,
+        "depth": num(sol.depth) if ok else None,
+        "base_curvature": num(sol.base_curvature),
+        "m0": num(sol.m0),
+        "kappa": num(sol.kappa),
+        "jacobian_det": num(sol.jacobian_det),
+    }
+
+
+class Homeostasis2DMap(eqx.Module):
+    """`(k, rho)` sweep of bent crypts at fixed `kappa` (from `homeostasis2d_map`).
+
+    Fields of shape `(len(k), len(rho))`: `status`, `successful`, `bimodal` (`g` maximal away
+    from the base on the grid), `local_min_at_base` (`g(s_1) > g(0)`), `predicted_2d` (the
+    curvature-corrected threshold, `bimodality_threshold_2d` at the solution's base
+    curvature), `predicted_1d` ((4.61)), `s_gmax`, `slough_rate`, `depth`, `base_curvature`,
+    `jacobian_det`; `g` of shape `(len(k), len(rho), num)` on `s`.
+    """
+
+    k: Float[Array, " nk"]
+    rho: Float[Array, " nr"]
+    kappa: Float[Array, ""]
+    mu: Float[Array, ""]
+    n_star: Float[Array, ""]
+    n0: Float[Array, ""]
+    sigma_w: Float[Array, ""]
+    s: Float[Array, " num"]
+    status: Int[Array, "nk nr"]
+    successful: Bool[Array, "nk nr"]
+    bimodal: Bool[Array, "nk nr"]
+    local_min_at_base: Bool[Array, "nk nr"]
+    predicted_2d: Bool[Array, "nk nr"]
+    predicted_1d: Bool[Array, "nk nr"]
+    s_gmax: Float[Array, "nk nr"]
+    slough_rate: Float[Array, "nk nr"]
+    depth: Float[Array, "nk nr"]
+    base_curvature: Float[Array, "nk nr"]
+    jacobian_det: Float[Array, "nk nr"]
+    g: Float[Array, "nk nr num"]
+
+
+def homeostasis2d_map(
+    k_values: Float[ArrayLike, " nk"],
+    rho_values: Float[ArrayLike, " nr"],
+    *,
+    kappa: ArrayLike = 1.0,
+    mu: ArrayLike = 10.0,
+    n_star: ArrayLike = -0.5,
+    n0: ArrayLike = -0.55,
+    sigma_w: ArrayLike = 0.16,
+    bending_stiffness: ArrayLike = 0.1,
+    sigma_kappa: ArrayLike = 0.16,
+    num: int = 101,
+    homotopy_steps: int = 4,
+    rtol: float = 1e-9,
+    atol: float = 1e-11,
+) -> Homeostasis2DMap:
+    """Solve the bent crypt on the grid `k_values x rho_values` (one `vmap` of
+    [`jaxrod.solve_homeostasis_2d`][], each point continued from the straight state in
+    `homotopy_steps` steps of `kappa`) and classify the growth profiles as in Fig. 4.13."""
+    ks, rs = _f(k_values), _f(rho_values)
+    if ks.ndim != 1 or rs.ndim != 1 or ks.size == 0 or rs.size == 0:
+        raise ValueError("homeostasis2d_map: k_values and rho_values must be non-empty 1D arrays")
+    if int(num) < 3:
+        raise ValueError(f"homeostasis2d_map: need num >= 3, got {num}")
+    kk, rr = jnp.meshgrid(ks, rs, indexing="ij")
+    kk, rr = kk.ravel(), rr.ravel()
+    from .homeostasis import _check_parameters
+
+    _check_parameters(kk, rr, _f(mu), _f(n_star), _f(n0), _f(sigma_w))
+    grid = jnp.linspace(0.0, 1.0, int(num))
+    rest = tuple(_f(p) for p in (mu, n_star, n0, sigma_w, bending_stiffness, kappa, sigma_kappa))
+
+    def point(k, rho):
+        params = (k, rho) + rest
+        return _solve(params, _f(0.0), jnp.zeros(1), grid, _f(5e-4), depth_mode=False, order=4,
+                      rtol=float(rtol), atol=float(atol), max_steps=20000, v_tol=1e-6,
+                      newton=(1e-10, 1e-11, 40), homotopy_steps=int(homotopy_steps))
+
+    sols = jax.jit(jax.vmap(point))(kk, rr)
+    g = sols.g
+    ok = sols.successful
+    gmax = jnp.max(g, axis=-1)
+    kc2 = bimodality_threshold_2d(mu, n_star, n0, rr, sols.base_curvature, sigma_w)
+    from .homeostasis import bimodality_condition
+
+    shape = (ks.shape[0], rs.shape[0])
+    nan = jnp.nan
+
+    def r(x):
+        return x.reshape(shape + x.shape[1:])
+
+    return Homeostasis2DMap(
+        k=ks, rho=rs, kappa=_f(kappa), mu=_f(mu), n_star=_f(n_star), n0=_f(n0),
+        sigma_w=_f(sigma_w), s=grid,
+        status=r(sols.status), successful=r(ok),
+        bimodal=r(ok & (g[:, 0] < gmax - 1e-10 * jnp.abs(gmax))),
+        local_min_at_base=r(ok & (g[:, 1] > g[:, 0])),
+        predicted_2d=r(kk > kc2),
+        predicted_1d=r(bimodality_condition(kk, rr, mu, n_star, n0, sigma_w)),
+        s_gmax=r(jnp.where(ok, grid[jnp.argmax(g, axis=-1)], nan)),
+        slough_rate=r(sols.slough_rate), depth=r(sols.depth),
+        base_curvature=r(jnp.where(ok, sols.base_curvature, nan)),
+        jacobian_det=r(sols.jacobian_det), g=r(jnp.where(ok[:, None], g, nan)),
+    )

@@ -1,0 +1,177 @@
+"""Tests for the homeostasis of the bent half crypt (thesis Appendix C, `solve_homeostasis_2d`):
+reduction to the 1D solver, the series start (against the 1D closed-form series and by a fitted
+order), forward-mode derivatives against finite differences, the curvature-dependent
+bimodality threshold, the ill-posed (singular) points, and bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxrod._straight.homeostasis import slough_rate, solve_homeostasis
+from jaxrod._straight.homeostasis2d import (
+    bimodality_threshold_2d,
+    homeostasis2d_series,
+    solve_homeostasis_2d,
+    straight_buckling_determinant,
+)
+
+MU, N_STAR, N0 = 10.0, -0.5, -0.55
+# one grid for every solve (a new grid shape would compile again): fine near the base for
+# g''(0), then uniform
+GRID = np.concatenate([[0.0, 1e-3, 2e-3, 4e-3], np.linspace(0.05, 1.0, 17)])
+
+
+def solve(**kw):
+    kw.setdefault("k", 200.0)
+    kw.setdefault("rho", 35.0)
+    kw.setdefault("s", GRID)
+    return solve_homeostasis_2d(mu=MU, n_star=N_STAR, n0=kw.pop("n0", N0), **kw)
+
+
+@pytest.fixture(scope="module")
+def bent():
+    return solve(kappa=0.5)
+
+
+@pytest.mark.parametrize("k, rho", [(200.0, 35.0), (1000.0, 10.0)])
+def test_straight_shape_is_the_1d_solution(k, rho):
+    sol = solve(k=k, rho=rho)
+    h = solve_homeostasis(k, rho, MU, N_STAR, N0, s=GRID)
+    assert bool(sol.successful) and bool(h.success)
+    for name in ("y", "theta", "m", "n_y", "p_y"):
+        assert np.all(np.asarray(getattr(sol, name)) == 0.0), name
+    np.testing.assert_allclose(sol.x, GRID, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(sol.n3, h.n, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(sol.p_x, h.p, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(sol.v, h.v, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(sol.g, h.g, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(sol.growth_exponent, h.growth_exponent, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(sol.slough_rate, slough_rate(h), rtol=1e-9)
+    assert float(sol.m0) == 0.0 and float(sol.depth) == 0.0
+
+
+@pytest.mark.parametrize("n0", [-0.55, -0.45])
+def test_series_is_the_1d_series_for_a_straight_shape(n0):
+    """The jet recursion reproduces the hand-derived 1D series coefficients (feedback on and
+    off at the base): n = n0 + k c s^2/2 - k p3 s^4/4, p = a s + p3 s^3, v = -g0 s + v3 s^3."""
+    from jaxrod._straight.homeostasis import _series_coefficients
+    from jaxrod._straight.homeostasis2d import _taylor_coefficients
+
+    k, rho = 200.0, 35.0
+    params = tuple(jnp.asarray(x) for x in (k, rho, MU, N_STAR, n0, 0.16, 0.01, 0.0, 0.16))
+    c = np.asarray(_taylor_coefficients(params, jnp.asarray(0.0), 4))
+    _, g0, a, cc, _, v3, p3, _ = (float(x) for x in _series_coefficients(k, rho, MU, N_STAR, n0,
+                                                                         0.16))
+    np.testing.assert_allclose(c[:, 4], [n0, 0, k * cc / 2, 0, -k * p3 / 4], rtol=1e-13,
+                               atol=1e-13)
+    np.testing.assert_allclose(c[:, 6], [0, a, 0, p3, 0], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(c[:3, 8], [-g0, 0, v3], rtol=1e-13, atol=1e-13)  # w = v / s
+    # the straight shape: x = s, nothing else moves
+    np.testing.assert_allclose(c[:, 0], [0, 1, 0, 0, 0], rtol=0, atol=1e-15)
+    assert np.all(c[:, [1, 2, 3, 5, 7]] == 0.0)
+
+
+def test_series_solves_the_singular_system():
+    """Bent case: the truncated series satisfies s y' = F(s, y) to O(s^(order + 1))."""
+    from jaxrod._straight.homeostasis2d import homeostasis2d_rhs
+
+    params = tuple(jnp.asarray(x) for x in (200.0, 35.0, MU, N_STAR, N0, 0.16, 0.01, 2.0, 0.16))
+    order = 4
+
+    def defect(s):
+        y = homeostasis2d_series(s, params, 0.03, order)
+        dy = jax.jacfwd(lambda t: homeostasis2d_series(t, params, 0.03, order))(s)
+        return jnp.max(jnp.abs(s * dy - homeostasis2d_rhs(s, y, params, 1.0)))
+
+    ss = np.array([2e-3, 4e-3, 8e-3])
+    d = np.array([float(defect(jnp.asarray(x))) for x in ss])
+    slope = np.polyfit(np.log(ss), np.log(d), 1)[0]
+    assert abs(slope - (order + 1)) < 0.15, (slope, d)
+
+
+def test_singular_start_converges_at_the_expected_order(bent):
+    """Truncating the series at order 2 leaves an O(s0^3) error in the solution at s = 1."""
+    s0s = np.array([2e-3, 4e-3, 8e-3])
+    errs = []
+    for s0 in s0s:
+        sol = solve(kappa=0.5, order=2, s0=float(s0))
+        errs.append(np.max(np.abs(np.asarray(sol.y1) - np.asarray(bent.y1))))
+    slope = np.polyfit(np.log(s0s), np.log(errs), 1)[0]
+    assert abs(slope - 3.0) < 0.2, (slope, errs)
+    assert errs[0] > 1e-9  # well above the integrator's accuracy, so the fit means something
+
+
+def test_bent_solution_satisfies_its_conditions(bent):
+    assert bool(bent.successful)
+    assert abs(float(bent.y1[2])) < 1e-10  # theta(1) = 0, clamped top
+    assert float(bent.depth) != 0.0 and float(bent.m0) != 0.0
+    # the sloughing rate is the net growth int g / alpha (as (4.76))
+    dense = solve(kappa=0.5, s=np.linspace(0.0, 1.0, 2001))
+    integrand = np.asarray(dense.g / (1.0 + dense.n3))
+    rate = np.trapezoid(integrand, dense.s)
+    np.testing.assert_allclose(dense.slough_rate, rate, rtol=1e-5)
+    np.testing.assert_allclose(dense.slough_rate, bent.slough_rate, rtol=1e-9)
+
+
+def test_prescribed_depth_solves_for_the_curvature(bent):
+    sol = solve(depth=float(bent.depth), kappa=0.3, m0_guess=0.0)
+    assert bool(sol.successful)
+    np.testing.assert_allclose(sol.kappa, 0.5, rtol=1e-8)
+    np.testing.assert_allclose(sol.m0, bent.m0, rtol=1e-7)
+
+
+def test_forward_derivatives_match_finite_differences():
+    def outputs(x):
+        k, kappa, n0 = x
+        sol = solve(k=k, kappa=kappa, n0=n0)
+        return jnp.stack([sol.slough_rate, sol.depth, sol.g[6], sol.m0])
+
+    x = jnp.array([200.0, 0.5, -0.55])
+    jac = np.asarray(jax.jacfwd(outputs)(x))
+    h = np.array([1e-2, 1e-5, 1e-6])
+    fd = np.stack(
+        [(outputs(x.at[i].add(h[i])) - outputs(x.at[i].add(-h[i]))) / (2 * h[i]) for i in range(3)],
+        axis=1,
+    )
+    np.testing.assert_allclose(jac, fd, rtol=2e-5, atol=1e-8)
+
+
+def test_curvature_moves_the_bimodality_threshold():
+    """g''(0) of the bent solutions equals W''(0) + mu (k g0/(rho + g0) - n0 kappa_b^2), and
+    the threshold (4.60) generalised by `bimodality_threshold_2d` separates the profiles."""
+    rho = 35.0
+    g0 = 1.0 + MU * (N0 - N_STAR)
+    for k, kappa in [(200.0, 0.5), (200.0, 2.0), (300.0, 1.0)]:
+        sol = solve(k=k, rho=rho, kappa=kappa, homotopy_steps=1 if kappa <= 1.0 else 4)
+        kb = float(sol.base_curvature)
+        g = np.asarray(sol.g)
+        g2_num = 2.0 * (g[1] - g[0]) / GRID[1] ** 2
+        g2 = -2.0 / 0.16**2 + MU * (k * g0 / (rho + g0) - N0 * kb**2)
+        np.testing.assert_allclose(g2_num, g2, rtol=2e-3)
+        kc = float(bimodality_threshold_2d(MU, N_STAR, N0, rho, kb))
+        assert (g[1] > g[0]) == (k > kc)
+    # at zero curvature the 1D threshold (4.61)
+    np.testing.assert_allclose(
+        bimodality_threshold_2d(MU, N_STAR, N0, rho, 0.0), 2 / (0.16**2 * MU) * (rho / g0 + 1)
+    )
+
+
+def test_singular_points_of_the_clamped_problem():
+    """`straight_buckling_determinant` is the shooting Jacobian at the straight state, and the
+    bent response m0 ~ kappa / det grows without bound where it vanishes."""
+    d, status = straight_buckling_determinant(200.0, 35.0, MU, N_STAR, N0)
+    assert int(status) == 0
+    sol = solve(kappa=1e-3)
+    np.testing.assert_allclose(sol.jacobian_det, d, rtol=1e-5)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="bending_stiffness"):
+        solve_homeostasis_2d(bending_stiffness=0.0)
+    with pytest.raises(ValueError, match="g\\(0\\)"):
+        solve_homeostasis_2d(n0=-0.7)
+    with pytest.raises(ValueError, match="order"):
+        solve_homeostasis_2d(order=0)
+    with pytest.raises(ValueError, match="s0"):
+        solve_homeostasis_2d(s0=0.5)

@@ -151,6 +151,11 @@ from ._plots.homeostasis import (  # noqa: E402
     plot_homeostasis_profiles as plot_homeostasis_profiles,
     plot_material_points as plot_material_points,
 )
+from ._plots.homeostasis2d import (  # noqa: E402
+    plot_homeostasis2d as plot_homeostasis2d,
+    plot_homeostasis2d_branch as plot_homeostasis2d_branch,
+    plot_homeostasis2d_map as plot_homeostasis2d_map,
+)
 from ._plots.normal_form import (  # noqa: E402
     plot_pitchfork_phase_diagram as plot_pitchfork_phase_diagram,
 )
@@ -181,6 +186,18 @@ from ._straight.homeostasis import (  # noqa: E402
     slough_rate as slough_rate,
     sloughing_boundary as sloughing_boundary,
     solve_homeostasis as solve_homeostasis,
+)
+from ._straight.homeostasis2d import (  # noqa: E402
+    HOMEOSTASIS2D_STATUS as HOMEOSTASIS2D_STATUS,
+    Homeostasis2DBranch as Homeostasis2DBranch,
+    Homeostasis2DMap as Homeostasis2DMap,
+    Homeostasis2DSolution as Homeostasis2DSolution,
+    bimodality_threshold_2d as bimodality_threshold_2d,
+    continue_homeostasis_2d as continue_homeostasis_2d,
+    homeostasis2d_map as homeostasis2d_map,
+    homeostasis2d_summary as homeostasis2d_summary,
+    solve_homeostasis_2d as solve_homeostasis_2d,
+    straight_buckling_determinant as straight_buckling_determinant,
 )
 from ._straight.laws import (  # noqa: E402
     PROFILE_CLASSES as PROFILE_CLASSES,

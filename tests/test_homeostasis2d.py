@@ -3,6 +3,8 @@ reduction to the 1D solver, the series start (against the 1D closed-form series 
 order), forward-mode derivatives against finite differences, the curvature-dependent
 bimodality threshold, the ill-posed (singular) points, and bad input."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -175,3 +177,25 @@ def test_bad_input():
         solve_homeostasis_2d(order=0)
     with pytest.raises(ValueError, match="s0"):
         solve_homeostasis_2d(s0=0.5)
+
+
+def test_cli_buckled(tmp_path, capsys):
+    from jaxrod.internal import main
+
+    argv = ["homeostasis", "--shape", "buckled", "--kappa", "0.5", "--steps", "2", "--num", "21"]
+    assert main(argv + ["--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in ("g0", "s_gmax", "bimodal", "slough_rate", "depth", "converged", "successful"):
+        assert key in report, key
+    assert report["converged"] is True and report["successful"] is True
+    sol = solve(kappa=0.5, s=np.linspace(0.0, 1.0, 21))
+    np.testing.assert_allclose(report["depth"], float(sol.depth), rtol=1e-8)
+    np.testing.assert_allclose(report["slough_rate"], float(sol.slough_rate), rtol=1e-8)
+    out = tmp_path / "b"
+    assert main(argv + ["--out", str(out)]) == 0
+    assert "depth" in capsys.readouterr().out
+    assert json.loads((out / "homeostasis2d.json").read_text())["converged"] is True
+    for name in ("homeostasis2d_profiles.png", "homeostasis2d_branch.png"):
+        assert (out / name).stat().st_size > 0
+    with pytest.raises(SystemExit):
+        main(argv + ["--bending-stiffness", "0"])

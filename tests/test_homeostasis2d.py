@@ -160,12 +160,37 @@ def test_curvature_moves_the_bimodality_threshold():
 
 
 def test_singular_points_of_the_clamped_problem():
-    """`straight_buckling_determinant` is the shooting Jacobian at the straight state, and the
-    bent response m0 ~ kappa / det grows without bound where it vanishes."""
-    d, status = straight_buckling_determinant(200.0, 35.0, MU, N_STAR, N0)
+    """`straight_buckling_determinant` is the shooting Jacobian at the straight state; it
+    vanishes at k_b ~ 192 for E_b = 0.01, rho = 35 (a buckling point of the homeostatic
+    crypt, where the continuation in kappa is ill posed), and the response of the base moment
+    to a small preferred curvature grows like 1 / det there."""
+    d, status = straight_buckling_determinant(200.0, 35.0, MU, N_STAR, N0, bending_stiffness=0.01)
     assert int(status) == 0
-    sol = solve(kappa=1e-3)
-    np.testing.assert_allclose(sol.jacobian_det, d, rtol=1e-5)
+    sol = solve(kappa=1e-4, bending_stiffness=0.01)
+    np.testing.assert_allclose(sol.jacobian_det, d, rtol=1e-4)
+
+    def det(k):
+        return float(straight_buckling_determinant(k, 35.0, MU, N_STAR, N0,
+                                                   bending_stiffness=0.01)[0])
+
+    a, b = 175.0, 200.0
+    fa = det(a)
+    assert fa * det(b) < 0.0
+    for _ in range(20):
+        c = 0.5 * (a + b)
+        if det(c) * fa > 0.0:
+            a = c
+        else:
+            b = c
+    k_b = 0.5 * (a + b)
+    assert 190.0 < k_b < 194.0, k_b  # measured 192.03
+    kappa = 1e-4
+    far = solve(k=150.0, kappa=kappa, bending_stiffness=0.01)
+    near = solve(k=k_b + 0.2, kappa=kappa, bending_stiffness=0.01)
+    assert abs(float(near.m0)) > 20.0 * abs(float(far.m0))
+    # m0 det / kappa = -d theta(1) / d kappa varies slowly: the blow-up is all in 1 / det
+    ratio = (float(near.m0) * float(near.jacobian_det)) / (float(far.m0) * float(far.jacobian_det))
+    assert 0.3 < ratio < 3.0, ratio
 
 
 def test_bad_input():

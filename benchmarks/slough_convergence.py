@@ -130,9 +130,9 @@ def main():
             for rho in rhos:
                 row = dict(k=k, rho=rho, mu=mu)
                 try:
-                    n0k, hk = selected_base_stress(k, rho, mu, NS)
+                    n0k, _ = selected_base_stress(k, rho, mu, NS)
                 except ValueError:
-                    n0k, hk = None, None
+                    n0k = None
                 r = simulate_slough_eulerian(k, rho, mu, NS, num=num, t1=t1, num_saves=3)
                 ok = bool(r.successful) and bool(np.all(np.isfinite(np.asarray(r.p[-1]))))
                 row.update(n0_star=n0k, sim_ok=ok, sim_n0=float(r.n0[-1]) if ok else None)

@@ -176,16 +176,17 @@ def simulate_slough_eulerian(
 def selected_base_stress(k, rho, mu=10.0, n_star=-0.5, sigma_w=0.16, *, tol=1e-12):
     """The base stress `n0*` of the homeostatic state with a free top end, `n(1; n0*) = 0`
     ((4.53)-(4.57) solved by [`jaxrod.solve_homeostasis`][], bisection in `n0` on
-    `(n* - 1/mu, n*)`). Returns `(n0*, HomeostasisSolution)`; raises `ValueError` when no
-    member of the family with `v < 0` on `[0, 1]` has `n(1) = 0`."""
+    `(n* - 1/mu, 0)`: the base may be above the threshold, feedback off there). Returns
+    `(n0*, HomeostasisSolution)`; raises `ValueError` when no member of the family with `v < 0`
+    on `[0, 1]` has `n(1) = 0`."""
     lo = float(n_star) - 1.0 / float(mu) + 1e-9
-    hi = float(n_star) - 1e-12
+    hi = -1e-9  # n increases from the base (n' = k (s - p) > 0) to n(1) = 0
 
     def n1(n0):
         sol = solve_homeostasis(k, rho, mu, n_star, n0, sigma_w, num=2)
         return (float(sol.y1[0]) if bool(sol.success) else np.nan), sol
 
-    grid = np.linspace(hi, lo, 41)
+    grid = np.linspace(hi, lo, 61)
     values = [n1(x)[0] for x in grid]
     bracket = None
     for a, b, fa, fb in zip(grid[1:], grid[:-1], values[1:], values[:-1], strict=True):

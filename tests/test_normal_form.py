@@ -80,7 +80,7 @@ def test_phase_diagram_structure_and_infinite_rod_limit():
     k = np.linspace(0.02, 0.6, 30)
     lengths = np.asarray([10.0, 14.0, 18.0, 20.0, 30.0, 34.0, 38.0])
     diagram = jaxrod.pitchfork_phase_diagram(k, lengths, num_intervals=96, batch_size=128)
-    assert diagram.converged.all()
+    assert diagram.successful.all()
     j20 = 3
     # Fig. 2.1 at L0 = 20: supercritical at k = 0.15, subcritical at k = 0.625 (> grid) and
     # already at k = 0.5.

@@ -132,13 +132,22 @@ class FitProblem(eqx.Module):
         r = self.residuals(theta, sol)
         return jnp.sum(r**2), sol
 
+    def value_and_grad(self, theta, guess):
+        """`((loss, solution), d loss / d theta)` at `theta` (jitted; reverse mode through the
+        implicit-function-theorem adjoint of the BVP solve)."""
+        return _value_and_grad(self, theta, guess)
+
+    def residuals_and_jacobian(self, theta, guess):
+        """`(residuals, d residuals / d theta, solution)` at `theta` (jitted; forward mode)."""
+        return _residual_and_jacobian_jit(self, theta, guess)
+
 
 class FitResult(eqx.Module):
     """Outcome of [`jaxrod.fit_profile`][]: `theta` (fitted coefficients), `profile` (node
     values of the fitted field on `[0, L0]`), `growth` (net growth), `solution`, `rod`,
     `history` (loss after each iteration), `mismatch` (final RMS shape residual),
     `branch_jumps` (number of trial steps rejected by the branch check), `jumped` (whether the
-    *final* solution failed the branch check against the start), `iterations`, `converged`."""
+    *final* solution failed the branch check against the start), `iterations`, `successful`."""
 
     theta: jax.Array
     profile: jax.Array
@@ -150,7 +159,16 @@ class FitResult(eqx.Module):
     branch_jumps: int
     jumped: bool
     iterations: int
-    converged: bool
+    successful: bool
+
+    @property
+    def converged(self) -> bool:
+        """Deprecated alias of `successful`."""
+        import warnings
+
+        warnings.warn("FitResult.converged is deprecated; use FitResult.successful.",
+                      DeprecationWarning, stacklevel=2)
+        return self.successful
 
 
 def _residual_and_jacobian(problem, theta, guess):
@@ -161,6 +179,9 @@ def _residual_and_jacobian(problem, theta, guess):
     r, sol = f(theta)
     jac = jax.jacfwd(lambda th: f(th)[0])(theta)
     return r, jac, sol
+
+
+_residual_and_jacobian_jit = eqx.filter_jit(_residual_and_jacobian)
 
 
 @eqx.filter_jit
@@ -198,7 +219,7 @@ def _lm_step(problem, state: _LMState, threshold, reference):
     trial = jnp.where(bad, state.theta, trial)
     new_loss, new_sol = problem.loss(trial, state.sol)
     check = branch_jump(state.sol if reference is None else reference, new_sol, threshold)
-    ok = (new_sol.converged & ~check.jumped & jnp.isfinite(new_loss) & (new_loss < state.loss)
+    ok = (new_sol.successful & ~check.jumped & jnp.isfinite(new_loss) & (new_loss < state.loss)
           & ~bad)
     sel = lambda a, b: jax.tree_util.tree_map(lambda p, q: jnp.where(ok, p, q), a, b)
     return _LMState(
@@ -239,7 +260,7 @@ def fit_profile(problem: FitProblem, theta0, start: Solution, *, method: str = "
     if start_model is not None:
         start = homotopy_solve(start_model, problem.model(theta), start, method=homotopy)
     first = _solve(problem.model(theta), Guess(start.mesh, start.values))
-    if not bool(first.converged):
+    if not bool(first.successful):
         raise RuntimeError("fit_profile: the first forward solve did not converge from `start`; "
                            "give start_model for a homotopy.")
     start_sol = first
@@ -308,7 +329,7 @@ def fit_profile(problem: FitProblem, theta0, start: Solution, *, method: str = "
         branch_jumps=jumps,
         jumped=bool(final_check.jumped),
         iterations=it,
-        converged=bool(sol.converged),
+        successful=bool(sol.successful),
     )
 
 
@@ -369,7 +390,7 @@ def fit_multistart(problem: FitProblem, thetas, start: Solution,
         base)
     sols = _batched_steps(a_models, models, start, homotopy_steps)
     losses, sols = jax.vmap(lambda th, s: problem.loss(th, s))(thetas, sols)
-    losses = jnp.where(sols.converged, losses, jnp.inf)
+    losses = jnp.where(sols.successful, losses, jnp.inf)
     states = _LMState(thetas, sols, losses, jnp.full(b, 1e-3), jnp.zeros(b, int))
     hist = [np.asarray(losses)]
     for _ in range(max_iter):

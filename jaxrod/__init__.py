@@ -196,7 +196,6 @@ from ._straight.homeostasis import (  # noqa: E402
     solve_homeostasis as solve_homeostasis,
 )
 from ._straight.homeostasis2d import (  # noqa: E402
-    HOMEOSTASIS2D_STATUS as HOMEOSTASIS2D_STATUS,
     Homeostasis2DBranch as Homeostasis2DBranch,
     Homeostasis2DMap as Homeostasis2DMap,
     Homeostasis2DSolution as Homeostasis2DSolution,

@@ -74,4 +74,4 @@ def test_bad_input():
     with pytest.raises(ValueError, match="rho"):
         simulate_slough_eulerian(rho=0.0)
     with pytest.raises(ValueError, match="no homeostatic state"):
-        selected_base_stress(5.0, 35.0)
+        selected_base_stress(0.0, 35.0)  # n = n0 < 0 everywhere: never n(1) = 0

@@ -40,7 +40,7 @@ def bent():
 def test_straight_shape_is_the_1d_solution(k, rho):
     sol = solve(k=k, rho=rho)
     h = solve_homeostasis(k, rho, MU, N_STAR, N0, s=GRID)
-    assert bool(sol.successful) and bool(h.success)
+    assert bool(sol.successful) and bool(h.successful)
     for name in ("y", "theta", "m", "n_y", "p_y"):
         assert np.all(np.asarray(getattr(sol, name)) == 0.0), name
     np.testing.assert_allclose(sol.x, GRID, rtol=0, atol=1e-14)

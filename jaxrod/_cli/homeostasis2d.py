@@ -107,7 +107,7 @@ def run_buckled(ns) -> int:
         print(f"homeostasis (bent half crypt, Appendix C): k = {ns.k:g}, rho = {ns.rho:g}, "
               f"mu = {ns.mu:g}, n* = {ns.nstar:g}, n(0) = {ns.n0:g}, E_b = "
               f"{ns.bending_stiffness:g}, {parameter} -> {target:g}")
-        print(f"  status: {report['status']}" + (f" ({stopped})" if stopped else ""))
+        print(f"  result: {report['result']}" + (f" ({stopped})" if stopped else ""))
         if report["successful"]:
             print(f"  depth = {report['depth']:.6g}, base curvature = "
                   f"{report['base_curvature']:.6g}, kappa = {report['kappa']:.6g}")

@@ -183,8 +183,8 @@ def selected_base_stress(k, rho, mu=10.0, n_star=-0.5, sigma_w=0.16, *, tol=1e-1
     hi = -1e-9  # n increases from the base (n' = k (s - p) > 0) to n(1) = 0
 
     def n1(n0):
-        sol = solve_homeostasis(k, rho, mu, n_star, n0, sigma_w, num=2)
-        return (float(sol.y1[0]) if bool(sol.success) else np.nan), sol
+        sol = solve_homeostasis(k, rho, mu, n_star, n0, sigma_w, num=2, throw=False)
+        return (float(sol.y1[0]) if bool(sol.successful) else np.nan), sol
 
     grid = np.linspace(hi, lo, 61)
     values = [n1(x)[0] for x in grid]

@@ -83,11 +83,19 @@ from jax.experimental.jet import jet
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc import as_float as _f, is_concrete as _is_concrete
-from .homeostasis import _DP_A, _DP_B, _DP_C, _DP_E, _parameter_checks, homeostasis_growth
+from .._results import RESULTS, raise_if_failed
+from .homeostasis import (
+    _DP_A,
+    _DP_B,
+    _DP_C,
+    _DP_E,
+    _parameter_checks,
+    _result_of,
+    homeostasis_growth,
+)
 from .laws import heaviside, wnt
 
 __all__ = [
-    "HOMEOSTASIS2D_STATUS",
     "Homeostasis2DBranch",
     "Homeostasis2DMap",
     "Homeostasis2DSolution",
@@ -101,16 +109,13 @@ __all__ = [
     "straight_buckling_determinant",
 ]
 
-HOMEOSTASIS2D_STATUS = (
-    "success",
-    "stagnation point: the flow velocity v reached 0 (-v <= v_tol s) before s = 1",
-    "loss of stretch: 1 + n3 reached 0 before s = 1",
-    "integration failed (non-finite state or max_steps reached) before s = 1",
-    "shooting for the base moment (and curvature) did not converge: the linearised clamped "
-    "problem may be singular here (a buckling point or a fold of the branch); try continuing "
-    "from a nearby solution (initial m0/kappa) or a smaller step",
-)
-"""Meaning of the `status` codes of `Homeostasis2DSolution`, by code."""
+def _result_of_status(status):
+    """The [`jaxrod.RESULTS`][] item of an integer code of `_integrate`/`_solve`: 0-3 as in
+    `jaxrod.solve_homeostasis` (successful, stagnation_point, loss_of_stretch (of `1 + n3`),
+    integration_failed), 4: the shooting Newton iteration did not converge
+    (`RESULTS.max_steps_reached`: continue from a nearby solution)."""
+    return RESULTS.where(status == 4, RESULTS.max_steps_reached,
+                         _result_of(jnp.minimum(status, 3)))
 
 # State layout of the singular form s y' = F(s, y).
 _X, _Y, _TH, _M, _NX, _NY, _PX, _PY, _W, _I = range(10)
@@ -202,7 +207,9 @@ class Homeostasis2DSolution(eqx.Module):
     when a depth was prescribed), `g0 = g(0)`, `base_curvature = theta'(0)`, `depth =
     y(1) - y(0)`, `slough_rate = -v(1) / (1 + n3(1))`, `jacobian_det` (of the shooting residual
     in its unknowns: near zero means the clamped problem is close to singular), `s_end`, and
-    `status` (a code into `HOMEOSTASIS2D_STATUS`) with `successful = (status == 0)`.
+    `result` (a [`jaxrod.RESULTS`][] item: `successful`, `stagnation_point`, `loss_of_stretch`
+    (of `1 + n3`), `integration_failed`, or `max_steps_reached` when the shooting for the base
+    moment did not converge) with `successful = (result == RESULTS.successful)`.
     """
 
     s: Float[Array, " num"]
@@ -236,7 +243,7 @@ class Homeostasis2DSolution(eqx.Module):
     jacobian_det: Float[Array, ""]
     crossings: Int[Array, ""]
     s_end: Float[Array, ""]
-    status: Int[Array, ""]
+    result: RESULTS
     successful: Bool[Array, ""]
 
 
@@ -377,10 +384,6 @@ def _newton(params, depth, u0, depth_mode, opts, newton):
 )
 def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_steps, v_tol,
            newton, homotopy_steps):
-    k, rho, mu, n_star, n0, sigma_w = params[:6]
-    for failed, message in _parameter_checks(k, rho, mu, n_star, n0, sigma_w):
-        k = eqx.error_if(k, failed, f"solve_homeostasis_2d: {message}")
-    params = (k,) + params[1:]
     opts = dict(s0=s0, order=order, rtol=rtol, atol=atol, max_steps=max_steps, v_tol=v_tol)
     if homotopy_steps > 1:
         # continue from the straight state: kappa (or the depth) from 0 to its value in
@@ -431,7 +434,7 @@ def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_step
         jacobian_det=det,
         crossings=crossings,
         s_end=jnp.where(ok, 1.0, s_end),
-        status=status,
+        result=_result_of_status(status),
         successful=ok,
     )
 
@@ -479,8 +482,9 @@ def solve_homeostasis_2d(
     the integrator is an adaptive Dormand-Prince 5(4) with steps landing on the kinks of `g`
     (see `_integrate`). Differentiable in forward mode (`jax.jvp`, `jax.jacfwd`) in every array
     argument, the base moment by the implicit function theorem (optimistix); `vmap`-able.
-    `throw=True` raises a `ValueError` when the solve fails, naming the reason
-    (`HOMEOSTASIS2D_STATUS`); `throw=False` reports it in `status`. Bad parameters always raise.
+    `throw=True` (default) raises a [`jaxrod.SolverError`][] when the solve fails, naming the
+    reason (its `partial` is the solution); `throw=False` reports it in `result` /
+    `successful`. Bad parameters always raise a `ValueError`.
     """
     params = tuple(_f(p) for p in (k, rho, mu, n_star, n0, sigma_w, bending_stiffness, kappa,
                                    sigma_kappa))
@@ -496,6 +500,13 @@ def solve_homeostasis_2d(
             raise ValueError(
                 f"solve_homeostasis_2d: need sigma_kappa > 0, got {np.asarray(params[8])}"
             )
+    if not _is_concrete(*params):
+        # inside the user's own jit/vmap/jacfwd: the checks become runtime errors there (the
+        # compiled core `_solve` holds no callbacks, so it stays cacheable)
+        k_checked = params[0]
+        for failed, message in _parameter_checks(*params[:6]):
+            k_checked = eqx.error_if(k_checked, failed, f"solve_homeostasis_2d: {message}")
+        params = (k_checked,) + params[1:]
     if _is_concrete(s0) and not 0.0 < float(s0) < 0.01:
         raise ValueError(f"solve_homeostasis_2d: need 0 < s0 < 0.01, got s0 = {s0}")
     if int(order) < 1:
@@ -523,14 +534,13 @@ def solve_homeostasis_2d(
         newton=(float(newton_rtol), float(newton_atol), int(newton_steps)),
         homotopy_steps=int(homotopy_steps),
     )
-    if throw and _is_concrete(sol.status):
-        code = int(sol.status)
-        if code != 0:
-            raise ValueError(
-                f"solve_homeostasis_2d: {HOMEOSTASIS2D_STATUS[code]} (stopped at s = "
-                f"{float(sol.s_end):.6g}; k = {float(sol.k)}, rho = {float(sol.rho)}, "
-                f"n0 = {float(sol.n0)}, kappa = {float(sol.kappa)}, m0 = {float(sol.m0):.6g})"
-            )
+    if throw:
+        detail = ""
+        if _is_concrete(sol.s_end, sol.k, sol.m0):
+            detail = (f" (stopped at s = {float(np.max(sol.s_end)):.6g}; k = {np.asarray(sol.k)}, "
+                      f"rho = {np.asarray(sol.rho)}, n0 = {np.asarray(sol.n0)}, kappa = "
+                      f"{np.asarray(sol.kappa)}, m0 = {np.asarray(sol.m0)})")
+        sol = raise_if_failed(sol, sol.result, where="solve_homeostasis_2d", detail=detail)
     return sol
 
 
@@ -558,8 +568,8 @@ def straight_buckling_determinant(k, rho, mu=10.0, n_star=-0.5, n0=-0.55, sigma_
 
     Its zeros are the parameters where the clamped 2D problem is ill posed: a buckled
     homeostatic branch bifurcates from the straight one and the continuation in `kappa` (module
-    docstring) loses uniqueness. Returns `(value, status)` (status of the straight solve,
-    codes of `HOMEOSTASIS2D_STATUS`). `vmap`-able over the parameters.
+    docstring) loses uniqueness. Returns `(value, result)` (`nan` and the
+    [`jaxrod.RESULTS`][] item of the straight solve where it failed). `vmap`-able.
     """
     params = tuple(_f(p) for p in (k, rho, mu, n_star, n0, sigma_w, bending_stiffness, 0.0, 0.16))
     return _straight_det(params, _f(s0), order=int(order), rtol=float(rtol),
@@ -574,7 +584,7 @@ def _straight_det(params, s0, **opts):
         return ys[-1, _TH], status
 
     (_, status), (d, _) = jax.jvp(theta1, (_f(0.0),), (_f(1.0),))
-    return jnp.where(status == 0, d, jnp.nan), status
+    return jnp.where(status == 0, d, jnp.nan), _result_of_status(status)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -641,7 +651,7 @@ def continue_homeostasis_2d(
                 **kwargs,
             )
         if not bool(sol.successful):
-            stopped = (f"{parameter} = {value:g}: {HOMEOSTASIS2D_STATUS[int(sol.status)]}; "
+            stopped = (f"{parameter} = {value:g}: {RESULTS[sol.result]}; "
                        f"last jacobian_det = "
                        f"{float(sols[-1].jacobian_det) if sols else float('nan'):.4g}")
             break
@@ -658,7 +668,7 @@ def homeostasis2d_summary(sol: Homeostasis2DSolution) -> dict:
     """Scalar summary of a (concrete) solution: `g0`, `s_gmax` (where `g` is maximal on the
     grid), `bimodal` (`g` maximal away from the base), `local_min_at_base`, `predicted`
     (`k > bimodality_threshold_2d`), `k_threshold`, `slough_rate`, `depth`, `base_curvature`,
-    `m0`, `kappa`, `jacobian_det`, `successful`, `status` (message)."""
+    `m0`, `kappa`, `jacobian_det`, `successful`, `result` (its message)."""
     ok = bool(sol.successful)
     g = np.asarray(sol.g)
     s = np.asarray(sol.s)
@@ -672,7 +682,7 @@ def homeostasis2d_summary(sol: Homeostasis2DSolution) -> dict:
     i = int(np.nanargmax(g)) if ok else 0
     return {
         "successful": ok,
-        "status": HOMEOSTASIS2D_STATUS[int(sol.status)],
+        "result": RESULTS[sol.result],
         "g0": num(sol.g0),
         "s_gmax": float(s[i]) if ok else None,
         "g_max": float(g[i]) if ok else None,
@@ -692,11 +702,12 @@ def homeostasis2d_summary(sol: Homeostasis2DSolution) -> dict:
 class Homeostasis2DMap(eqx.Module):
     """`(k, rho)` sweep of bent crypts at fixed `kappa` (from `homeostasis2d_map`).
 
-    Fields of shape `(len(k), len(rho))`: `status`, `successful`, `bimodal` (`g` maximal away
-    from the base on the grid), `local_min_at_base` (`g(s_1) > g(0)`), `predicted_2d` (the
-    curvature-corrected threshold, `bimodality_threshold_2d` at the solution's base
-    curvature), `predicted_1d` ((4.61)), `s_gmax`, `slough_rate`, `depth`, `base_curvature`,
-    `jacobian_det`; `g` of shape `(len(k), len(rho), num)` on `s`.
+    Fields of shape `(len(k), len(rho))`: `result` ([`jaxrod.RESULTS`][]), `successful`,
+    `bimodal` (`g` maximal away from the base on the grid), `local_min_at_base`
+    (`g(s_1) > g(0)`), `predicted_2d` (the curvature-corrected threshold,
+    `bimodality_threshold_2d` at the solution's base curvature), `predicted_1d` ((4.61)),
+    `s_gmax`, `slough_rate`, `depth`, `base_curvature`, `jacobian_det`; `g` of shape
+    `(len(k), len(rho), num)` on `s`.
     """
 
     k: Float[Array, " nk"]
@@ -707,7 +718,7 @@ class Homeostasis2DMap(eqx.Module):
     n0: Float[Array, ""]
     sigma_w: Float[Array, ""]
     s: Float[Array, " num"]
-    status: Int[Array, "nk nr"]
+    result: RESULTS
     successful: Bool[Array, "nk nr"]
     bimodal: Bool[Array, "nk nr"]
     local_min_at_base: Bool[Array, "nk nr"]
@@ -775,7 +786,7 @@ def homeostasis2d_map(
     return Homeostasis2DMap(
         k=ks, rho=rs, kappa=_f(kappa), mu=_f(mu), n_star=_f(n_star), n0=_f(n0),
         sigma_w=_f(sigma_w), s=grid,
-        status=r(sols.status), successful=r(ok),
+        result=jax.tree.map(r, sols.result), successful=r(ok),
         bimodal=r(ok & (g[:, 0] < gmax - 1e-10 * jnp.abs(gmax))),
         local_min_at_base=r(ok & (g[:, 1] > g[:, 0])),
         predicted_2d=r(kk > kc2),

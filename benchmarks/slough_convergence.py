@@ -140,10 +140,11 @@ def main():
                     spk = homeostasis_spectrum(k, rho, mu, NS, num=num, guess=r.p[-1])
                     lam_k = float(np.real(spk.leading))
                     d_end = float(np.max(np.abs(np.asarray(r.p[-1]) - np.asarray(spk.p))))
-                    row.update(lambda1=lam_k, distance=d_end,
+                    # (4.60) at the base stress the development selected
+                    n0_sel = float(spk.n[0])
+                    row.update(lambda1=lam_k, distance=d_end, n0_discrete=n0_sel,
                                converged=bool(d_end < 1e-6 and spk.newton_residual < 1e-9),
-                               bimodal_4_60=bool(bimodality_condition(k, rho, mu, NS, n0k))
-                               if n0k is not None else None)
+                               bimodal_4_60=bool(bimodality_condition(k, rho, mu, NS, n0_sel)))
                 else:
                     row.update(lambda1=None, distance=None, converged=False, bimodal_4_60=None)
                 grid.append(row)
@@ -153,6 +154,13 @@ def main():
                       f"lambda_1 {row['lambda1']}, converged {row['converged']}, "
                       f"bimodal(4.60) {row['bimodal_4_60']}", flush=True)
     out["map"] = grid
+    lams = [r["lambda1"] for r in grid if r["lambda1"] is not None]
+    out["map_summary"] = {
+        "points": len(grid), "stable": int(sum(x < 0 for x in lams)),
+        "max_lambda1": max(lams), "converged_by_t1": int(sum(r["converged"] for r in grid)),
+        "bimodal_4_60": int(sum(bool(r["bimodal_4_60"]) for r in grid)),
+    }
+    print("map summary:", out["map_summary"])
     out["study_seconds"] = time.perf_counter() - t_start
     print(json.dumps(out, default=float))
 

@@ -193,6 +193,20 @@ def selected_base_stress(k, rho, mu=10.0, n_star=-0.5, sigma_w=0.16, *, tol=1e-1
         if np.isfinite(fa) and np.isfinite(fb) and fa < 0.0 <= fb:
             bracket = (a, b)
             break
+        if np.isnan(fa) and np.isfinite(fb) and fb >= 0.0:
+            # below a the solve stagnates: n(1) may turn negative between a and b, before the
+            # family ends; look for a negative value there
+            for _ in range(60):
+                mid = 0.5 * (a + b)
+                f_mid, _ = n1(mid)
+                if np.isnan(f_mid):
+                    a = mid
+                elif f_mid >= 0.0:
+                    b = mid
+                else:
+                    bracket = (mid, b)
+                    break
+            break
     if bracket is None:
         raise ValueError(
             f"selected_base_stress: no homeostatic state with n(1) = 0 for k = {k}, rho = {rho}, "

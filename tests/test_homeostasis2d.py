@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxrod import RESULTS
 from jaxrod._straight.homeostasis import slough_rate, solve_homeostasis
 from jaxrod._straight.homeostasis2d import (
     bimodality_threshold_2d,
@@ -124,19 +125,20 @@ def test_prescribed_depth_solves_for_the_curvature(bent):
 
 
 def test_forward_derivatives_match_finite_differences():
+    """A directional derivative in (k, kappa, n0) through the implicit base moment, against
+    central differences (one `jax.jvp`: a full `jacfwd` costs a batched compile)."""
+
     def outputs(x):
         k, kappa, n0 = x
         sol = solve(k=k, kappa=kappa, n0=n0)
         return jnp.stack([sol.slough_rate, sol.depth, sol.g[6], sol.m0])
 
     x = jnp.array([200.0, 0.5, -0.55])
-    jac = np.asarray(jax.jacfwd(outputs)(x))
-    h = np.array([1e-2, 1e-5, 1e-6])
-    fd = np.stack(
-        [(outputs(x.at[i].add(h[i])) - outputs(x.at[i].add(-h[i]))) / (2 * h[i]) for i in range(3)],
-        axis=1,
-    )
-    np.testing.assert_allclose(jac, fd, rtol=2e-5, atol=1e-8)
+    direction = jnp.array([10.0, 0.3, 0.004])
+    _, jvp = jax.jvp(outputs, (x,), (direction,))
+    h = 1e-4
+    fd = (outputs(x + h * direction) - outputs(x - h * direction)) / (2 * h)
+    np.testing.assert_allclose(jvp, fd, rtol=2e-5, atol=1e-8)
 
 
 def test_curvature_moves_the_bimodality_threshold():
@@ -144,8 +146,9 @@ def test_curvature_moves_the_bimodality_threshold():
     the threshold (4.60) generalised by `bimodality_threshold_2d` separates the profiles."""
     rho = 35.0
     g0 = 1.0 + MU * (N0 - N_STAR)
-    for k, kappa in [(200.0, 0.5), (200.0, 2.0), (300.0, 1.0)]:
-        sol = solve(k=k, rho=rho, kappa=kappa, homotopy_steps=1 if kappa <= 1.0 else 4)
+    predicted = []
+    for k, kappa in [(200.0, 0.5), (400.0, 0.5), (400.0, 2.0)]:
+        sol = solve(k=k, rho=rho, kappa=kappa, m0_guess=0.025 * kappa)
         kb = float(sol.base_curvature)
         g = np.asarray(sol.g)
         g2_num = 2.0 * (g[1] - g[0]) / GRID[1] ** 2
@@ -153,6 +156,8 @@ def test_curvature_moves_the_bimodality_threshold():
         np.testing.assert_allclose(g2_num, g2, rtol=2e-3)
         kc = float(bimodality_threshold_2d(MU, N_STAR, N0, rho, kb))
         assert (g[1] > g[0]) == (k > kc)
+        predicted.append(k > kc)
+    assert predicted == [False, False, True]  # curvature made k = 400 bimodal (1D: k_c = 555)
     # at zero curvature the 1D threshold (4.61)
     np.testing.assert_allclose(
         bimodality_threshold_2d(MU, N_STAR, N0, rho, 0.0), 2 / (0.16**2 * MU) * (rho / g0 + 1)
@@ -164,8 +169,8 @@ def test_singular_points_of_the_clamped_problem():
     vanishes at k_b ~ 192 for E_b = 0.01, rho = 35 (a buckling point of the homeostatic
     crypt, where the continuation in kappa is ill posed), and the response of the base moment
     to a small preferred curvature grows like 1 / det there."""
-    d, status = straight_buckling_determinant(200.0, 35.0, MU, N_STAR, N0, bending_stiffness=0.01)
-    assert int(status) == 0
+    d, result = straight_buckling_determinant(200.0, 35.0, MU, N_STAR, N0, bending_stiffness=0.01)
+    assert bool(result == RESULTS.successful)
     sol = solve(kappa=1e-4, bending_stiffness=0.01)
     np.testing.assert_allclose(sol.jacobian_det, d, rtol=1e-4)
 

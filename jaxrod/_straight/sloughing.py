@@ -39,8 +39,12 @@ smooth. Valid while `L(t)` spans many material grid points (`SloughComparison.po
 161 material points): the base stress settles near `n(0) = -0.543` for `t = 4 .. 12` and the
 distance of the stress profile from the homeostasis at that `n(0)` drops from 0.94 (`t = 2`) to
 0.14-0.32, but not further; after `t ~ 12` (`L < 0.015`) `n(0)` drifts towards
-`n* - 1/mu = -0.6`, where the base growth `g(0)` vanishes and no homeostasis exists. Whether
-this drift is physical or a resolution effect of the shrinking material interval is open.
+`n* - 1/mu = -0.6`, where the base growth `g(0)` vanishes and no homeostasis exists. This
+drift is a resolution effect (issue 16): the same model in the Eulerian frame
+(`jaxrod._straight.eulerian_slough`, which closes in `p(s, t)` and does not shrink) converges
+to the homeostasis with `n(1) = 0` (`n0* = -0.5505`, relaxation time 0.82), and refining this
+simulation (64 intervals, 481 points) follows it (`n(0) = -0.54625` at `t = 4` against
+-0.54626, distance 0.0014 at `t = 7`) until `L(t)` again outruns the resolution.
 """
 
 import equinox as eqx

@@ -327,4 +327,4 @@ def test_returned_solutions_have_the_derivatives_of_their_vector_field(diagrams)
     for p in branch.special_points:
         f = jax.vmap(lambda u, z, g=p.parameter: rod.with_growth(f64(g)).vector_field(
             u, z, jnp.zeros((0,)), None))(p.solution.mesh, p.solution.values)
-        np.testing.assert_allclose(p.solution.derivatives, f, atol=1e-7)
+        np.testing.assert_allclose(p.solution.derivatives, f, rtol=1e-10, atol=1e-10)

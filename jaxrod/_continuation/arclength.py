@@ -489,12 +489,15 @@ def continue_branch(
             def mix(get):
                 return sum(w * get(t) for w, t in zip(weights, trials))
 
-            near = trials[int(np.argmax(np.abs(weights)))].out.sol
-            sol = eqx.tree_at(
-                lambda p: (p.values, p.derivatives), _point(near, n),
-                (jnp.asarray(mix(lambda t: t.z)),
-                 jnp.asarray(mix(lambda t: np.asarray(t.out.sol.derivatives[:, :n])))))
+            near = _point(trials[int(np.argmax(np.abs(weights)))].out.sol, n)
             lam_p, tz, tl = mix(lambda t: t.lam), mix(lambda t: t.dz), mix(lambda t: t.dlam)
+            # The interpolated state, with the derivatives of the vector field there (so that
+            # the returned Solution, and its Hermite interpolant, are self-consistent).
+            values = jnp.asarray(mix(lambda t: t.z))
+            at = eqx.tree_at(where, model, _f64(lam_p))
+            derivatives = jax.vmap(lambda u, zz: at.vector_field(u, zz, near.parameters, args))(
+                near.mesh, values)
+            sol = eqx.tree_at(lambda p: (p.values, p.derivatives), near, (values, derivatives))
             scale = np.sqrt(_norm2(mesh, tz, tl))
             tz, tl = tz / scale, tl / scale
         special.append(SpecialPoint(

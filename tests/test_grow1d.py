@@ -239,7 +239,7 @@ def test_bad_input_errors():
         grow1d(law, t1=0.0)
     with pytest.raises(ValueError, match="sigma_w"):
         grow1d(law, sigma_w=-0.1)
-    with pytest.raises(ValueError, match="frame must be one of"):
+    with pytest.raises(ValueError, match="frame must be 'eulerian'"):
         grow1d(law, frame="eulerain")
     with pytest.raises(ValueError, match="method must be"):
         grow1d(law, method="rk4")

@@ -36,7 +36,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._custom_types import ScalarLike
 from .._misc import map_batches
-from .._results import RESULTS, InvalidInputError, checks_as_nan, is_traced, raise_if
+from .._results import RESULTS, InvalidInputError, is_traced, raise_if
 from .critical import CriticalGrowth, _flat_values, numerical_critical_growth
 from .dispersion import buckling_mode, critical_growth, infinite_critical_growth
 from .measures import max_deflection
@@ -400,8 +400,9 @@ def _check_positive(where, *, allow_zero=False, **values):
 
 @eqx.filter_jit
 def _homogeneous_normal_form(k, length, num_intervals, solver):
-    with checks_as_nan():
-        return _homogeneous_normal_form_body(k, length, num_intervals, solver)
+    # The dispersion checks stay compiled here: patching equinox's error mode while tracing would
+    # leak into the cached traces of the jitted dispersion functions and disarm their checks.
+    return _homogeneous_normal_form_body(k, length, num_intervals, solver)
 
 
 def _homogeneous_normal_form_body(k, length, num_intervals, solver):
@@ -455,8 +456,7 @@ class _HalfWaveCell(AbstractBVP):
 
 @eqx.filter_jit
 def _infinite_gamma2(k, num_intervals, solver):
-    with checks_as_nan():
-        return _infinite_gamma2_body(k, num_intervals, solver)
+    return _infinite_gamma2_body(k, num_intervals, solver)
 
 
 def _infinite_gamma2_body(k, num_intervals, solver):

@@ -18,7 +18,7 @@ import pytest
 import jaxrod
 from jaxrod._cli import fit as cli_fit
 
-ROOT = Path(jaxrod.__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parent.parent  # the repository (jaxrod may be installed)
 STUDY_FILES = {f"jaxrod/_studies/{name}.py" for name in cli_fit.STUDIES}
 
 
@@ -84,7 +84,9 @@ def test_checkout_loads_studies_without_sys_path(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     before = list(sys.path)
     module = cli_fit._load("which_heterogeneity")  # imports recover_foundation relatively
-    assert Path(module.__file__).resolve() == ROOT / "inverse" / "which_heterogeneity.py"
+    installed = Path(jaxrod.__file__).resolve().parent / "_studies"
+    home = installed if installed.is_dir() else ROOT / "inverse"  # a wheel install ships them
+    assert Path(module.__file__).resolve() == home / "which_heterogeneity.py"
     assert module.__name__ == "jaxrod._studies.which_heterogeneity"
     assert callable(module.main) and module.L0 == 20.0
     assert sys.path == before

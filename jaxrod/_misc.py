@@ -15,7 +15,6 @@ __all__ = [
     "frame_name",
     "is_concrete",
     "map_batches",
-    "shard_batch",
 ]
 
 FRAMES = ("eulerian", "lagrangian")
@@ -41,27 +40,6 @@ def concrete_float(x) -> float | None:
 def is_concrete(*xs) -> bool:
     """Whether none of `xs` is a JAX tracer."""
     return not any(isinstance(x, jax.core.Tracer) for x in xs)
-
-
-def shard_batch(*arrays, axis_name: str = "batch"):
-    """Spread arrays with a common leading batch axis over `jax.devices()`.
-
-    With one device the arrays are returned unchanged. With several, the batch is padded to a
-    multiple of the device count by repeating its last element and placed with a
-    `jax.sharding.NamedSharding` along the leading axis, so that a jitted `vmap` over it runs
-    on every device. Returns `(arrays, size)`, `size` the unpadded batch length: slice outputs
-    with `[:size]`.
-    """
-    size = arrays[0].shape[0]
-    devices = jax.devices()
-    if len(devices) == 1:
-        return list(arrays), size
-    pad = (-size) % len(devices)
-    padded = [jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
-              for a in arrays]
-    mesh = jax.sharding.Mesh(np.asarray(devices), (axis_name,))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(axis_name))
-    return [jax.device_put(a, sharding) for a in padded], size
 
 
 def frame_flag(frame: str) -> Float[Array, ""]:

@@ -57,7 +57,7 @@ def main(argv=None):
     for sigma in noises:
         kind = "arclength" if sigma == 0 else "distance"
         target = jaxrod.ShapeTarget.from_solution(truth, L0, noise=sigma, seed=1, kind=kind)
-        prob = jaxrod.FitProblem(rod, param, target, "foundation_stiffness",
+        prob = jaxrod.FitProblem(rod, param, target, where=lambda r: r.foundation_stiffness,
                               smoothness=0.0 if sigma == 0 else 0.2 * sigma**2 / 450)
         t = time.perf_counter()
         res = jaxrod.fit_profile(prob, prob.initial(), start, max_iter=12 if ns.quick else 30)

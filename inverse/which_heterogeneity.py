@@ -65,11 +65,13 @@ def main(argv=None):
                parameters=dict(k0=K0, L0=L0, growth=GROWTH, num_intervals=n),
                truth=dict(signatures=sig_truth))
     fits = {}
-    for name, field in (("stiffness", "stiffness"), ("growth", "growth_profile")):
+    for name, where in (("stiffness", lambda r: r.stiffness),
+                        ("growth", lambda r: r.growth_profile)):
         # E(S0): level and shape (the level of E is not the net growth); gamma(S0): shape only,
         # the level is gamma0 (fit_growth).
-        param = jaxrod.FourierProfile(4, scale=1.0, symmetric=True, constant=(field == "stiffness"))
-        prob = jaxrod.FitProblem(rod_k, param, target, field, fit_growth=True, smoothness=1e-7)
+        param = jaxrod.FourierProfile(4, scale=1.0, symmetric=True, constant=(name == "stiffness"))
+        prob = jaxrod.FitProblem(rod_k, param, target, where=where, fit_growth=True,
+                                 smoothness=1e-7)
         t = time.perf_counter()
         res = jaxrod.fit_profile(prob, prob.initial(), start, max_iter=iters, jump_threshold=2.0)
         sig, curves = signatures(res.rod, res.solution)

@@ -26,7 +26,7 @@ def setup():
     truth = jaxrod.homotopy_solve(prob0.model(prob0.initial()), prob0.model(theta_true), start,
                                method="steps", steps=8)
     target = jaxrod.ShapeTarget.from_solution(truth, L0)
-    prob = jaxrod.FitProblem(rod, param, target, "foundation_stiffness")
+    prob = jaxrod.FitProblem(rod, param, target, where=lambda r: r.foundation_stiffness)
     return dict(rod=rod, start=start, param=param, theta_true=theta_true, truth=truth,
                 prob=prob)
 
@@ -113,6 +113,36 @@ def test_bad_targets_raise(setup):
         jaxrod.FitProblem(setup["rod"], setup["param"], target, "foundation_stiffness")
     with pytest.raises(ValueError, match="field"):
         jaxrod.FitProblem(setup["rod"], setup["param"], setup["prob"].target, "nonsense")
+    with pytest.raises(ValueError, match="profiles"):
+        jaxrod.FitProblem(setup["rod"], setup["param"], setup["prob"].target,
+                          where=lambda r: r.growth)
+    with pytest.raises(ValueError, match="failed"):
+        jaxrod.FitProblem(setup["rod"], setup["param"], setup["prob"].target,
+                          where=lambda r: r.no_such_field)
+
+
+def test_where_callable_and_field_name_agree(setup):
+    """`where=lambda rod: rod.foundation_stiffness` and the shorthand `"foundation_stiffness"`
+    build the same rod and the same loss; each field name selects its own profile."""
+    prob = setup["prob"]
+    named = jaxrod.FitProblem(setup["rod"], setup["param"], prob.target, "foundation_stiffness")
+    assert prob.field == named.field == "foundation_stiffness"
+    theta = prob.initial().at[1].add(0.2)
+    a, b = prob.model(theta), named.model(theta)
+    s0 = jnp.linspace(0.0, L0, 17)
+    ka = np.asarray(jnp.stack([a.foundation_stiffness(s, L0) for s in s0]))
+    kb = np.asarray(jnp.stack([b.foundation_stiffness(s, L0) for s in s0]))
+    np.testing.assert_array_equal(ka, kb)
+    assert not np.allclose(ka, K0)  # the profile was really set
+    np.testing.assert_allclose(float(_loss(prob, theta, setup["start"])[0]),
+                               float(_loss(named, theta, setup["start"])[0]), rtol=1e-13)
+    stiff = jaxrod.FitProblem(setup["rod"], setup["param"], prob.target,
+                              where=lambda r: r.stiffness)
+    assert stiff.field == "stiffness"
+    m = stiff.model(theta)
+    assert not np.allclose(np.asarray(jnp.stack([m.stiffness(s, L0) for s in s0])), 1.0)
+    np.testing.assert_array_equal(
+        np.asarray(jnp.stack([m.foundation_stiffness(s, L0) for s in s0])), K0)
 
 
 def test_adam_reduces_loss(setup):

@@ -33,6 +33,7 @@ from .._continuation.homotopy import (
     warm_solve,
 )
 from .._misc import map_batches
+from .._profiles import AbstractProfile
 from .least_squares import damped_step, update_damping
 from .losses import ShapeTarget, branch_jump
 from .parameterisations import _BasisProfile
@@ -40,6 +41,33 @@ from .parameterisations import _BasisProfile
 __all__ = ["FitProblem", "FitResult", "MultiStartResult", "fit_multistart", "fit_profile"]
 
 FIELDS = ("foundation_stiffness", "stiffness", "growth_profile")
+
+
+class _FieldWhere(eqx.Module):
+    """`lambda rod: getattr(rod, name)`, compared by `name`, so that fits naming the same field
+    by string share one compilation."""
+
+    name: str = eqx.field(static=True)
+
+    def __call__(self, rod):
+        return getattr(rod, self.name)
+
+
+def _as_where(where):
+    if isinstance(where, str):
+        if where not in FIELDS:
+            raise ValueError(f"FitProblem: field must be a callable `where(rod)` returning the "
+                             f"profile to fit (as for `eqx.tree_at`) or one of {FIELDS}, got "
+                             f"{where!r}.")
+        return _FieldWhere(where)
+    if not callable(where):
+        raise ValueError("FitProblem: `where` must be a callable `where(rod)` returning the "
+                         f"profile to fit (as for `eqx.tree_at`), got {type(where).__name__}.")
+    return where
+
+
+class _Marker:
+    pass
 _SOLVER = LobattoIIIA()
 _solve = warm_solve
 
@@ -48,49 +76,73 @@ MAX_STEP = 2.0
 
 
 class FitProblem(eqx.Module):
-    """What to fit: the `field` of `rod` (one of `"foundation_stiffness"`, `"stiffness"`,
-    `"growth_profile"`) given by `parameterisation(c)`, optionally the net growth too
+    """What to fit: the profile of `rod` picked by `where` (a callable, as for `eqx.tree_at`:
+    `where=lambda rod: rod.foundation_stiffness`; the field names `"foundation_stiffness"`,
+    `"stiffness"` and `"growth_profile"` are accepted as shorthands) given by
+    `parameterisation(c)`, optionally the net growth too
     (`fit_growth`: the last coefficient is `log(gamma0)`), to `target`, with residual weight
     `smoothness` (`>= 0`, an array leaf: changing it does not recompile) on the
     parameterisation's roughness and optional extra residuals
     `extra(rod, sol)` (e.g. stress or energy terms).
 
-    With `field = "growth_profile"` and `fit_growth = True` the parameterisation must not
+    With `where` picking `growth_profile` and `fit_growth = True` the parameterisation must not
     contain the constant profile (`gamma = gamma0 * profile`: its level and `log gamma0` would
     be one parameter); use e.g. `FourierProfile(..., constant=False)`. Raises `ValueError`
-    for that, for an unknown `field`, and for a target built for another rod length."""
+    for that, for a `where` that picks no profile of the rod (or an unknown field name), and for
+    a target built for another rod length."""
 
     rod: AbstractPlanarRod
     parameterisation: _BasisProfile
     target: ShapeTarget
-    field: str = eqx.field(static=True)
+    where: Callable = eqx.field(static=True, converter=_as_where)
     fit_growth: bool = eqx.field(static=True, default=False)
     smoothness: jax.Array = eqx.field(default=0.0, converter=lambda w: jnp.asarray(w, float))
     extra: Callable | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
-        if self.field not in FIELDS:
-            raise ValueError(f"field must be one of {FIELDS}, got {self.field!r}.")
+        try:
+            picked = self.where(self.rod)
+        except Exception as e:
+            raise ValueError(f"FitProblem: `where(rod)` failed ({type(e).__name__}: {e}); pass "
+                             "e.g. `where=lambda rod: rod.foundation_stiffness`.") from e
+        if not isinstance(picked, AbstractProfile):
+            raise ValueError("FitProblem: `where(rod)` must return one of the rod's profiles "
+                             "(e.g. `rod.foundation_stiffness`, an AbstractProfile), got "
+                             f"{type(picked).__name__}.")
         try:
             w = float(self.smoothness)
         except Exception:  # traced
             w = 0.0
         if not w >= 0:
             raise ValueError(f"smoothness must be >= 0, got {w}.")
-        if (self.fit_growth and self.field == "growth_profile"
+        if (self.fit_growth and self.fits_growth_profile
                 and self.parameterisation.positivity in ("exp", "none")):
             basis = np.asarray(self.parameterisation.basis)
             ones = np.ones(basis.shape[0])
             fit = basis @ np.linalg.lstsq(basis, ones, rcond=None)[0]
             if np.max(np.abs(fit - ones)) < 1e-8:
                 raise ValueError(
-                    "FitProblem: with field='growth_profile' and fit_growth=True the "
+                    "FitProblem: with where=lambda rod: rod.growth_profile and fit_growth=True the "
                     "parameterisation must not contain the constant profile (gamma = gamma0 * "
                     "profile: the constant term and log(gamma0) are one and the same parameter, "
                     "the Jacobian is singular); use e.g. FourierProfile(..., constant=False).")
         if abs(float(self.rod.length) - self.target.length) > 1e-9 * self.target.length:
             raise ValueError(f"target was built for L0 = {self.target.length:g} but the rod has "
                              f"L0 = {float(self.rod.length):g}.")
+
+    @property
+    def field(self) -> str | None:
+        """The name of the fitted field when `where` picks one of the rod's own profile fields
+        (`None` for a `where` reaching deeper)."""
+        marked = eqx.tree_at(self.where, self.rod, _Marker())
+        for name in FIELDS:
+            if isinstance(getattr(marked, name, None), _Marker):
+                return name
+        return None
+
+    @property
+    def fits_growth_profile(self) -> bool:
+        return self.field == "growth_profile"
 
     def split(self, theta):
         if self.fit_growth:
@@ -100,8 +152,7 @@ class FitProblem(eqx.Module):
     def model(self, theta) -> AbstractPlanarRod:
         """The rod with the fitted field (and growth) set from `theta`."""
         c, g = self.split(theta)
-        rod = eqx.tree_at(lambda r: getattr(r, self.field), self.rod,
-                          self.parameterisation.profile(c))
+        rod = eqx.tree_at(self.where, self.rod, self.parameterisation.profile(c))
         return eqx.tree_at(lambda r: r.growth, rod, jnp.asarray(g, float))
 
     def initial(self, value=None):

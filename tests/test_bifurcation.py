@@ -185,10 +185,10 @@ def test_k01_fold_crossed_inside_a_step_is_located(diagrams):
     assert len(ref.folds) == len(branch.folds) >= 2
     assert len(ref.branch_points) == len(branch.branch_points) >= 2
     np.testing.assert_allclose(branch.folds, ref.folds, atol=1e-8, rtol=0)
-    # (Branch points are located from samples of the bordered determinant away from them,
-    # where the corrector is well determined: to ~5e-8 between step sizes; issue 13's 1e-8 is
-    # not met yet.)
-    np.testing.assert_allclose(branch.branch_points, ref.branch_points, atol=1e-7, rtol=0)
+    # Branch points are located from samples of the bordered determinant a tenth of the step
+    # away from them (closer, the corrector's error towards the crossing branch biases the
+    # zero by 1e-8 and more), centred on the zero: to ~2e-9 between step sizes.
+    np.testing.assert_allclose(branch.branch_points, ref.branch_points, atol=1e-8, rtol=0)
     np.testing.assert_allclose(branch.fold_amplitude, ref.fold_amplitude, atol=1e-6)
     # max|y| at a branch point is first-order sensitive to the null direction there, which the
     # corrector determines least well: to ~1e-5.

@@ -330,39 +330,44 @@ def _lagrange_weights(nodes, x):
 
 def _locate_branch_point(evaluate, lo, hi, ref):
     """The branch point in the step `[lo, hi]`: the zero of the bordered determinant
-    `tau(s) = sign det J exp(log|det J| - ref)`. Corrected points very close to a branch point
-    are ill-determined (the corrector's Jacobian is singular there, and Newton may settle on the
-    crossing branch), so `tau` is not sampled there: the zero is bracketed to 2 % of the step by
-    secant iterations, `tau`, the parameter, the node values and the tangent are then sampled at
-    four points 1 % and 2 % of the step either side of the estimate, and the zero of the cubic
-    through the `tau` samples gives `s*`; the rest are interpolated to it by the same cubic
-    (error `O((0.02 step)^4)`, far below the corrector's tolerance)."""
+    `tau(s) = sign det J exp(log|det J| - ref)`, a regular function along the traced branch.
+
+    Corrected points close to a branch point are ill-determined: the corrector's Jacobian is
+    singular there, its solution error along the null direction (towards the crossing branch)
+    grows like `1 / |s - s*|`, and within ~1e-3 of the step Newton settles on the crossing
+    branch. A secant iteration on `tau` cannot converge there; samples taken a fraction `f`
+    of the step away bias the zero of the interpolant by `O(1 / f^2)` (1.5e-8 in the growth
+    at `f = 0.02`, 6e-10 at `f = 0.1` on the Chapter 2 rod). So `tau`, the parameter, the node
+    values and the tangent are sampled at `s_hat + h {-3, -2, -1, 1, 2, 3}`, `h = 0.1 step`,
+    from a secant estimate `s_hat`; `s*` is the zero of the quintic through the `tau` samples,
+    and the samples are re-centred on it until it lies within `h / 4` of their centre (so no
+    sample is closer than `0.75 h`). The rest are interpolated to `s*` by the same quintic's
+    Lagrange weights (their error `O(h^6)`, far below the corrector's tolerance). The located
+    value is then independent of the step that bracketed it to ~1e-9."""
 
     def tau(t):
         return t.sign * np.exp(np.clip(t.logdet - ref, -700, 700))
 
     width = hi.s - lo.s
-    lo, hi, flo, fhi = _illinois(evaluate, lo, hi, tau,
-                                 lambda lo, hi, flo, fhi: hi.s - lo.s < 0.02 * width)
-    s_hat = _secant(lo, hi, flo, fhi)
-    h = 0.03 * width
-    for _ in range(4):
+    s_hat = _secant(lo, hi, tau(lo), tau(hi))
+    h = 0.1 * width
+    for _ in range(5):
         nodes = s_hat + h * np.asarray([-3.0, -2.0, -1.0, 1.0, 2.0, 3.0])
         trials = [evaluate(float(s)) for s in nodes]
         if not all(t.ok for t in trials):
             return None
         x = nodes - s_hat
-        roots = np.roots(np.polyfit(x, [tau(t) for t in trials], 5))
-        roots = roots[np.abs(roots.imag) < 1e-12].real
+        roots = np.roots(np.polyfit(x / h, [tau(t) for t in trials], 5)) * h
+        roots = roots[np.abs(roots.imag) < 1e-12 * h].real
         if roots.size == 0:
             return None
         root = roots[np.argmin(np.abs(roots))]
         if _DEBUG:
             print(f"    bp: width {width:.4g} s_hat {s_hat:.10g} root {root:.3g} taus "
                   f"{[f'{tau(t):.6e}' for t in trials]} lams "
-                  f"{[f'{t.lam:.10f}' for t in trials]} "
+                  f"{[repr(t.lam) for t in trials]} {[repr(tau(t)) for t in trials]}"
                   f"steps {[int(t.out.sol.num_steps) for t in trials]}", file=sys.stderr)
-        if abs(root) <= 0.1 * h:
+        if abs(root) <= 0.05 * h:
             break
         # The estimate moved: sample again around it, so that no sample is near the point.
         s_hat = s_hat + root
@@ -568,10 +573,22 @@ def continue_branch(
             z_base, lam_base, dz_base, dlam_base = z, lam, dz, dlam
             z_new, lam_new, s_new = new.z, new.lam, ds
 
+            # The points of the step as a function of `s` (the arclength along the base
+            # tangent), guessed by the cubic Hermite interpolant of its two ends with their
+            # tangents (error O(step^4)): close enough that the corrector keeps to this
+            # branch next to a branch point, where the crossing branch meets the same
+            # hyperplane O(|s - s*|) away.
+            along = _inner(mesh, dz_base, dlam_base, next_z, next_l)
+            m1z, m1l = (next_z / along, next_l / along) if along > 0.5 else (
+                (z_new - z_base) / s_new, (lam_new - lam_base) / s_new)
+
             def guess_fn(s, z_base=z_base, lam_base=lam_base, z_new=z_new, lam_new=lam_new,
-                         s_new=s_new):
+                         s_new=s_new, m0=(dz_base, dlam_base), m1=(m1z, m1l)):
                 w = s / s_new
-                return (1 - w) * z_base + w * z_new, (1 - w) * lam_base + w * lam_new
+                h00, h10 = 2 * w**3 - 3 * w**2 + 1, (w**3 - 2 * w**2 + w) * s_new
+                h01, h11 = -2 * w**3 + 3 * w**2, (w**3 - w**2) * s_new
+                return (h00 * z_base + h10 * m0[0] + h01 * z_new + h11 * m1[0],
+                        h00 * lam_base + h10 * m0[1] + h01 * lam_new + h11 * m1[1])
 
             evaluate = evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn)
             base = evaluate(0.0)

@@ -170,7 +170,7 @@ def numerical_critical_growth(
 
     1. scan `gamma0` over `growth_range` for the first sign change of the determinant of the
        discretised Jacobian at the flat state (the discrete problem is singular there), then
-       rescan that bracket twice at the same resolution. The default window runs from the
+       rescan that bracket once at the same resolution. The default window runs from the
        smallest to past the largest local infinite-rod threshold (2.28) over the rod (for a
        homogeneous rod `gamma_inf` is a strict lower bound of `gamma*`);
     2. take the near-null vector of the Jacobian in the bracket (inverse iteration) as the
@@ -238,7 +238,10 @@ def _numerical_critical_growth(
         keep = found & hit
         return jnp.where(keep, grid[j - 1], a), jnp.where(keep, grid[j], b), keep
 
-    a, b, found = jax.lax.fori_loop(0, 3, scan_round, (lo, hi, jnp.asarray(True)))
+    # Two rounds: the bracket is then ~(window / num_scan^2) wide (1.5e-6 by default), far
+    # inside the eigen-BVP's basin and the `within` check below; a third round cost a third
+    # of the whole computation for nothing the solve uses.
+    a, b, found = jax.lax.fori_loop(0, 2, scan_round, (lo, hi, jnp.asarray(True)))
     gmid = 0.5 * (a + b)
     r = stopped.with_growth(gmid)
     scan_values, _ = _flat_values(r, scan_mesh, solver)

@@ -42,8 +42,10 @@ def dynamic_stability(
     intervals (second order, and linear in `sigma^2`, so it is a generalised eigenproblem
     `J v = sigma^2 M v`), with `df/dz` from `jax.jacfwd` of the rod's own vector field (so any
     heterogeneity is included), and solved densely as the eigenvalues `mu = 1/sigma^2` of
-    `J^{-1} M` (infinite `sigma^2`, from the rows without inertia, become `mu = 0`). This is a
-    dense O((N n)^3) check for a single solution, not part of the solver's banded path.
+    `J^{-1} M` (infinite `sigma^2`, from the rows without inertia, become `mu = 0`; as `M` is
+    non-zero only in the `x`, `y` columns, the eigenvalues are those of `J^{-1} M` restricted to
+    the `x`, `y` rows and columns). This is a dense O((N n)^3) check for a single solution, not
+    part of the solver's banded path.
 
     Near a bifurcation the smallest `|sigma^2|` is small (it vanishes there) and the O(h^2)
     error of the midpoint rule can flip its sign. With `extrapolate` (default) the eigenvalues
@@ -70,18 +72,28 @@ def dynamic_stability(
     )
 
 
+@eqx.filter_jit
+def _linearisation(rod, sol, um):
+    """`df/dz` and the local growth at the midpoints `um`, and the boundary Jacobians (one
+    compiled program, not op-by-op dispatch: this runs at every point of a branch)."""
+    q = jnp.zeros((0,))
+    zm = sol.evaluate(um)
+    a = jax.vmap(jax.jacfwd(lambda z, u: rod.vector_field(u, z, q, None)))(zm, um)
+    gamma = jax.vmap(rod.local_growth)(um * rod.length)
+    z0 = sol.evaluate(jnp.asarray(0.0))
+    z1 = sol.evaluate(jnp.asarray(1.0))
+    ba, bb = jax.jacfwd(rod.boundary_residual, argnums=(0, 1))(z0, z1, q, None)
+    return a, gamma, ba, bb
+
+
 def _eigenvalues(rod, sol, num_intervals):
     """Ascending real eigenvalues `sigma^2` of the midpoint-rule discretisation."""
     n = sol.values.shape[1]
     mesh = np.linspace(0.0, 1.0, num_intervals + 1)
     h = np.diff(mesh)
     um = 0.5 * (mesh[:-1] + mesh[1:])
-    q = jnp.zeros((0,))
-    zm = sol.evaluate(jnp.asarray(um))
-    jac = jax.vmap(jax.jacfwd(lambda z, u: rod.vector_field(u, z, q, None)))
-    a = np.asarray(jac(zm, jnp.asarray(um)))
+    a, gamma, ba, bb = (np.asarray(v) for v in _linearisation(rod, sol, jnp.asarray(um)))
     length = float(rod.length)
-    gamma = np.asarray(jax.vmap(rod.local_growth)(jnp.asarray(um) * length))
     g = np.zeros((num_intervals, n, n))
     g[:, NX, X] = -gamma * length
     g[:, NY, Y] = -gamma * length
@@ -95,12 +107,13 @@ def _eigenvalues(rod, sol, num_intervals):
         jmat[rows, i * n : (i + 1) * n] = -eye - half * a[i]
         jmat[rows, (i + 1) * n : (i + 2) * n] = eye - half * a[i]
         mmat[rows, i * n : (i + 2) * n] = np.tile(half * g[i], (1, 2))
-    z0 = sol.evaluate(jnp.asarray(0.0))
-    z1 = sol.evaluate(jnp.asarray(1.0))
-    ba, bb = jax.jacfwd(rod.boundary_residual, argnums=(0, 1))(z0, z1, q, None)
     jmat[num_intervals * n :, :n] = np.asarray(ba)
     jmat[num_intervals * n :, num_intervals * n :] = np.asarray(bb)
-    mu = np.linalg.eigvals(np.linalg.solve(jmat, mmat))
+    # `M` is non-zero only in the `x` and `y` columns (inertia acts on the displacements), so
+    # the non-zero eigenvalues of `J^{-1} M` are those of its restriction to those rows and
+    # columns: a dense problem a third the size (27 times cheaper) with the same `sigma^2`.
+    cols = (np.arange(num_intervals + 1)[:, None] * n + np.asarray([X, Y])[None, :]).ravel()
+    mu = np.linalg.eigvals(np.linalg.solve(jmat, mmat[:, cols])[cols])
     finite = np.abs(mu) > 1e-12 * max(1.0, np.max(np.abs(mu)))
     sigma2 = 1.0 / mu[finite]
     real = np.abs(sigma2.imag) <= 1e-6 * np.maximum(1.0, np.abs(sigma2.real))

@@ -264,6 +264,19 @@ class _At:
         self.s = s
 
 
+class _Known:
+    """The base point of a step as a trial, from what is already known there (no solve): its
+    bordered determinant is the one of the previous step's row, which differs from this
+    step's by the factor `cos(turn)` of the two tangents, enough for a first secant estimate."""
+
+    out = None
+    ok = True
+
+    def __init__(self, z, lam, dz, dlam, sign, logdet):
+        self.s, self.z, self.lam, self.dz, self.dlam = 0.0, z, lam, dz, dlam
+        self.sign, self.logdet = sign, logdet
+
+
 def _secant(lo, hi, flo, fhi):
     s = hi.s - fhi * (hi.s - lo.s) / (fhi - flo) if fhi != flo else 0.5 * (lo.s + hi.s)
     width = hi.s - lo.s
@@ -476,7 +489,7 @@ def continue_branch(
     reason = f"reached max_points = {max_points}"
     result = RESULTS.max_points
     ds = step
-    last_sign = None
+    last_sign = last_logdet = None
     jumps, jumped, last_ds = 0, False, None
     cos_max = np.cos(max_angle)
 
@@ -591,14 +604,13 @@ def continue_branch(
                         h00 * lam_base + h10 * m0[1] + h01 * lam_new + h11 * m1[1])
 
             evaluate = evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn)
-            base = evaluate(0.0)
+            base = _Known(z, lam, dz, dlam, last_sign, last_logdet)
             found = []
             if fold:
-                found.append((_locate_fold(evaluate, base, new, locate_tol), "fold", None))
+                at = _locate_fold(evaluate, base, new, locate_tol)
+                found.append((evaluate(at.s) if at.out is None else at, "fold", None))
             if bp:
-                located = None
-                if base.sign == last_sign:
-                    located = _locate_branch_point(evaluate, base, new, base.logdet)
+                located = _locate_branch_point(evaluate, base, new, new.logdet)
                 if located is None:  # not located: report the end of the step
                     found.append((new, "branch point", None))
                 else:
@@ -608,7 +620,7 @@ def continue_branch(
                     record(kind, trial, index)
                 else:
                     record(kind, None, index, located[1], located[2])
-        last_sign = new.sign
+        last_sign, last_logdet = new.sign, new.logdet
         jumps, jumped, last_ds = 0, False, ds
         z, lam, dz, dlam = new.z, new.lam, next_z, next_l
         params.append(lam)

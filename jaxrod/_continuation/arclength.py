@@ -79,6 +79,8 @@ def _weighted_norm(mesh, dz, dlam):
 
 class _Corrected(eqx.Module):
     sol: Solution
+    point: Solution
+    ok: jax.Array
     dz: jax.Array
     dlam: jax.Array
     sign_det: jax.Array
@@ -103,7 +105,10 @@ def _correct(problem, guess, solver, args):
     n = n1 - 1
     dz, dlam = t[:, :n], t[0, n1]
     scale = _weighted_norm(sol.mesh, dz, dlam)
-    return _Corrected(sol, dz / scale, dlam / scale, fact.sign_det, fact.log_abs_det)
+    # The model's own solution and the convergence flag are formed here, in the compiled
+    # program: op-by-op on the host they cost more than the solve on small meshes.
+    return _Corrected(sol, _point(sol, n), sol.successful, dz / scale, dlam / scale,
+                      fact.sign_det, fact.log_abs_det)
 
 
 @eqx.filter_jit
@@ -228,8 +233,9 @@ def _point(sol, n):
 
 def _f64(x):
     # Strongly typed float64 (a Python float would be weakly typed, and each typing compiles
-    # the corrector again).
-    return jnp.asarray(x, dtype=jnp.float64)
+    # the corrector again). NumPy, not `jnp.asarray`: the compiled call takes it as it is,
+    # without a dispatch per field.
+    return np.asarray(x, dtype=np.float64)
 
 
 def _problem(model, where, mesh, z, lam, dz, dlam, ds):
@@ -241,7 +247,7 @@ def _problem(model, where, mesh, z, lam, dz, dlam, ds):
 def _guess(mesh, z, lam, q, n):
     w = np.zeros((mesh.shape[0], 1))
     return Guess(mesh, np.concatenate([z[:, :n], w], axis=1),
-                 jnp.concatenate([_f64([lam]), q]))
+                 np.concatenate([_f64([lam]), np.asarray(q, dtype=np.float64)]))
 
 
 class _Trial:
@@ -250,13 +256,12 @@ class _Trial:
     def __init__(self, s, out, n):
         self.s = s
         self.out = out
-        self.z = np.asarray(out.sol.values[:, :n])
-        self.lam = float(out.sol.parameters[0])
-        self.dz = np.asarray(out.dz)
-        self.dlam = float(out.dlam)
-        self.sign = float(out.sign_det)
-        self.logdet = float(out.log_abs_det)
-        self.ok = bool(out.sol.successful)
+        host = jax.device_get((out.point.values, out.sol.parameters, out.dz, out.dlam,
+                               out.sign_det, out.log_abs_det, out.ok))
+        self.z, params, self.dz = host[0], host[1], host[2]
+        self.lam = float(params[0])
+        self.dlam, self.sign, self.logdet = float(host[3]), float(host[4]), float(host[5])
+        self.ok = bool(host[6])
 
 
 class _At:
@@ -352,9 +357,11 @@ def _locate_branch_point(evaluate, lo, hi, ref):
     of the step away bias the zero of the interpolant by `O(1 / f^2)` (1.5e-8 in the growth
     at `f = 0.02`, 6e-10 at `f = 0.1` on the Chapter 2 rod). So `tau`, the parameter, the node
     values and the tangent are sampled at `s_hat + h {-3, -2, -1, 1, 2, 3}`, `h = 0.1 step`,
-    from a secant estimate `s_hat`; `s*` is the zero of the quintic through the `tau` samples,
-    and the samples are re-centred on it until it lies within `h / 4` of their centre (so no
-    sample is closer than `0.75 h`). The rest are interpolated to `s*` by the same quintic's
+    from an estimate `s_hat` (the zero of a quadratic through two scout samples 1.5 h either
+    side of the secant estimate and the end of the step); `s*` is the zero of the quintic
+    through the `tau` samples, and the samples are re-centred on it until it lies within
+    `h / 20` of their centre (off-centre samples bias it again). The rest are interpolated to
+    `s*` by the same quintic's
     Lagrange weights (their error `O(h^6)`, far below the corrector's tolerance). The located
     value is then independent of the step that bracketed it to ~1e-9."""
 
@@ -364,6 +371,16 @@ def _locate_branch_point(evaluate, lo, hi, ref):
     width = hi.s - lo.s
     s_hat = _secant(lo, hi, tau(lo), tau(hi))
     h = 0.1 * width
+    # Two scouts 1.5 h either side of the secant estimate and the end of the step: the zero of
+    # the quadratic through them centres the samples to a few per cent of h, so that one set
+    # of samples usually suffices.
+    scouts = [evaluate(float(s_hat + d * h)) for d in (-1.5, 1.5)] + [hi]
+    if all(t.ok for t in scouts):
+        xs = np.asarray([t.s for t in scouts]) - s_hat
+        roots = np.roots(np.polyfit(xs / h, [tau(t) for t in scouts], 2)) * h
+        roots = roots[np.abs(roots.imag) < 1e-12 * h].real
+        if roots.size and np.min(np.abs(roots)) < 3 * h:
+            s_hat = s_hat + roots[np.argmin(np.abs(roots))]
     for _ in range(5):
         nodes = s_hat + h * np.asarray([-3.0, -2.0, -1.0, 1.0, 2.0, 3.0])
         trials = [evaluate(float(s)) for s in nodes]
@@ -502,12 +519,12 @@ def continue_branch(
 
     def record(kind, trial, index, weights=None, trials=None):
         if weights is None:
-            sol, lam_p, tz, tl = _point(trial.out.sol, n), trial.lam, trial.dz, trial.dlam
+            sol, lam_p, tz, tl = trial.out.point, trial.lam, trial.dz, trial.dlam
         else:
             def mix(get):
                 return sum(w * get(t) for w, t in zip(weights, trials))
 
-            near = _point(trials[int(np.argmax(np.abs(weights)))].out.sol, n)
+            near = trials[int(np.argmax(np.abs(weights)))].out.point
             lam_p, tz, tl = mix(lambda t: t.lam), mix(lambda t: t.dz), mix(lambda t: t.dlam)
             # The interpolated state, with the derivatives of the vector field there (so that
             # the returned Solution, and its Hermite interpolant, are self-consistent).
@@ -571,7 +588,7 @@ def continue_branch(
             reason = (f"step size collapsed below min_step = {min_step} at parameter "
                       f"{lam:.8g}: {why} (singular point or a too coarse mesh)")
             break
-        point = _point(new.out.sol, n)
+        point = new.out.point
         if curve is not None:
             crossed, pair = self_intersection(*(np.asarray(c) for c in curve(point)))
             if crossed:
@@ -733,6 +750,6 @@ def switch_at_branch_point(
         raise RuntimeError(
             "switch_at_branch_point: the corrector fell back onto the traced branch; try a "
             "smaller amplitude.")
-    point_sol = _point(out.sol, n)
+    point_sol = out.point
     # The corrector's tangent is oriented along `phi`; away from the point is along `a phi`.
     return point_sol, new_lam, (direction * np.asarray(out.dz), direction * float(out.dlam))

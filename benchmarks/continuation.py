@@ -10,6 +10,8 @@ and the batched pitchfork phase diagram.
    in this process at each k (k = 0.1 first: it compiles everything; the other k reuse the
    compiled programs, as one CLI process does not, but the persistent compilation cache does);
    `diagram_compile_seconds` is that first call minus the warm time. Warm: median over repeats.
+   `diagram_nostab_cpu_seconds` is the process CPU time (all threads) of one more warm run
+   without stability: less sensitive than the wall time to a loaded machine.
    Target (issue 13): warm `diagram_nostab_seconds` <= 0.5 s at k = 0.1, with fewer than the 224
    points the independent continuation code takes.
 
@@ -186,7 +188,7 @@ def cli_diagram(k, stability):
 
 
 def diagram_section(repeats):
-    first, warm, warm_nostab, points, folds, bps, stops, uncertain = ({} for _ in range(8))
+    first, warm, warm_nostab, points, folds, bps, stops, uncertain, cpu = ({} for _ in range(9))
     for k in DIAGRAM_KS:
         key = f"{k:g}"
         t0 = time.perf_counter()
@@ -194,6 +196,9 @@ def diagram_section(repeats):
         first[key] = time.perf_counter() - t0
         warm[key], _, d = timed(lambda k=k: cli_diagram(k, True), max(1, repeats // 2))
         warm_nostab[key], _, dn = timed(lambda k=k: cli_diagram(k, False), repeats)
+        c0 = time.process_time()
+        cli_diagram(k, False)
+        cpu[key] = time.process_time() - c0
         b = dn.branches[1]
         points[key] = int(b.parameter.shape[0])
         folds[key] = [[float(g), float(a)] for g, a in zip(b.folds, b.fold_amplitude)]
@@ -213,6 +218,7 @@ def diagram_section(repeats):
         "diagram_seconds": warm,
         "diagram_nostab_seconds": warm_nostab,
         "diagram_compile_seconds": compile_s,
+        "diagram_nostab_cpu_seconds": cpu,
         "diagram_first_call_seconds": first,
         "points": points,
         "diagram_folds": folds,

@@ -79,6 +79,8 @@ def _weighted_norm(mesh, dz, dlam):
 
 class _Corrected(eqx.Module):
     sol: Solution
+    point: Solution
+    ok: jax.Array
     dz: jax.Array
     dlam: jax.Array
     sign_det: jax.Array
@@ -103,7 +105,10 @@ def _correct(problem, guess, solver, args):
     n = n1 - 1
     dz, dlam = t[:, :n], t[0, n1]
     scale = _weighted_norm(sol.mesh, dz, dlam)
-    return _Corrected(sol, dz / scale, dlam / scale, fact.sign_det, fact.log_abs_det)
+    # The model's own solution and the convergence flag are formed here, in the compiled
+    # program: op-by-op on the host they cost more than the solve on small meshes.
+    return _Corrected(sol, _point(sol, n), sol.successful, dz / scale, dlam / scale,
+                      fact.sign_det, fact.log_abs_det)
 
 
 @eqx.filter_jit
@@ -228,8 +233,9 @@ def _point(sol, n):
 
 def _f64(x):
     # Strongly typed float64 (a Python float would be weakly typed, and each typing compiles
-    # the corrector again).
-    return jnp.asarray(x, dtype=jnp.float64)
+    # the corrector again). NumPy, not `jnp.asarray`: the compiled call takes it as it is,
+    # without a dispatch per field.
+    return np.asarray(x, dtype=np.float64)
 
 
 def _problem(model, where, mesh, z, lam, dz, dlam, ds):
@@ -241,7 +247,7 @@ def _problem(model, where, mesh, z, lam, dz, dlam, ds):
 def _guess(mesh, z, lam, q, n):
     w = np.zeros((mesh.shape[0], 1))
     return Guess(mesh, np.concatenate([z[:, :n], w], axis=1),
-                 jnp.concatenate([_f64([lam]), q]))
+                 np.concatenate([_f64([lam]), np.asarray(q, dtype=np.float64)]))
 
 
 class _Trial:
@@ -250,18 +256,30 @@ class _Trial:
     def __init__(self, s, out, n):
         self.s = s
         self.out = out
-        self.z = np.asarray(out.sol.values[:, :n])
-        self.lam = float(out.sol.parameters[0])
-        self.dz = np.asarray(out.dz)
-        self.dlam = float(out.dlam)
-        self.sign = float(out.sign_det)
-        self.logdet = float(out.log_abs_det)
-        self.ok = bool(out.sol.successful)
+        host = jax.device_get((out.point.values, out.sol.parameters, out.dz, out.dlam,
+                               out.sign_det, out.log_abs_det, out.ok))
+        self.z, params, self.dz = host[0], host[1], host[2]
+        self.lam = float(params[0])
+        self.dlam, self.sign, self.logdet = float(host[3]), float(host[4]), float(host[5])
+        self.ok = bool(host[6])
 
 
 class _At:
     def __init__(self, s):
         self.s = s
+
+
+class _Known:
+    """The base point of a step as a trial, from what is already known there (no solve): its
+    bordered determinant is the one of the previous step's row, which differs from this
+    step's by the factor `cos(turn)` of the two tangents, enough for a first secant estimate."""
+
+    out = None
+    ok = True
+
+    def __init__(self, z, lam, dz, dlam, sign, logdet):
+        self.s, self.z, self.lam, self.dz, self.dlam = 0.0, z, lam, dz, dlam
+        self.sign, self.logdet = sign, logdet
 
 
 def _secant(lo, hi, flo, fhi):
@@ -330,39 +348,56 @@ def _lagrange_weights(nodes, x):
 
 def _locate_branch_point(evaluate, lo, hi, ref):
     """The branch point in the step `[lo, hi]`: the zero of the bordered determinant
-    `tau(s) = sign det J exp(log|det J| - ref)`. Corrected points very close to a branch point
-    are ill-determined (the corrector's Jacobian is singular there, and Newton may settle on the
-    crossing branch), so `tau` is not sampled there: the zero is bracketed to 2 % of the step by
-    secant iterations, `tau`, the parameter, the node values and the tangent are then sampled at
-    four points 1 % and 2 % of the step either side of the estimate, and the zero of the cubic
-    through the `tau` samples gives `s*`; the rest are interpolated to it by the same cubic
-    (error `O((0.02 step)^4)`, far below the corrector's tolerance)."""
+    `tau(s) = sign det J exp(log|det J| - ref)`, a regular function along the traced branch.
+
+    Corrected points close to a branch point are ill-determined: the corrector's Jacobian is
+    singular there, its solution error along the null direction (towards the crossing branch)
+    grows like `1 / |s - s*|`, and within ~1e-3 of the step Newton settles on the crossing
+    branch. A secant iteration on `tau` cannot converge there; samples taken a fraction `f`
+    of the step away bias the zero of the interpolant by `O(1 / f^2)` (1.5e-8 in the growth
+    at `f = 0.02`, 6e-10 at `f = 0.1` on the Chapter 2 rod). So `tau`, the parameter, the node
+    values and the tangent are sampled at `s_hat + h {-3, -2, -1, 1, 2, 3}`, `h = 0.1 step`,
+    from an estimate `s_hat` (the zero of a quadratic through two scout samples 1.5 h either
+    side of the secant estimate and the end of the step); `s*` is the zero of the quintic
+    through the `tau` samples, and the samples are re-centred on it until it lies within
+    `h / 20` of their centre (off-centre samples bias it again). The rest are interpolated to
+    `s*` by the same quintic's
+    Lagrange weights (their error `O(h^6)`, far below the corrector's tolerance). The located
+    value is then independent of the step that bracketed it to ~1e-9."""
 
     def tau(t):
         return t.sign * np.exp(np.clip(t.logdet - ref, -700, 700))
 
     width = hi.s - lo.s
-    lo, hi, flo, fhi = _illinois(evaluate, lo, hi, tau,
-                                 lambda lo, hi, flo, fhi: hi.s - lo.s < 0.02 * width)
-    s_hat = _secant(lo, hi, flo, fhi)
-    h = 0.03 * width
-    for _ in range(4):
+    s_hat = _secant(lo, hi, tau(lo), tau(hi))
+    h = 0.1 * width
+    # Two scouts 1.5 h either side of the secant estimate and the end of the step: the zero of
+    # the quadratic through them centres the samples to a few per cent of h, so that one set
+    # of samples usually suffices.
+    scouts = [evaluate(float(s_hat + d * h)) for d in (-1.5, 1.5)] + [hi]
+    if all(t.ok for t in scouts):
+        xs = np.asarray([t.s for t in scouts]) - s_hat
+        roots = np.roots(np.polyfit(xs / h, [tau(t) for t in scouts], 2)) * h
+        roots = roots[np.abs(roots.imag) < 1e-12 * h].real
+        if roots.size and np.min(np.abs(roots)) < 3 * h:
+            s_hat = s_hat + roots[np.argmin(np.abs(roots))]
+    for _ in range(5):
         nodes = s_hat + h * np.asarray([-3.0, -2.0, -1.0, 1.0, 2.0, 3.0])
         trials = [evaluate(float(s)) for s in nodes]
         if not all(t.ok for t in trials):
             return None
         x = nodes - s_hat
-        roots = np.roots(np.polyfit(x, [tau(t) for t in trials], 5))
-        roots = roots[np.abs(roots.imag) < 1e-12].real
+        roots = np.roots(np.polyfit(x / h, [tau(t) for t in trials], 5)) * h
+        roots = roots[np.abs(roots.imag) < 1e-12 * h].real
         if roots.size == 0:
             return None
         root = roots[np.argmin(np.abs(roots))]
         if _DEBUG:
             print(f"    bp: width {width:.4g} s_hat {s_hat:.10g} root {root:.3g} taus "
                   f"{[f'{tau(t):.6e}' for t in trials]} lams "
-                  f"{[f'{t.lam:.10f}' for t in trials]} "
+                  f"{[repr(t.lam) for t in trials]} {[repr(tau(t)) for t in trials]}"
                   f"steps {[int(t.out.sol.num_steps) for t in trials]}", file=sys.stderr)
-        if abs(root) <= 0.1 * h:
+        if abs(root) <= 0.05 * h:
             break
         # The estimate moved: sample again around it, so that no sample is near the point.
         s_hat = s_hat + root
@@ -471,7 +506,7 @@ def continue_branch(
     reason = f"reached max_points = {max_points}"
     result = RESULTS.max_points
     ds = step
-    last_sign = None
+    last_sign = last_logdet = None
     jumps, jumped, last_ds = 0, False, None
     cos_max = np.cos(max_angle)
 
@@ -484,12 +519,12 @@ def continue_branch(
 
     def record(kind, trial, index, weights=None, trials=None):
         if weights is None:
-            sol, lam_p, tz, tl = _point(trial.out.sol, n), trial.lam, trial.dz, trial.dlam
+            sol, lam_p, tz, tl = trial.out.point, trial.lam, trial.dz, trial.dlam
         else:
             def mix(get):
                 return sum(w * get(t) for w, t in zip(weights, trials))
 
-            near = _point(trials[int(np.argmax(np.abs(weights)))].out.sol, n)
+            near = trials[int(np.argmax(np.abs(weights)))].out.point
             lam_p, tz, tl = mix(lambda t: t.lam), mix(lambda t: t.dz), mix(lambda t: t.dlam)
             # The interpolated state, with the derivatives of the vector field there (so that
             # the returned Solution, and its Hermite interpolant, are self-consistent).
@@ -553,7 +588,7 @@ def continue_branch(
             reason = (f"step size collapsed below min_step = {min_step} at parameter "
                       f"{lam:.8g}: {why} (singular point or a too coarse mesh)")
             break
-        point = _point(new.out.sol, n)
+        point = new.out.point
         if curve is not None:
             crossed, pair = self_intersection(*(np.asarray(c) for c in curve(point)))
             if crossed:
@@ -568,20 +603,31 @@ def continue_branch(
             z_base, lam_base, dz_base, dlam_base = z, lam, dz, dlam
             z_new, lam_new, s_new = new.z, new.lam, ds
 
+            # The points of the step as a function of `s` (the arclength along the base
+            # tangent), guessed by the cubic Hermite interpolant of its two ends with their
+            # tangents (error O(step^4)): close enough that the corrector keeps to this
+            # branch next to a branch point, where the crossing branch meets the same
+            # hyperplane O(|s - s*|) away.
+            along = _inner(mesh, dz_base, dlam_base, next_z, next_l)
+            m1z, m1l = (next_z / along, next_l / along) if along > 0.5 else (
+                (z_new - z_base) / s_new, (lam_new - lam_base) / s_new)
+
             def guess_fn(s, z_base=z_base, lam_base=lam_base, z_new=z_new, lam_new=lam_new,
-                         s_new=s_new):
+                         s_new=s_new, m0=(dz_base, dlam_base), m1=(m1z, m1l)):
                 w = s / s_new
-                return (1 - w) * z_base + w * z_new, (1 - w) * lam_base + w * lam_new
+                h00, h10 = 2 * w**3 - 3 * w**2 + 1, (w**3 - 2 * w**2 + w) * s_new
+                h01, h11 = -2 * w**3 + 3 * w**2, (w**3 - w**2) * s_new
+                return (h00 * z_base + h10 * m0[0] + h01 * z_new + h11 * m1[0],
+                        h00 * lam_base + h10 * m0[1] + h01 * lam_new + h11 * m1[1])
 
             evaluate = evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn)
-            base = evaluate(0.0)
+            base = _Known(z, lam, dz, dlam, last_sign, last_logdet)
             found = []
             if fold:
-                found.append((_locate_fold(evaluate, base, new, locate_tol), "fold", None))
+                at = _locate_fold(evaluate, base, new, locate_tol)
+                found.append((evaluate(at.s) if at.out is None else at, "fold", None))
             if bp:
-                located = None
-                if base.sign == last_sign:
-                    located = _locate_branch_point(evaluate, base, new, base.logdet)
+                located = _locate_branch_point(evaluate, base, new, new.logdet)
                 if located is None:  # not located: report the end of the step
                     found.append((new, "branch point", None))
                 else:
@@ -591,7 +637,7 @@ def continue_branch(
                     record(kind, trial, index)
                 else:
                     record(kind, None, index, located[1], located[2])
-        last_sign = new.sign
+        last_sign, last_logdet = new.sign, new.logdet
         jumps, jumped, last_ds = 0, False, ds
         z, lam, dz, dlam = new.z, new.lam, next_z, next_l
         params.append(lam)
@@ -704,6 +750,6 @@ def switch_at_branch_point(
         raise RuntimeError(
             "switch_at_branch_point: the corrector fell back onto the traced branch; try a "
             "smaller amplitude.")
-    point_sol = _point(out.sol, n)
+    point_sol = out.point
     # The corrector's tangent is oriented along `phi`; away from the point is along `a phi`.
     return point_sol, new_lam, (direction * np.asarray(out.dz), direction * float(out.dlam))

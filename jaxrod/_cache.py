@@ -10,12 +10,16 @@ import os
 import jax
 
 ENV_VAR = "JAXROD_CACHE_DIR"
+NO_CACHE_VAR = "JAXROD_NO_CACHE"
 _OFF = ("", "0", "off", "none", "false")
 
 
 def default_cache_dir() -> str | None:
-    """The cache directory: `$JAXROD_CACHE_DIR` if set (empty, `0` or `off` disables the
-    cache), else `$XDG_CACHE_HOME/jaxrod/jax` (default `~/.cache/jaxrod/jax`)."""
+    """The cache directory: `None` (no cache) if `$JAXROD_NO_CACHE` is set to anything but
+    empty/`0`; else `$JAXROD_CACHE_DIR` if set (empty, `0` or `off` disables the cache); else
+    `$XDG_CACHE_HOME/jaxrod/jax` (default `~/.cache/jaxrod/jax`)."""
+    if os.environ.get(NO_CACHE_VAR, "").strip().lower() not in _OFF:
+        return None
     if ENV_VAR in os.environ:
         value = os.environ[ENV_VAR].strip()
         return None if value.lower() in _OFF else os.path.expanduser(value)
@@ -29,7 +33,8 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     **Arguments:**
 
     - `path`: the directory; default [`default_cache_dir`][jaxrod.internal.default_cache_dir]
-      (`$JAXROD_CACHE_DIR`, or `~/.cache/jaxrod/jax`; set `JAXROD_CACHE_DIR=off` to disable).
+      (`$JAXROD_CACHE_DIR`, or `~/.cache/jaxrod/jax`; `JAXROD_CACHE_DIR=0` (or empty, `off`)
+      or `JAXROD_NO_CACHE=1` disables it).
 
     Every program is cached, however quick its compilation (`jax_persistent_cache_min_*` set to
     0), so that the many small programs of a continuation run are reused too.

@@ -40,6 +40,7 @@ import jax.lax as lax
 import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Scalar, ScalarLike
+from .._results import check_inputs, is_traced
 
 # Shape aliases (kept out of annotations' string syntax).
 RealArray = Float[Array, "..."]
@@ -54,7 +55,12 @@ _BISECTIONS = 30
 _NEWTON_STEPS = 4
 
 # --------------------------------------------------------------------------------------------
-# Input checks (work under jit and vmap through `equinox.error_if`).
+# Input checks. With concrete inputs the public functions run them on the host first
+# (`check_inputs`: one small compiled program without callbacks) and call the jitted core with
+# `checked=False`, so that the core holds no host callback and JAX's persistent compilation cache
+# stores it. With traced inputs (a user's jit/vmap/grad) the core is compiled with
+# `checked=True`: the checks run through `equinox.error_if`. `checked` is a static Python bool,
+# so the two are separate compilations and neither disarms the other.
 
 
 def _as_float(x):
@@ -65,11 +71,14 @@ def _finite_message(name, where):
     return f"{where}: `{name}` must be a finite number, got NaN or inf."
 
 
-def _check(x, name, where, bad, bad_message):
-    """One `equinox.branched_error_if` per argument: not finite, or `bad(x)`.
+def _check(x, name, where, bad, bad_message, checked=True):
+    """One `equinox.branched_error_if` per argument: not finite, or `bad(x)` (nothing if not
+    `checked`).
 
     Called inside the jitted functions, so that it costs no compilation of its own.
     """
+    if not checked:
+        return x
     nonfinite = ~jnp.isfinite(x)
     return eqx.branched_error_if(
         x,
@@ -79,25 +88,36 @@ def _check(x, name, where, bad, bad_message):
     )
 
 
-def _check_finite(x, name, where):
+def _check_finite(x, name, where, checked=True):
+    if not checked:
+        return x
     return eqx.error_if(x, ~jnp.isfinite(x), _finite_message(name, where))
 
 
-def _check_k(k, where, *, allow_zero):
+def _check_k(k, where, *, allow_zero, checked=True):
     if allow_zero:
         message = "the foundation stiffness `k` must be >= 0, got a negative value."
-        return _check(_as_float(k), "k", where, lambda k: k < 0, message)
+        return _check(_as_float(k), "k", where, lambda k: k < 0, message, checked)
     message = (
         "the foundation stiffness `k` must be > 0, got k <= 0. (At k = 0 the relation (2.26) "
         "is identically zero, since w- = 0; the Euler limit gamma* -> 1 + 4 pi^2 / L0^2 is "
         "reached continuously as k -> 0+, so a tiny k such as 1e-12 can stand in for it.)"
     )
-    return _check(_as_float(k), "k", where, lambda k: k <= 0, message)
+    return _check(_as_float(k), "k", where, lambda k: k <= 0, message, checked)
 
 
-def _check_length(length, where):
+def _check_length(length, where, checked=True):
     message = "the rod length `length` (L0) must be > 0, got length <= 0."
-    return _check(_as_float(length), "length", where, lambda v: v <= 0, message)
+    return _check(_as_float(length), "length", where, lambda v: v <= 0, message, checked)
+
+
+def _compiled_checks(check, *args) -> bool:
+    """Whether the jitted core must compile its checks (`args` traced); if not, run `check`
+    on the host now (raising `InvalidInputError`, an `EquinoxRuntimeError`)."""
+    if is_traced(args):
+        return True
+    check_inputs(check, *args)
+    return False
 
 
 def _check_static(num, name, where, minimum):
@@ -286,9 +306,13 @@ def _broadcast_map(fn, *args):
 # Public API.
 
 
+def _infinite_critical_growth_checks(k):
+    return _check_k(k, "infinite_critical_growth", allow_zero=True)
+
+
 @eqx.filter_jit
-def _infinite_critical_growth(k):
-    k = _check_k(k, "infinite_critical_growth", allow_zero=True)
+def _infinite_critical_growth(k, checked=True):
+    k = _check_k(k, "infinite_critical_growth", allow_zero=True, checked=checked)
     return 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
 
 
@@ -305,15 +329,25 @@ def infinite_critical_growth(k: ScalarLike | ArrayLike) -> RealArray:
 
     **Returns:** `gamma_inf`, with the shape of `k`.
     """
-    return _infinite_critical_growth(_as_float(k))
+    k = _as_float(k)
+    return _infinite_critical_growth(k, _compiled_checks(_infinite_critical_growth_checks, k))
+
+
+def _dispersion_relation_checks(gamma, k, length):
+    where = "dispersion_relation"
+    return (
+        _check_finite(gamma, "gamma", where),
+        _check_k(k, where, allow_zero=True),
+        _check_length(length, where),
+    )
 
 
 @eqx.filter_jit
-def _dispersion_relation(gamma, k, length):
+def _dispersion_relation(gamma, k, length, checked=True):
     where = "dispersion_relation"
-    gamma = _check_finite(gamma, "gamma", where)
-    k = _check_k(k, where, allow_zero=True)
-    length = _check_length(length, where)
+    gamma = _check_finite(gamma, "gamma", where, checked)
+    k = _check_k(k, where, allow_zero=True, checked=checked)
+    length = _check_length(length, where, checked)
     a = (gamma - 1) / 2
     b = jnp.sqrt(k * gamma)
     l2 = length**2
@@ -343,15 +377,22 @@ def dispersion_relation(
 
     **Returns:** `D`, with the broadcast shape.
     """
-    return _dispersion_relation(_as_float(gamma), _as_float(k), _as_float(length))
+    gamma, k, length = _as_float(gamma), _as_float(k), _as_float(length)
+    checked = _compiled_checks(_dispersion_relation_checks, gamma, k, length)
+    return _dispersion_relation(gamma, k, length, checked)
+
+
+def _critical_growths_checks(k, length):
+    where = "critical_growth"
+    return _check_k(k, where, allow_zero=False), _check_length(length, where)
 
 
 @eqx.filter_jit
-def _critical_growths(k, length, num_modes, num_scan):
+def _critical_growths(k, length, num_modes, num_scan, checked=True):
     # One message prefix for critical_growth and critical_growths, so that they share compiles.
     where = "critical_growth"
-    k = _check_k(k, where, allow_zero=False)
-    length = _check_length(length, where)
+    k = _check_k(k, where, allow_zero=False, checked=checked)
+    length = _check_length(length, where, checked)
     return _broadcast_map(lambda k_, l_: _roots_ift(k_, l_, num_modes, num_scan)[0], k, length)
 
 
@@ -380,7 +421,9 @@ def critical_growths(
     where = "critical_growths"
     _check_static(num_modes, "num_modes", where, 1)
     _check_static(num_scan, "num_scan", where, 16)
-    return _critical_growths(_as_float(k), _as_float(length), num_modes, num_scan)
+    k, length = _as_float(k), _as_float(length)
+    checked = _compiled_checks(_critical_growths_checks, k, length)
+    return _critical_growths(k, length, num_modes, num_scan, checked)
 
 
 def critical_growth(
@@ -434,7 +477,9 @@ def critical_growth(
     where = "critical_growth"
     _check_static(mode_index, "mode_index", where, 0)
     _check_static(num_scan, "num_scan", where, 16)
-    return _critical_growths(_as_float(k), _as_float(length), mode_index + 1, num_scan)[..., -1]
+    k, length = _as_float(k), _as_float(length)
+    checked = _compiled_checks(_critical_growths_checks, k, length)
+    return _critical_growths(k, length, mode_index + 1, num_scan, checked)[..., -1]
 
 
 class BucklingMode(eqx.Module):
@@ -570,22 +615,34 @@ def _mode(k, length, gamma, antisymmetric, num_samples):
     return eqx.tree_at(lambda m: m.coefficients, mode, coefficients * sign / y_max)
 
 
-@eqx.filter_jit
-def _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples):
+_GAMMA_MESSAGE = (
+    "`gamma` must exceed gamma_inf = 1 + 2k + 2 sqrt(k + k^2) (2.28), where the "
+    "critical growths of a finite rod lie; got gamma <= gamma_inf."
+)
+
+
+def _buckling_mode_checks(k, length, gamma):
     where = "buckling_mode"
     k = _check_k(k, where, allow_zero=False)
     length = _check_length(length, where)
+    if gamma is not None:
+        gamma_inf = 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
+        gamma = _check(gamma, "gamma", where, lambda g: g <= gamma_inf, _GAMMA_MESSAGE)
+    return k, length, gamma
+
+
+@eqx.filter_jit
+def _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples, checked=True):
+    where = "buckling_mode"
+    k = _check_k(k, where, allow_zero=False, checked=checked)
+    length = _check_length(length, where, checked)
     if gamma is None:
         gammas, parity = _roots_ift(k, length, mode_index + 1, num_scan)
         gamma = gammas[mode_index]
         antisymmetric = parity[mode_index] > 0.5
     else:
         gamma_inf = 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
-        message = (
-            "`gamma` must exceed gamma_inf = 1 + 2k + 2 sqrt(k + k^2) (2.28), where the "
-            "critical growths of a finite rod lie; got gamma <= gamma_inf."
-        )
-        gamma = _check(gamma, "gamma", where, lambda g: g <= gamma_inf, message)
+        gamma = _check(gamma, "gamma", where, lambda g: g <= gamma_inf, _GAMMA_MESSAGE, checked)
         stop = lax.stop_gradient
         antisymmetric = _nearest_parity(stop(gamma), stop(k), stop(length))
     return _mode(k, length, gamma, antisymmetric, num_samples)
@@ -632,4 +689,5 @@ def buckling_mode(
         raise ValueError(
             f"{where}: `k`, `length` and `gamma` must be scalars; use jax.vmap for several rods."
         )
-    return _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples)
+    checked = _compiled_checks(_buckling_mode_checks, k, length, gamma)
+    return _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples, checked)

@@ -18,11 +18,7 @@ def split(x, n):
 def residual(solver, model, args, mesh, x, n):
     """Interval residuals `(N, m)` and boundary residual `(m,)` at node unknowns `x`."""
     z, q = x[:, :n], x[:, n:]
-
-    def one(u0, u1, z0, z1, q0):
-        return solver.interval_residual(model, args, u0, u1, z0, z1, q0)
-
-    r = jax.vmap(one)(mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1])
+    r = solver.interval_residuals(model, args, mesh, z, q)
     r = jnp.concatenate([r, q[1:] - q[:-1]], axis=1)
     rb = model.boundary_residual(z[0], z[-1], q[0], args)
     return r, rb
@@ -32,13 +28,7 @@ def jacobian_blocks(solver, model, args, mesh, x, n):
     """The blocks `(A, B, C_a, C_b)` of the Jacobian of `residual` with respect to `x`."""
     z, q = x[:, :n], x[:, n:]
     p = q.shape[1]
-
-    def one(u0, u1, z0, z1, q0):
-        return solver.interval_residual(model, args, u0, u1, z0, z1, q0)
-
-    jz0, jz1, jq = jax.vmap(jax.jacfwd(one, argnums=(2, 3, 4)))(
-        mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1]
-    )
+    jz0, jz1, jq = solver.interval_jacobians(model, args, mesh, z, q)
     num = jz0.shape[0]
     eye_p = jnp.broadcast_to(jnp.eye(p, dtype=x.dtype), (num, p, p))
     zeros_pn = jnp.zeros((num, p, n), x.dtype)

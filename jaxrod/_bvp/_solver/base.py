@@ -3,6 +3,7 @@
 import abc
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from ..._custom_types import Args, Float, Mesh, NodeValues, ParameterVector, Scalar, StateVector
@@ -42,6 +43,32 @@ class AbstractBVPSolver(eqx.Module):
         q: ParameterVector,
     ) -> StateVector:
         """Residual of the discretisation on `[u0, u1]`; zero at a discrete solution."""
+
+    def interval_residuals(self, model: AbstractBVP, args: Args, mesh: Mesh, z, q):
+        """`interval_residual` on every interval at once, shape `(N, n)`.
+
+        `z` holds the node states `(N + 1, n)` and `q` the parameters carried at every node
+        `(N + 1, p)`; interval `i` uses `q[i]`. A discretisation may override this (and
+        `interval_jacobians`) to share work between neighbouring intervals, e.g. the vector
+        field at a node.
+        """
+
+        def one(u0, u1, z0, z1, q0):
+            return self.interval_residual(model, args, u0, u1, z0, z1, q0)
+
+        return jax.vmap(one)(mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1])
+
+    def interval_jacobians(self, model: AbstractBVP, args: Args, mesh: Mesh, z, q):
+        """The Jacobians of `interval_residuals` with respect to the left node state, the right
+        node state and the interval's parameters: shapes `(N, n, n)`, `(N, n, n)`, `(N, n, p)`.
+        By default forward-mode autodiff of `interval_residual`, interval by interval."""
+
+        def one(u0, u1, z0, z1, q0):
+            return self.interval_residual(model, args, u0, u1, z0, z1, q0)
+
+        return jax.vmap(jax.jacfwd(one, argnums=(2, 3, 4)))(
+            mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1]
+        )
 
     def defect(
         self,

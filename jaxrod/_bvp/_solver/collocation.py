@@ -11,6 +11,31 @@ from .base import AbstractBVPSolver
 _DEFECT_POINTS = (0.5 - 21**0.5 / 14, 0.5 + 21**0.5 / 14)
 
 
+def _matmul(a, b):
+    """Batched small matrix product `a @ b` written elementwise (a broadcast multiply and a
+    sum), which XLA:CPU vectorises where a batched `dot` runs one small matrix at a time."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _field(model, args, u, z, q):
+    """The vector field at the points `(u[i], z[i], q[i])`, as a 1-tuple."""
+    return (jax.vmap(lambda uu, zz, qq: model.vector_field(uu, zz, qq, args))(u, z, q),)
+
+
+def _field_and_jacobians(model, args, u, z, q):
+    """The vector field and its Jacobians in `z` and `q` at the points `(u[i], z[i], q[i])`."""
+
+    def one(uu, zz, qq):
+        def f(zz, qq):
+            out = model.vector_field(uu, zz, qq, args)
+            return out, out
+
+        (jz, jq), value = jax.jacfwd(f, argnums=(0, 1), has_aux=True)(zz, qq)
+        return value, jz, jq
+
+    return jax.vmap(one)(u, z, q)
+
+
 class LobattoIIIA(AbstractBVPSolver):
     """Three-stage Lobatto IIIA collocation (Hermite-Simpson), order 4 at the nodes.
 
@@ -38,6 +63,52 @@ class LobattoIIIA(AbstractBVPSolver):
         zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
         fm = model.vector_field(u0 + 0.5 * h, zm, q, args)
         return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
+
+    def _ends(self, model, args, mesh, z, q, *, jacobians):
+        """The vector field (and with `jacobians` its Jacobians in `z` and `q`) at both ends of
+        every interval, each with the interval's parameters `q[i]`. Without parameters (p = 0)
+        the two ends of neighbouring intervals are the same point, so the field is evaluated
+        once per node."""
+        num = mesh.shape[0] - 1
+        fn = _field_and_jacobians if jacobians else _field
+        if q.shape[1] == 0:
+            out = fn(model, args, mesh, z, q)
+            return tuple(v[:-1] for v in out), tuple(v[1:] for v in out)
+        u = jnp.concatenate([mesh[:-1], mesh[1:]])
+        zz = jnp.concatenate([z[:-1], z[1:]])
+        out = fn(model, args, u, zz, jnp.concatenate([q[:-1], q[:-1]]))
+        return tuple(v[:num] for v in out), tuple(v[num:] for v in out)
+
+    def interval_residuals(self, model, args, mesh, z, q):
+        # The same arithmetic as `interval_residual`, with the node values shared.
+        h = (mesh[1:] - mesh[:-1])[:, None]
+        (f0,), (f1,) = self._ends(model, args, mesh, z, q, jacobians=False)
+        z0, z1 = z[:-1], z[1:]
+        zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
+        (fm,) = _field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
+        return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
+
+    def interval_jacobians(self, model, args, mesh, z, q):
+        """The Jacobian blocks in closed form from the field's Jacobians at the nodes and the
+        midpoints (batched over all of them): with `J = df/dz`, `K = df/dq`,
+        `dzm/dz0 = I/2 + h J0/8`, `dzm/dz1 = I/2 - h J1/8`, `dzm/dq = h (K0 - K1)/8` and
+        `dr/dz0 = -I - h (J0 + 4 Jm dzm/dz0)/6`, `dr/dz1 = I - h (J1 + 4 Jm dzm/dz1)/6`,
+        `dr/dq = -h (K0 + 4 (Km + Jm dzm/dq) + K1)/6`. The small products are written
+        elementwise (they stay vectorised under `vmap`)."""
+        n = z.shape[1]
+        h1 = (mesh[1:] - mesh[:-1])[:, None]
+        h = h1[:, :, None]
+        (f0, j0, k0), (f1, j1, k1) = self._ends(model, args, mesh, z, q, jacobians=True)
+        zm = 0.5 * (z[:-1] + z[1:]) + h1 * (f0 - f1) / 8
+        _, jm, km = _field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
+        eye = jnp.eye(n, dtype=z.dtype)
+        dzm0 = 0.5 * eye + h * j0 / 8
+        dzm1 = 0.5 * eye - h * j1 / 8
+        dzmq = h * (k0 - k1) / 8
+        jz0 = -eye - h * (j0 + 4 * _matmul(jm, dzm0)) / 6
+        jz1 = eye - h * (j1 + 4 * _matmul(jm, dzm1)) / 6
+        jq = -h * (k0 + 4 * (km + _matmul(jm, dzmq)) + k1) / 6
+        return jz0, jz1, jq
 
     def defect(self, model, args, mesh, values, derivatives, q):
         h = mesh[1:] - mesh[:-1]

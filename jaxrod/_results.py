@@ -186,8 +186,13 @@ def _recording_checks(record):
             setattr(errors, name, fn)
 
 
-@eqx.filter_jit
-def _check_flags(method, args):
+def traced_check_flags(method, *args):
+    """Trace the parameter check `method(*args)` (written with `eqx.error_if`) without
+    compiling its callbacks: returns `(flags, indices, messages)`, two int arrays of shape
+    `(num_checks,)` (whether each check failed, and which of its messages) and the messages
+    (static). For use inside a jitted core whose caller raises after the call
+    ([`raise_flagged`][jaxrod._results.raise_flagged]), which saves the check its own dispatch.
+    Raises `ImportError`/`AttributeError` with an equinox that lacks the hooks used here."""
     checks = []
 
     def record(pred, index, msgs):
@@ -195,7 +200,30 @@ def _check_flags(method, args):
 
     with _recording_checks(record):
         method(*args)
-    return [c[0] for c in checks], [c[1] for c in checks], tuple(c[2] for c in checks)
+    if not checks:
+        empty = jnp.zeros((0,), jnp.int32)
+        return empty, empty, ()
+    flags = jnp.stack([c[0].astype(jnp.int32) for c in checks])
+    indices = jnp.stack([c[1].astype(jnp.int32) for c in checks])
+    return flags, indices, tuple(c[2] for c in checks)
+
+
+def raise_flagged(flags, indices, messages) -> None:
+    """Raise [`InvalidInputError`][jaxrod._results.InvalidInputError] with the message of the
+    first failed check of [`traced_check_flags`][jaxrod._results.traced_check_flags]'s output
+    (concrete; one device-to-host transfer)."""
+    if not messages:
+        return
+    flags = np.asarray(flags)
+    if flags.any():
+        indices = np.asarray(indices)
+        first = int(np.flatnonzero(flags)[0])
+        raise InvalidInputError(messages[first][int(indices[first])])
+
+
+@eqx.filter_jit
+def _check_flags(method, args):
+    return traced_check_flags(method, *args)
 
 
 def check_inputs(method, *args) -> None:
@@ -220,9 +248,7 @@ def check_inputs(method, *args) -> None:
         return
     if is_traced((flags, indices)):  # could not be evaluated here: the solve reports instead
         return
-    for flag, index, msgs in zip(flags, indices, messages, strict=True):
-        if bool(flag):
-            raise InvalidInputError(msgs[int(index)])
+    raise_flagged(flags, indices, messages)
 
 
 def _check_message(text: str) -> str:
@@ -259,6 +285,12 @@ def raise_if_failed(partial, result, *, where: str, failed=None, detail: str = "
     compiles a host callback.
     """
     if failed is None:
+        if not is_traced(result):  # in numpy: no eager JAX dispatch on the host path
+            bad = np.asarray(result._value) != np.asarray(result._enumeration.successful._value)
+            if bad.any():
+                text = message(result, _first_failure(result, bad))
+                raise SolverError(f"{where}: {text}{detail}", result=result, partial=partial)
+            return partial
         failed = result != result._enumeration.successful
     if is_traced((result, failed)):
         return result.error_if(partial, failed)

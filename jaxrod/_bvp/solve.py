@@ -7,7 +7,15 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from .._results import RESULTS, InvalidInputError, check_inputs, is_traced, raise_if_failed
+from .._results import (
+    RESULTS,
+    InvalidInputError,
+    check_inputs,
+    is_traced,
+    raise_flagged,
+    raise_if_failed,
+    traced_check_flags,
+)
 from ._solver.base import AbstractBVPSolver
 from .discretise import jacobian_operator, residual
 from .linear import BlockBanded
@@ -167,28 +175,54 @@ def solve_bvp(
 
     The compiled program holds no host callbacks, so JAX's persistent compilation cache stores
     it: the checks run around it. With concrete values, the model's parameter checks
-    (`model.check(args)`) and the mesh check run first and raise a `ValueError`, and a failed
-    solve raises after the call. When the model or `args` are traced (inside your own
+    (`model.check(args)`) and the mesh check are computed in the same program as the solve (one
+    dispatch) and raise a `ValueError` after it, before a failed solve raises. When the model or `args` are traced (inside your own
     `jit`/`vmap`/`grad`, or inside a jaxrod driver), the parameter checks are skipped (a bad
     mesh gives `RESULTS.nonfinite`) and `throw=True` raises `equinox.EquinoxRuntimeError` through
     a callback compiled into your program.
     """
-    if not is_traced(guess.mesh):
-        mesh = np.asarray(guess.mesh)
-        if mesh.ndim == 1 and mesh.shape[0] >= 2 and bool(
-            (mesh[0] != 0) | (mesh[-1] != 1) | np.any(np.diff(mesh) < 0)
-        ):
-            raise InvalidInputError(_MESH_MESSAGE)
-    if not is_traced((model, args)):
-        check_inputs(model.check, args)
-    sol = _solve_bvp(model, solver, guess, args, adjoint=adjoint)
+    if not is_traced((model, solver, guess, args, adjoint)):
+        # The usual host call: one dispatch, the checks computed in the same program.
+        try:
+            sol, bad_mesh, checks = _solve_bvp(model, solver, guess, args, adjoint=adjoint)
+        except (ImportError, AttributeError):  # another equinox: check, then solve
+            _check_mesh(guess.mesh)
+            check_inputs(model.check, args)
+            sol = _solve_bvp_core(model, solver, guess, args, adjoint=adjoint)
+        else:
+            if bool(bad_mesh):
+                raise InvalidInputError(_MESH_MESSAGE)
+            raise_flagged(*checks)
+    else:
+        if not is_traced(guess.mesh):
+            _check_mesh(guess.mesh)
+        if not is_traced((model, args)):
+            check_inputs(model.check, args)
+        sol = _solve_bvp_core(model, solver, guess, args, adjoint=adjoint)
     if throw:
         sol = raise_if_failed(sol, sol.result, where="solve_bvp")
     return sol
 
 
+def _check_mesh(mesh):
+    mesh = np.asarray(mesh)
+    if mesh.ndim == 1 and mesh.shape[0] >= 2 and bool(
+        (mesh[0] != 0) | (mesh[-1] != 1) | np.any(np.diff(mesh) < 0)
+    ):
+        raise InvalidInputError(_MESH_MESSAGE)
+
+
 @eqx.filter_jit
 def _solve_bvp(model, solver, guess, args, *, adjoint):
+    """[`jaxrod.solve_bvp`][] called with concrete values: the solve, whether the mesh is bad
+    and the model's parameter checks (`traced_check_flags`), in one program without callbacks;
+    the caller raises after it. (A solve with bad inputs is computed and then discarded.)"""
+    sol = _solve_bvp_core(model, solver, guess, args, adjoint=adjoint)
+    return sol, _bad_mesh(guess.mesh), traced_check_flags(model.check, args)
+
+
+@eqx.filter_jit
+def _solve_bvp_core(model, solver, guess, args, *, adjoint):
     """The compiled core of [`jaxrod.solve_bvp`][]: no parameter checks, no callbacks."""
     _check_guess(model, guess, args)
     mesh = jax.lax.stop_gradient(guess.mesh)

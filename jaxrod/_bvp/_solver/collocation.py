@@ -12,14 +12,15 @@ _DEFECT_POINTS = (0.5 - 21**0.5 / 14, 0.5 + 21**0.5 / 14)
 
 
 def _matmul(a, b):
-    """Batched small matrix product `a @ b` written elementwise (a broadcast multiply and a
-    sum), which XLA:CPU vectorises where a batched `dot` runs one small matrix at a time."""
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def _field(model, args, u, z, q):
-    """The vector field at the points `(u[i], z[i], q[i])`, as a 1-tuple."""
-    return (jax.vmap(lambda uu, zz, qq: model.vector_field(uu, zz, qq, args))(u, z, q),)
+    """Batched small matrix product `a @ b` written as a sum of outer products (only
+    elementwise operations, one loop fusion), which XLA:CPU vectorises over the batch where a
+    batched `dot` or a reduction runs one small matrix at a time."""
+    if a.shape[-1] > 16:
+        return jnp.einsum("...ij,...jk->...ik", a, b)
+    out = a[..., :, 0, None] * b[..., None, 0, :]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., :, j, None] * b[..., None, j, :]
+    return out
 
 
 def _field_and_jacobians(model, args, u, z, q):
@@ -64,29 +65,19 @@ class LobattoIIIA(AbstractBVPSolver):
         fm = model.vector_field(u0 + 0.5 * h, zm, q, args)
         return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
 
-    def _ends(self, model, args, mesh, z, q, *, jacobians):
-        """The vector field (and with `jacobians` its Jacobians in `z` and `q`) at both ends of
-        every interval, each with the interval's parameters `q[i]`. Without parameters (p = 0)
-        the two ends of neighbouring intervals are the same point, so the field is evaluated
-        once per node."""
+    def _ends(self, model, args, mesh, z, q):
+        """The vector field and its Jacobians in `z` and `q` at both ends of every interval,
+        each with the interval's parameters `q[i]` (as `interval_residual`). Without parameters
+        (p = 0) the two ends of neighbouring intervals are the same point, so they are
+        evaluated once per node."""
         num = mesh.shape[0] - 1
-        fn = _field_and_jacobians if jacobians else _field
         if q.shape[1] == 0:
-            out = fn(model, args, mesh, z, q)
+            out = _field_and_jacobians(model, args, mesh, z, q)
             return tuple(v[:-1] for v in out), tuple(v[1:] for v in out)
         u = jnp.concatenate([mesh[:-1], mesh[1:]])
         zz = jnp.concatenate([z[:-1], z[1:]])
-        out = fn(model, args, u, zz, jnp.concatenate([q[:-1], q[:-1]]))
+        out = _field_and_jacobians(model, args, u, zz, jnp.concatenate([q[:-1], q[:-1]]))
         return tuple(v[:num] for v in out), tuple(v[num:] for v in out)
-
-    def interval_residuals(self, model, args, mesh, z, q):
-        # The same arithmetic as `interval_residual`, with the node values shared.
-        h = (mesh[1:] - mesh[:-1])[:, None]
-        (f0,), (f1,) = self._ends(model, args, mesh, z, q, jacobians=False)
-        z0, z1 = z[:-1], z[1:]
-        zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
-        (fm,) = _field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
-        return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
 
     def interval_jacobians(self, model, args, mesh, z, q):
         """The Jacobian blocks in closed form from the field's Jacobians at the nodes and the
@@ -98,7 +89,7 @@ class LobattoIIIA(AbstractBVPSolver):
         n = z.shape[1]
         h1 = (mesh[1:] - mesh[:-1])[:, None]
         h = h1[:, :, None]
-        (f0, j0, k0), (f1, j1, k1) = self._ends(model, args, mesh, z, q, jacobians=True)
+        (f0, j0, k0), (f1, j1, k1) = self._ends(model, args, mesh, z, q)
         zm = 0.5 * (z[:-1] + z[1:]) + h1 * (f0 - f1) / 8
         _, jm, km = _field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
         eye = jnp.eye(n, dtype=z.dtype)

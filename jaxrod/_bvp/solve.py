@@ -176,10 +176,10 @@ def solve_bvp(
     The compiled program holds no host callbacks, so JAX's persistent compilation cache stores
     it: the checks run around it. With concrete values, the model's parameter checks
     (`model.check(args)`) and the mesh check are computed in the same program as the solve (one
-    dispatch) and raise a `ValueError` after it, before a failed solve raises. When the model or `args` are traced (inside your own
-    `jit`/`vmap`/`grad`, or inside a jaxrod driver), the parameter checks are skipped (a bad
-    mesh gives `RESULTS.nonfinite`) and `throw=True` raises `equinox.EquinoxRuntimeError` through
-    a callback compiled into your program.
+    dispatch) and raise a `ValueError` after it, before a failed solve raises. When the model
+    or `args` are traced (inside your own `jit`/`vmap`/`grad`, or inside a jaxrod driver), the
+    parameter checks are skipped (a bad mesh gives `RESULTS.nonfinite`) and `throw=True` raises
+    `equinox.EquinoxRuntimeError` through a callback compiled into your program.
     """
     if not is_traced((model, solver, guess, args, adjoint)):
         # The usual host call: one dispatch, the checks computed in the same program.

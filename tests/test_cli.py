@@ -1,10 +1,12 @@
 """The `jaxrod` command line."""
 
 import json
+import os
 
 import pytest
 
-from jaxrod.internal import main
+import jaxrod.internal
+from jaxrod.internal import default_cache_dir, main
 
 
 def test_bare_buckle_json(capsys):
@@ -12,6 +14,31 @@ def test_bare_buckle_json(capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert abs(report["gamma_crit"] - 2.2621055478696) < 1e-10
     assert abs(report["gamma_inf"] - 2.1306623862918) < 1e-10
+
+
+def test_cli_turns_the_compilation_cache_on(monkeypatch, capsys):
+    """`jaxrod` turns JAX's persistent compilation cache on in the user cache directory;
+    `JAXROD_CACHE_DIR` moves it, `JAXROD_CACHE_DIR=0` (empty, `off`) or `JAXROD_NO_CACHE=1`
+    turns it off."""
+    calls = []
+    monkeypatch.setattr(jaxrod.internal, "enable_compilation_cache",
+                        lambda path=None: calls.append(path))
+    assert main(["buckle", "--json"]) == 0
+    assert calls == [None]  # the default directory, as default_cache_dir() says
+    monkeypatch.delenv("JAXROD_CACHE_DIR", raising=False)
+    monkeypatch.delenv("JAXROD_NO_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", "/xdg")
+    assert default_cache_dir() == os.path.join("/xdg", "jaxrod", "jax")
+    monkeypatch.setenv("JAXROD_CACHE_DIR", "~/elsewhere")
+    assert default_cache_dir() == os.path.expanduser("~/elsewhere")
+    for off in ("0", "", "off"):
+        monkeypatch.setenv("JAXROD_CACHE_DIR", off)
+        assert default_cache_dir() is None
+    monkeypatch.setenv("JAXROD_CACHE_DIR", "/somewhere")
+    monkeypatch.setenv("JAXROD_NO_CACHE", "1")
+    assert default_cache_dir() is None
+    monkeypatch.setenv("JAXROD_NO_CACHE", "0")
+    assert default_cache_dir() == "/somewhere"
 
 
 @pytest.mark.parametrize("argv", [["--k", "-1"], ["--L0", "0"], ["--gamma", "nan"]])

@@ -202,6 +202,13 @@ def solve_buckled(
 
 
 def _blend(s0, s1, w):
+    # One compiled program (its weight an array, so every weight shares it) instead of one
+    # compilation per eager operation.
+    return _blend_jit(s0, s1, np.asarray(w, dtype=np.float64))
+
+
+@eqx.filter_jit
+def _blend_jit(s0, s1, w):
     values = (1 - w) * s0.values + w * s1.values
     params = (1 - w) * s0.parameters + w * s1.parameters
     return Guess(s1.mesh, values, params)

@@ -119,9 +119,14 @@ class CriticalGrowth(eqx.Module):
     def guess(self, amplitude) -> Guess:
         """Flat state plus the mode scaled to deflection `amplitude` at its peak, with the
         growth guess `[gamma*]`: the starting point of buckled-branch solves."""
-        i = self.peak()
-        unit = self.mode.values / self.mode.values[i, Y]
-        return Guess(self.flat.mesh, self.flat.values + amplitude * unit, jnp.stack([self.growth]))
+        return _critical_guess(self, self.peak(), jnp.asarray(amplitude, jnp.float64))
+
+
+@eqx.filter_jit
+def _critical_guess(critical, i, amplitude):
+    unit = critical.mode.values / critical.mode.values[i, Y]
+    return Guess(critical.flat.mesh, critical.flat.values + amplitude * unit,
+                 jnp.stack([critical.growth]))
 
 
 def _default_range(rod):

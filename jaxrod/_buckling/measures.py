@@ -3,6 +3,7 @@
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._bvp.solution import Solution
 from .._custom_types import Array, Float
@@ -35,12 +36,28 @@ def _simpson(rod: AbstractPlanarRod, sol: Solution, density):
     return length * jnp.sum(h * (gn[:-1] + 4 * gm + gn[1:]) / 6)
 
 
+def _floats_as_arrays(tree):
+    """Python floats in `tree` as 0-d arrays, so that a jitted measure traces them (one
+    compilation for every value) rather than compiling again for each (`eqx.filter_jit`
+    treats them as static)."""
+    return jax.tree_util.tree_map(
+        lambda x: np.asarray(x, np.float64) if type(x) is float else x, tree
+    )
+
+
 def energies(rod: AbstractPlanarRod, sol: Solution) -> RodEnergies:
     """Energies of a rod solution, each `int U gamma dS0` with (A.51)-(A.57):
 
     `U_B = (E/2)(theta'/gamma)^2 = m^2 / (2 E^2)`, `U_S = (E/2)(alpha - 1)^2`,
     `U_F = (k / (2 gamma)) [(x - S0)^2 + (y - eps_imp xi)^2]`.
+
+    Jitted (one compiled program instead of one compilation per eager operation).
     """
+    return _energies(*_floats_as_arrays((rod, sol)))
+
+
+@eqx.filter_jit
+def _energies(rod, sol):
     length = rod.length
 
     def parts(s0, z):
@@ -71,6 +88,11 @@ def axial_stress(sol: Solution, u=None):
 
 def net_axial_stress(rod: AbstractPlanarRod, sol: Solution):
     """The net axial stress (2.50), `n3_bar = |(1/L0) int_0^L0 n3 dS0|`."""
+    return _net_axial_stress(*_floats_as_arrays((rod, sol)))
+
+
+@eqx.filter_jit
+def _net_axial_stress(rod, sol):
 
     def n3(s0, z):
         return z[NX] * jnp.cos(z[THETA]) + z[NY] * jnp.sin(z[THETA])
@@ -120,6 +142,7 @@ def max_deflection(sol: Solution):
     return max_abs_component(sol, 1)
 
 
+@eqx.filter_jit
 def shape(sol: Solution, num: int = 400):
     """The centreline `(x, y)` sampled at `num` equally spaced `u` (for plotting)."""
     u = jnp.linspace(0.0, 1.0, num)

@@ -70,18 +70,34 @@ def dynamic_stability(
     )
 
 
+@eqx.filter_jit
+def _linearisation(rod, sol, um):
+    """`df/dz` at the midpoints `um`, the local growth there, and the boundary Jacobians: one
+    compiled program (evaluated eagerly these were thousands of dispatches per call)."""
+    q = jnp.zeros((0,))
+    zm = sol.evaluate(um)
+    a = jax.vmap(jax.jacfwd(lambda z, u: rod.vector_field(u, z, q, None)))(zm, um)
+    gamma = jax.vmap(rod.local_growth)(um * rod.length)
+    z0 = sol.evaluate(jnp.asarray(0.0))
+    z1 = sol.evaluate(jnp.asarray(1.0))
+    ba, bb = jax.jacfwd(rod.boundary_residual, argnums=(0, 1))(z0, z1, q, None)
+    return a, gamma, ba, bb
+
+
 def _eigenvalues(rod, sol, num_intervals):
-    """Ascending real eigenvalues `sigma^2` of the midpoint-rule discretisation."""
+    """Ascending real eigenvalues `sigma^2` of the midpoint-rule discretisation.
+
+    `M` is nonzero only in the columns of `x` and `y` (the inertia terms), `M = M_c P^T` with
+    `P` selecting those `2 (N + 1)` columns, so the nonzero eigenvalues of `J^{-1} M` are those
+    of the `2 (N + 1)`-square `P^T J^{-1} M_c` (`AB` and `BA` share their nonzero eigenvalues):
+    a third of the size, 1/27 of the dense eigenvalue work.
+    """
     n = sol.values.shape[1]
     mesh = np.linspace(0.0, 1.0, num_intervals + 1)
     h = np.diff(mesh)
     um = 0.5 * (mesh[:-1] + mesh[1:])
-    q = jnp.zeros((0,))
-    zm = sol.evaluate(jnp.asarray(um))
-    jac = jax.vmap(jax.jacfwd(lambda z, u: rod.vector_field(u, z, q, None)))
-    a = np.asarray(jac(zm, jnp.asarray(um)))
+    a, gamma, ba, bb = (np.asarray(v) for v in _linearisation(rod, sol, jnp.asarray(um)))
     length = float(rod.length)
-    gamma = np.asarray(jax.vmap(rod.local_growth)(jnp.asarray(um) * length))
     g = np.zeros((num_intervals, n, n))
     g[:, NX, X] = -gamma * length
     g[:, NY, Y] = -gamma * length
@@ -95,12 +111,11 @@ def _eigenvalues(rod, sol, num_intervals):
         jmat[rows, i * n : (i + 1) * n] = -eye - half * a[i]
         jmat[rows, (i + 1) * n : (i + 2) * n] = eye - half * a[i]
         mmat[rows, i * n : (i + 2) * n] = np.tile(half * g[i], (1, 2))
-    z0 = sol.evaluate(jnp.asarray(0.0))
-    z1 = sol.evaluate(jnp.asarray(1.0))
-    ba, bb = jax.jacfwd(rod.boundary_residual, argnums=(0, 1))(z0, z1, q, None)
-    jmat[num_intervals * n :, :n] = np.asarray(ba)
-    jmat[num_intervals * n :, num_intervals * n :] = np.asarray(bb)
-    mu = np.linalg.eigvals(np.linalg.solve(jmat, mmat))
+    jmat[num_intervals * n :, :n] = ba
+    jmat[num_intervals * n :, num_intervals * n :] = bb
+    nodes = np.arange(num_intervals + 1) * n
+    cols = np.sort(np.concatenate([nodes + X, nodes + Y]))
+    mu = np.linalg.eigvals(np.linalg.solve(jmat, mmat[:, cols])[cols])
     finite = np.abs(mu) > 1e-12 * max(1.0, np.max(np.abs(mu)))
     sigma2 = 1.0 / mu[finite]
     real = np.abs(sigma2.imag) <= 1e-6 * np.maximum(1.0, np.abs(sigma2.real))

@@ -87,7 +87,13 @@ def _linearisation(rod, sol, um):
 
 
 def _eigenvalues(rod, sol, num_intervals):
-    """Ascending real eigenvalues `sigma^2` of the midpoint-rule discretisation."""
+    """Ascending real eigenvalues `sigma^2` of the midpoint-rule discretisation.
+
+    `M` is nonzero only in the columns of `x` and `y` (the inertia terms), `M = M_c P^T` with
+    `P` selecting those `2 (N + 1)` columns, so the nonzero eigenvalues of `J^{-1} M` are those
+    of the `2 (N + 1)`-square `P^T J^{-1} M_c` (`AB` and `BA` share their nonzero eigenvalues):
+    a third of the size, 1/27 of the dense eigenvalue work.
+    """
     n = sol.values.shape[1]
     mesh = np.linspace(0.0, 1.0, num_intervals + 1)
     h = np.diff(mesh)
@@ -109,9 +115,6 @@ def _eigenvalues(rod, sol, num_intervals):
         mmat[rows, i * n : (i + 2) * n] = np.tile(half * g[i], (1, 2))
     jmat[num_intervals * n :, :n] = np.asarray(ba)
     jmat[num_intervals * n :, num_intervals * n :] = np.asarray(bb)
-    # `M` is non-zero only in the `x` and `y` columns (inertia acts on the displacements), so
-    # the non-zero eigenvalues of `J^{-1} M` are those of its restriction to those rows and
-    # columns: a dense problem a third the size (27 times cheaper) with the same `sigma^2`.
     cols = (np.arange(num_intervals + 1)[:, None] * n + np.asarray([X, Y])[None, :]).ravel()
     mu = np.linalg.eigvals(np.linalg.solve(jmat, mmat[:, cols])[cols])
     finite = np.abs(mu) > 1e-12 * max(1.0, np.max(np.abs(mu)))

@@ -11,6 +11,32 @@ from .base import AbstractBVPSolver
 _DEFECT_POINTS = (0.5 - 21**0.5 / 14, 0.5 + 21**0.5 / 14)
 
 
+def _matmul(a, b):
+    """Batched small matrix product `a @ b` written as a sum of outer products (only
+    elementwise operations, one loop fusion), which XLA:CPU vectorises over the batch where a
+    batched `dot` or a reduction runs one small matrix at a time."""
+    if a.shape[-1] > 16:
+        return jnp.einsum("...ij,...jk->...ik", a, b)
+    out = a[..., :, 0, None] * b[..., None, 0, :]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., :, j, None] * b[..., None, j, :]
+    return out
+
+
+def _field_and_jacobians(model, args, u, z, q):
+    """The vector field and its Jacobians in `z` and `q` at the points `(u[i], z[i], q[i])`."""
+
+    def one(uu, zz, qq):
+        def f(zz, qq):
+            out = model.vector_field(uu, zz, qq, args)
+            return out, out
+
+        (jz, jq), value = jax.jacfwd(f, argnums=(0, 1), has_aux=True)(zz, qq)
+        return value, jz, jq
+
+    return jax.vmap(one)(u, z, q)
+
+
 class LobattoIIIA(AbstractBVPSolver):
     """Three-stage Lobatto IIIA collocation (Hermite-Simpson), order 4 at the nodes.
 
@@ -38,6 +64,42 @@ class LobattoIIIA(AbstractBVPSolver):
         zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
         fm = model.vector_field(u0 + 0.5 * h, zm, q, args)
         return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
+
+    def _ends(self, model, args, mesh, z, q):
+        """The vector field and its Jacobians in `z` and `q` at both ends of every interval,
+        each with the interval's parameters `q[i]` (as `interval_residual`). Without parameters
+        (p = 0) the two ends of neighbouring intervals are the same point, so they are
+        evaluated once per node."""
+        num = mesh.shape[0] - 1
+        if q.shape[1] == 0:
+            out = _field_and_jacobians(model, args, mesh, z, q)
+            return tuple(v[:-1] for v in out), tuple(v[1:] for v in out)
+        u = jnp.concatenate([mesh[:-1], mesh[1:]])
+        zz = jnp.concatenate([z[:-1], z[1:]])
+        out = _field_and_jacobians(model, args, u, zz, jnp.concatenate([q[:-1], q[:-1]]))
+        return tuple(v[:num] for v in out), tuple(v[num:] for v in out)
+
+    def interval_jacobians(self, model, args, mesh, z, q):
+        """The Jacobian blocks in closed form from the field's Jacobians at the nodes and the
+        midpoints (batched over all of them): with `J = df/dz`, `K = df/dq`,
+        `dzm/dz0 = I/2 + h J0/8`, `dzm/dz1 = I/2 - h J1/8`, `dzm/dq = h (K0 - K1)/8` and
+        `dr/dz0 = -I - h (J0 + 4 Jm dzm/dz0)/6`, `dr/dz1 = I - h (J1 + 4 Jm dzm/dz1)/6`,
+        `dr/dq = -h (K0 + 4 (Km + Jm dzm/dq) + K1)/6`. The small products are written
+        elementwise (they stay vectorised under `vmap`)."""
+        n = z.shape[1]
+        h1 = (mesh[1:] - mesh[:-1])[:, None]
+        h = h1[:, :, None]
+        (f0, j0, k0), (f1, j1, k1) = self._ends(model, args, mesh, z, q)
+        zm = 0.5 * (z[:-1] + z[1:]) + h1 * (f0 - f1) / 8
+        _, jm, km = _field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
+        eye = jnp.eye(n, dtype=z.dtype)
+        dzm0 = 0.5 * eye + h * j0 / 8
+        dzm1 = 0.5 * eye - h * j1 / 8
+        dzmq = h * (k0 - k1) / 8
+        jz0 = -eye - h * (j0 + 4 * _matmul(jm, dzm0)) / 6
+        jz1 = eye - h * (j1 + 4 * _matmul(jm, dzm1)) / 6
+        jq = -h * (k0 + 4 * (km + _matmul(jm, dzmq)) + k1) / 6
+        return jz0, jz1, jq
 
     def defect(self, model, args, mesh, values, derivatives, q):
         h = mesh[1:] - mesh[:-1]

@@ -124,6 +124,10 @@ from ._inverse.parameterisations import (  # noqa: E402
     BSplineProfile as BSplineProfile,
     FourierProfile as FourierProfile,
 )
+from ._morphogenesis.contact import (  # noqa: E402
+    CONTACT_PHASES as CONTACT_PHASES,
+    HalfRodMechanics as HalfRodMechanics,
+)
 from ._morphogenesis.foundations import (  # noqa: E402
     AbstractFoundation as AbstractFoundation,
     ElasticFoundation as ElasticFoundation,
@@ -131,6 +135,7 @@ from ._morphogenesis.foundations import (  # noqa: E402
     ViscoelasticFoundation as ViscoelasticFoundation,
 )
 from ._morphogenesis.grow import (  # noqa: E402
+    ContactSeries as ContactSeries,
     GrowResult as GrowResult,
     MorphogenesisError as MorphogenesisError,
     grow as grow,

@@ -80,11 +80,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="collocation intervals (default 32)")
     p.add_argument("--rtol", type=_number("--rtol", low=0.0, strict=True), default=1e-6,
                    help="relative tolerance of the time stepping (default 1e-6)")
+    add_contact_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--out", default=None,
                    help="directory for shapes.png, shapes.gif, measures.png and grow.json")
     p.set_defaults(func=run)
     return p
+
+
+CONTACTS = ("none", "point", "area")
+
+
+def add_contact_arguments(p, contact="none", q=None):
+    """The self-contact options shared by `jaxrod grow` and `jaxrod crypt`."""
+    p.add_argument("--contact", choices=CONTACTS, default=contact,
+                   help="self-contact model: none (stop before the rod touches itself), point "
+                        "(point then region contact, thesis Appendix B) or area (the same with "
+                        f"constant enclosed area, (3.33)) (default {contact})")
+    p.add_argument("--q", type=_number("--q", low=0.0), default=q,
+                   help="strength q >= 0 of the horizontal repulsion (3.32) by neighbouring "
+                        f"crypts (default {'none' if q is None else q})")
+    p.add_argument("--gap", type=_number("--gap", low=0.0, strict=True), default=0.02,
+                   help="half-width x0 > 0 of the contact opening (default 0.02)")
 
 
 def _model(ns):
@@ -111,11 +128,15 @@ def _model(ns):
         sloughing = jr.AgeSloughing(f(ns.age_threshold), f(ns.slough_rate))
     else:
         sloughing = jr.NoSloughing()
+    contact = getattr(ns, "contact", "none")
+    q = getattr(ns, "q", None)
     return jr.GrowingRod2D(foundation, growth, chi=f(ns.chi), direction=ns.direction,
-                           num_intervals=ns.intervals, sloughing=sloughing)
+                           num_intervals=ns.intervals, sloughing=sloughing, contact=contact,
+                           repulsion=None if q is None else f(q),
+                           gap=f(getattr(ns, "gap", 0.02)))
 
 
-def _report(ns, res):
+def _report(ns, res, model):
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -134,7 +155,8 @@ def _report(ns, res):
     shapes = []
     for i in np.flatnonzero(valid):
         sol = jax.tree_util.tree_map(lambda x, i=i: x[i], res.evolution.mechanics)
-        z = np.asarray(sol.evaluate(u))
+        state = jax.tree_util.tree_map(lambda x, i=i: x[i], res.states)
+        z = np.asarray(model.shape(state, sol).evaluate(u))
         shapes.append({"t": float(res.ts[i]), "x": z[:, 0].tolist(), "y": z[:, 1].tolist()})
     return {
         "foundation": ns.foundation, "k": ns.k, "rho": ns.rho, "nu": ns.nu, "beta": ns.beta,
@@ -148,8 +170,21 @@ def _report(ns, res):
         "n3_bar": series(m.net_axial_stress), "sigma_bar": series(m.net_foundation_stress),
         "length": series(m.length), "boundary": series(m.boundary),
         "ode_steps": int(res.evolution.num_steps),
+        "contact": getattr(ns, "contact", "none"), "q": getattr(ns, "q", None),
+        "gap": getattr(ns, "gap", 0.02),
+        "phase": (series(res.contact.phase) if res.contact is not None
+                  else [0.0] * int(valid.sum())),
+        "t_contact": _scalar(res.t_contact), "t_region_contact": _scalar(res.t_region_contact),
+        "stop_reason": res.stop_reason,
         "shapes": shapes,
     }
+
+
+def _scalar(x):
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
 
 
 def _plots(ns, report):
@@ -233,7 +268,7 @@ def run(ns: argparse.Namespace) -> int:
         except jr.MorphogenesisError as err:
             print(f"jaxrod grow: {err}", file=sys.stderr)
             res = err.result
-    report = _report(ns, res)
+    report = _report(ns, res, model)
     if ns.out is not None:
         _plots(ns, report)
         write_json(report, ns.out, "grow.json", indent=1)
@@ -241,8 +276,11 @@ def run(ns: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         if report["stopped_before_contact"]:
-            print(f"stopped at t = {report['t_final']:.4g}: {report['message']}",
-                  file=sys.stderr)
+            why = report["stop_reason"] or report["message"]
+            print(f"stopped at t = {report['t_final']:.4g}: {why}", file=sys.stderr)
+        if report["t_contact"] is not None:
+            print(f"first contact at t = {report['t_contact']:.6g}, region contact at t = "
+                  f"{report['t_region_contact']}", file=sys.stderr)
         print(f"{'t':>8} {'depth':>10} {'peak':>10} {'width':>8} {'aspect':>8} "
               f"{'n3_bar':>10} {'sigma_bar':>10}")
         for i, t in enumerate(report["t"]):

@@ -3,9 +3,9 @@
 
 import argparse
 
-from . import buckle, fit, grow, grow1d, homeostasis
+from . import buckle, crypt, fit, grow, grow1d, homeostasis
 
-_SUBCOMMANDS = (buckle, grow, grow1d, homeostasis, fit)
+_SUBCOMMANDS = (buckle, grow, crypt, grow1d, homeostasis, fit)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,6 +19,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from .._bvp._solver.base import AbstractBVPSolver
 from .._bvp._solver.collocation import LobattoIIIA
@@ -101,6 +102,25 @@ class AbstractQuasiStaticModel(eqx.Module):
         """
         return jnp.asarray(True)
 
+    def switch(self, t: Scalar, state: State, values: Float[Array, "nodes n"],
+               parameters: Float[Array, " p"]) -> Scalar | None:
+        """A located event (default `None`: none): a scalar of the slow state and the
+        (carried) equilibrium node values and parameters at `t`; the run stops where it
+        crosses zero upwards, located by a root finder on the integrator's dense output (not
+        at the end of a step), with
+        `switched = True` and the state there in `final_state` / `final_values` /
+        `final_parameters`, so a driver can continue in another formulation (e.g. the contact
+        phases of [`jaxrod.GrowingRod2D`][]). Only consulted with `warm_start="predict"`."""
+        return None
+
+    def located_stop(self, t: Scalar, state: State, values: Float[Array, "nodes n"],
+                     parameters: Float[Array, " p"]) -> Scalar | None:
+        """Like `switch` (default `None`: none), but the run stops cleanly there for good
+        (`result` is `RESULTS.stopped`, `switched = False`, `located_stop = True`): a stop
+        condition located as a value (e.g. a contact force turning tensile), where the
+        boolean `terminate` only stops at the end of a step. Needs `switch`."""
+        return None
+
 
 QS_RESULTS = RESULTS
 """Deprecated alias of [`jaxrod.RESULTS`][] (the quasi-static members `bvp_failed`, `stopped`
@@ -124,6 +144,11 @@ class QuasiStaticSolution(eqx.Module):
     - `t_final`: the time the integration reached (`t1` unless it stopped or failed early).
     - `valid`: which save times lie within `[t0, t_final]` (the rest are NaN).
     - `successful`: boolean, `result == RESULTS.successful`.
+    - `switched`: whether the run stopped at the model's located `switch` event; then
+      `result` is `RESULTS.stopped` and `t_final` is the located time.
+    - `located_stop`: whether it stopped at the model's located `located_stop` event.
+    - `final_state`, `final_values`, `final_parameters`: the slow state and the carried
+      equilibrium (node values, parameters) at `t_final` (to continue a run from there).
     """
 
     ts: Float[Array, " saves"]
@@ -135,6 +160,11 @@ class QuasiStaticSolution(eqx.Module):
     num_accepted_steps: Int[Array, ""]
     num_rejected_steps: Int[Array, ""]
     t_final: Float[Array, ""]
+    switched: Bool[Array, ""]
+    located_stop: Bool[Array, ""]
+    final_state: State
+    final_values: Float[Array, "nodes n"]
+    final_parameters: Float[Array, " p"]
 
     @property
     def valid(self) -> Bool[Array, " saves"]:
@@ -389,8 +419,29 @@ def _evolve(
 
     y0 = (state0, (sol0.values, sol0.parameters))
     event = None
+    located = model.switch(t0, state0, sol0.values, sol0.parameters) is not None
+    if located and model.located_stop(t0, state0, sol0.values, sol0.parameters) is None:
+        raise ValueError("a model with `switch` must define `located_stop` too (it may "
+                         "return a negative constant)")
     if predict:
-        event = diffrax.Event(lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0]))
+        stop_fn = lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0])  # noqa: E731
+        event = diffrax.Event(stop_fn)
+        if located:
+            def switch_fn(t, y, args, **kw):
+                # On the carried equilibrium (the integrator's dense output between steps).
+                return args.switch(t, y[0], y[1][0], y[1][1])
+
+            def stop_unless_switching(t, y, args, **kw):
+                # A step that crosses the switch may also end past a stop condition (the
+                # formulation it leaves is no longer valid there): the located switch wins.
+                return stop_fn(t, y, args) & ~(switch_fn(t, y, args) > 0)
+
+            def release_fn(t, y, args, **kw):
+                return args.located_stop(t, y[0], y[1][0], y[1][1])
+
+            event = diffrax.Event([stop_unless_switching, switch_fn, release_fn],
+                                  optx.Newton(rtol=1e-10, atol=1e-10),
+                                  direction=[None, True, True])
     with checks_as_nan():  # the host checked `saveat`: no callback for diffrax's own check
         out = diffrax.diffeqsolve(
             diffrax.ODETerm(vector_field),
@@ -409,6 +460,14 @@ def _evolve(
             event=event,
         )
     t_final = out.ts[1][0]
+    final_state, (final_values, final_parameters) = jax.tree_util.tree_map(
+        lambda x: x[0], out.ys[1]
+    )
+    switched = released = jnp.asarray(False)
+    if event is not None and located:
+        occurred = out.result == diffrax.RESULTS.event_occurred
+        switched = out.event_mask[1] & occurred
+        released = out.event_mask[2] & occurred & ~switched
     ts, ys = out.ts[0], out.ys[0]
     valid = jnp.isfinite(ts) & (ts <= t_final)
     # Re-solve the equilibrium at the save times, outside the integrator's loop and one at a
@@ -444,6 +503,11 @@ def _evolve(
         num_accepted_steps=out.stats["num_accepted_steps"],
         num_rejected_steps=out.stats["num_rejected_steps"],
         t_final=t_final,
+        switched=switched,
+        located_stop=released,
+        final_state=final_state,
+        final_values=final_values,
+        final_parameters=final_parameters,
     )
 
 

@@ -1,15 +1,22 @@
 """The Chapter 3 morphogenesis driver [`jaxrod.grow`][] and its result (thesis Section 3.3)."""
 
+import copy
+
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
+from .._bvp._solver.collocation import LobattoIIIA
+from .._bvp.solution import Guess
+from .._bvp.solve import solve_bvp
 from .._custom_types import Array, ArrayLike, Float
 from .._evolution.quasistatic import QuasiStaticSolution, evolve
 from .._misc import as_float as _f, concrete_float as _concrete_float
 from .._results import RESULTS, SolverError, is_traced, message
+from .contact import AREA, CONTACT_PHASES, POINT, REGION, reblock
 from .measures import MorphoMeasures, morpho_series
-from .rod import GrowingRod2D, MorphoState
+from .rod import CONTACT_STOPS, GrowingRod2D, MorphoState
 
 __all__ = ["GrowResult", "MorphogenesisError", "grow"]
 
@@ -30,21 +37,61 @@ class MorphogenesisError(SolverError):
         self.result = result
 
 
+class ContactSeries(eqx.Module):
+    """Contact outputs of a [`jaxrod.grow`][] run with contact, per save time (NaN where not
+    reached; the contact quantities are NaN before first contact).
+
+    - `phase`: 0 free, 1 point contact, 2 region contact (`CONTACT_PHASES`);
+    - `contact_point`: `S_c` (point) or `S1` (region); `contact_end`: `S_c` or `S2`;
+    - `contact_force`: `lambda_c`, the jump of `n_x` at `S_c` (B.9), or at `S1` on a region
+      (B.16); `contact_force_end`: the jump at `S2` (B.17; 0 for point contact); compressive
+      forces are `>= 0`;
+    - `region_force`: the distributed contact force `lambda(S0)` (B.15) at 9 points evenly
+      spread over the region `[S1, S2]` (0 outside region contact);
+    - `area_multiplier`: `lambda_A` of (B.24)-(B.25) (0 unless `contact="area"`);
+    - `enclosed_area`: `A = -2 int_{S_c}^{1/2} y x' dS0` (3.33), `S_c -> S2` on a region.
+    """
+
+    phase: Float[Array, " saves"]
+    contact_point: Float[Array, " saves"]
+    contact_end: Float[Array, " saves"]
+    contact_force: Float[Array, " saves"]
+    contact_force_end: Float[Array, " saves"]
+    region_force: Float[Array, "saves 9"]
+    area_multiplier: Float[Array, " saves"]
+    enclosed_area: Float[Array, " saves"]
+
+
 class GrowResult(eqx.Module):
     """Output of [`jaxrod.grow`][].
 
     - `ts`: the save times; `states`: [`jaxrod.MorphoState`][] with a time axis;
     - `measures`: time series of [`jaxrod.MorphoMeasures`][] (NaN after `t_final`);
     - `evolution`: the [`jaxrod.QuasiStaticSolution`][] (`evolution.mechanics` are the
-      equilibria);
+      equilibria; with `symmetric`, on the half domain: map them with `model.shape`). With
+      contact it joins the phases' evolutions: each save time comes from the phase that
+      covers it;
     - `result`, `t_final`, `valid` (save times reached), `successful` (ran to `t1`),
-      `stopped` (stopped cleanly before self-contact).
+      `stopped` (stopped cleanly: before self-contact without a contact model, or for the
+      reason in `stop_reason`);
+    - with contact: `contact` ([`jaxrod.ContactSeries`][]), `t_contact` (first point
+      contact, located), `t_region_contact` (the switch to region contact, where `m(S_c) = 0`;
+      NaN if not reached), `phase_models` (the model of each phase run, with its
+      `phase`, `area_target`), `switches` (per switch: the time and the whole-domain
+      equilibria there in the old and in the new formulation, a continuity check) and
+      `stop_reason` (a string, `""` if the run reached `t1`).
     """
 
     ts: Float[Array, " saves"]
     states: MorphoState
     measures: MorphoMeasures
     evolution: QuasiStaticSolution
+    contact: ContactSeries | None = None
+    t_contact: Float[Array, ""] | None = None
+    t_region_contact: Float[Array, ""] | None = None
+    phase_models: tuple = ()
+    switches: tuple = ()
+    stop_reason: str = eqx.field(static=True, default="")
 
     @property
     def successful(self):
@@ -82,6 +129,7 @@ def grow(
     adjoint: diffrax.AbstractAdjoint = diffrax.RecursiveCheckpointAdjoint(),
     progress=None,
     throw: bool = True,
+    max_phase: int = 2,
 ) -> GrowResult:
     """Grow the Chapter 3 rod from `t0` to `t1` with [`jaxrod.evolve`][].
 
@@ -102,6 +150,21 @@ def grow(
       carries the trajectory computed so far (`.partial`, also `.result`); with `throw=False`
       (needed under `vmap`/`grad`) inspect `result`. A clean stop before self-contact never raises.
 
+    - `max_phase`: with contact, the last contact phase to enter (0 free, 1 point, 2 region;
+      default 2). A concrete run decides the switches from the located events; under `grad`
+      / `jit` (traced values) every switch up to `max_phase` is assumed to happen, so check
+      with a concrete run first.
+
+    **Contact.** With `model.contact != "none"` the run is a sequence of phases (free, point
+    contact, region contact), each an [`jaxrod.evolve`][] run of the same compiled
+    simulation that stops at a located event (the neck reaches the gap; `m(S_c) = 0`); the
+    mechanics are re-solved in the next formulation at the event time from the previous
+    equilibrium, and the slow state carries over unchanged. The contact outputs are in
+    `result.contact`, the switch times in `t_contact` / `t_region_contact`. A run that cannot
+    continue (self-contact away from the axis, a tensile contact force, region contact with
+    curvature relaxation `chi > 0`, a failed solve) stops cleanly with `stop_reason` and keeps
+    everything computed before.
+
     **Returns:** a [`jaxrod.GrowResult`][]. Differentiable with respect to the model's array
     fields (e.g. `rho`, `nu`, `k`, `chi`, `sigma_w`); pass them as JAX arrays.
     """
@@ -115,6 +178,19 @@ def grow(
         raise ValueError(f"need t1 > t0, got t0 = {ft0}, t1 = {ft1}")
     if state0 is None:
         state0 = model.initial_state(t0)
+    if model.symmetric and model.contact != "none":
+        return _grow_contact(model, t1, saves, t0=t0, state0=state0, solver=solver, rtol=rtol,
+                             atol=atol, dt0=dt0, max_steps=max_steps, adjoint=adjoint,
+                             progress=progress, throw=throw, max_phase=max_phase)
+    evo = _evolve_phase(model, state0, t0, t1, saves, solver=solver, rtol=rtol, atol=atol,
+                        dt0=dt0, max_steps=max_steps, adjoint=adjoint, progress=progress)
+    out = GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
+                     evolution=evo)
+    return _finish(out, evo, ft1, throw)
+
+
+def _evolve_phase(model, state0, t0, t1, saves, *, solver, rtol, atol, dt0, max_steps, adjoint,
+                  progress):
     controller = None
     if not isinstance(solver, diffrax.Euler):
         # Step exactly to the growth law's jumps (an adaptive step across one fails at tight
@@ -126,17 +202,18 @@ def grow(
         jumps = jnp.reshape(_f(t1) + span + 1.0, (1,)) if jumps is None else _f(jumps)
         controller = diffrax.PIDController(rtol=_f(rtol), atol=_f(atol), dtmin=1e-8 * span,
                                            force_dtmin=False, jump_ts=jumps)
-    evo = evolve(model, state0, t0, t1, saveat=saves, solver=solver, rtol=rtol, atol=atol,
-                 dt0=dt0, max_steps=max_steps, adjoint=adjoint, progress=progress,
-                 throw=False, stepsize_controller=controller)
-    out = GrowResult(ts=evo.ts, states=evo.states, measures=morpho_series(model, evo),
-                     evolution=evo)
+    return evolve(model, state0, t0, t1, saveat=saves, solver=solver, rtol=rtol, atol=atol,
+                  dt0=dt0, max_steps=max_steps, adjoint=adjoint, progress=progress,
+                  throw=False, stepsize_controller=controller)
+
+
+def _finish(out, evo, ft1, throw, reason=""):
     if throw:
         failed = (evo.result != RESULTS.successful) & (evo.result != RESULTS.stopped)
         if is_traced((evo.result, failed)):  # inside the user's jit/grad/vmap: a runtime error
             return evo.result.error_if(out, failed)
         if bool(failed):
-            reason = message(evo.result)
+            reason = reason or message(evo.result)
             raise MorphogenesisError(
                 f"grow: the run failed at t = {float(evo.t_final):.6g} (of t1 = {ft1}): "
                 f"{reason} The trajectory computed so far is in this error's `.result` (save "
@@ -144,3 +221,141 @@ def grow(
                 out,
             )
     return out
+
+
+def _concrete(x, default):
+    """`bool(x)`, or `default` under the user's `jit`/`grad`/`vmap` (traced)."""
+    return default if is_traced(x) else bool(x)
+
+
+def _contact_series(model, evo):
+    """[`jaxrod.ContactSeries`][] of one phase's run."""
+
+    def one(state, sol):
+        mech = model.mechanics(0.0, state)
+        lam1, lam2 = mech.contact_forces(sol)
+        dist = mech.distributed_force(sol, jnp.linspace(0.0, 1.0, 9))
+        contact = model.phase > 0.5
+        nan = jnp.nan
+        return ContactSeries(
+            phase=model.phase + 0.0 * lam1,
+            contact_point=jnp.where(contact, sol.parameters[0], nan),
+            contact_end=jnp.where(contact, sol.parameters[1], nan),
+            contact_force=jnp.where(contact, lam1, nan),
+            contact_force_end=jnp.where(contact, lam2, nan),
+            region_force=dist,
+            area_multiplier=sol.parameters[2],
+            enclosed_area=jnp.where(contact, sol.values[-1, AREA], nan),
+        )
+
+    out = jax.vmap(one)(evo.states, evo.mechanics)
+    return jax.tree_util.tree_map(
+        lambda x: jnp.where(jnp.reshape(evo.valid, (-1,) + (1,) * (x.ndim - 1)), x, jnp.nan), out
+    )
+
+
+def _select(mask, new, old):
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(jnp.reshape(mask, mask.shape + (1,) * (a.ndim - 1)), a, b)
+        if eqx.is_array(a) and a.ndim >= 1 and a.shape[:1] == mask.shape else a,
+        new, old,
+    )
+
+
+def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_steps,
+                  adjoint, progress, throw, max_phase):
+    ft1 = _concrete_float(t1)
+    t0, t1 = _f(t0), _f(t1)
+    start = model.guess(t0, state0) if model.start is None else model.start
+    mesh = model.mesh
+    contact = model.contact
+    # Inside the simulation only `area_on` tells "area" from "point": one compiled run serves
+    # both.
+    model = copy.copy(model)
+    object.__setattr__(model, "contact", "point")
+    model = eqx.tree_at(lambda m: (m.phase, m.area_on, m.area_target, m.start), model,
+                        (_f(0.0), _f(0.0), _f(0.0), Guess(mesh, start.values, start.parameters)),
+                        is_leaf=lambda x: x is None)
+    kw = dict(solver=solver, rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps,
+              adjoint=adjoint, progress=progress)
+    runs = []  # (model, evolution, t_start)
+    switches = []
+    t_start, state, current = t0, state0, model
+    t_contact = t_region = _f(jnp.nan)
+    reason = ""
+    for phase in range(3):
+        if progress:
+            import sys
+
+            print(f"grow: {CONTACT_PHASES[phase]} phase from t = {float(t_start):.4g}",
+                  file=sys.stderr, flush=True)
+        evo = _evolve_phase(current, state, t_start, t1, jnp.clip(saves, t_start, t1), **kw)
+        runs.append((current, evo, t_start))
+        switched = _concrete(evo.switched, phase < max_phase)
+        if switched and phase == 0:
+            t_contact = evo.t_final
+        if switched and phase == 1:
+            t_region = evo.t_final
+        if not switched or phase >= max_phase:
+            if switched:
+                reason = (f"stopped at the located switch to {CONTACT_PHASES[phase + 1]} "
+                          f"contact (max_phase = {max_phase})")
+            elif _concrete(evo.located_stop, False):
+                reason = CONTACT_STOPS[3 if phase == 1 else 4]
+            elif _concrete(evo.result == RESULTS.stopped, False):
+                code = int(current.contact_status(evo.final_state, evo.final_values))
+                reason = CONTACT_STOPS[code] or message(evo.result)
+            elif not _concrete(evo.successful, True):
+                reason = message(evo.result)
+            break
+        t_sw, state = evo.t_final, evo.final_state
+        mech = current.mechanics(t_sw, state)
+        sol = solve_bvp(mech, LobattoIIIA(), Guess(mesh, evo.final_values,
+                                                    evo.final_parameters), throw=False)
+        if phase == 0:
+            sc, _ = mech.neck(sol)
+            nxt = eqx.tree_at(lambda m: (m.phase, m.area_on), current, (_f(1.0), _f(0.0)))
+            guess = reblock(mech, sol, sc, sc, _f(0.0), POINT)
+            first = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
+            area = first.values[-1, AREA]
+            on = _f(1.0 if contact == "area" else 0.0)
+            nxt = eqx.tree_at(lambda m: (m.area_on, m.area_target), nxt, (on, area))
+            guess = Guess(mesh, first.values, first.parameters)
+            after = first
+        else:
+            if _concrete_float(model.chi) is None or _concrete_float(model.chi) != 0.0:
+                reason = ("region contact with curvature relaxation (chi > 0) is not modelled: "
+                          "the run stops at the switch to region contact")
+                break
+            sc = sol.parameters[0]
+            nxt = eqx.tree_at(lambda m: m.phase, current, _f(2.0))
+            guess = reblock(mech, sol, sc, sc, sol.parameters[2], REGION)
+            after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
+            guess = Guess(mesh, after.values, after.parameters)
+        switches.append((t_sw, mech.full_solution(sol),
+                         nxt.mechanics(t_sw, state).full_solution(after)))
+        nxt = eqx.tree_at(lambda m: m.start, nxt, guess)
+        t_start, current = t_sw, nxt
+    # Join the phases: each save time from the phase run that covers it.
+    ts = _f(saves)
+    model0, evo, _ = runs[0]
+    states, mech, series = evo.states, evo.mechanics, _contact_series(model0, evo)
+    measures = morpho_series(model0, evo)
+    for mdl, ev, ta in runs[1:]:
+        mask = ts > ta
+        states = _select(mask, ev.states, states)
+        mech = _select(mask, ev.mechanics, mech)
+        series = _select(mask, _contact_series(mdl, ev), series)
+        measures = _select(mask, morpho_series(mdl, ev), measures)
+    last = runs[-1][1]
+    steps = sum(r[1].num_steps for r in runs)
+    joined = eqx.tree_at(
+        lambda e: (e.ts, e.states, e.mechanics, e.num_steps), last, (ts, states, mech, steps)
+    )
+    valid = joined.valid
+    measures = jax.tree_util.tree_map(lambda x: jnp.where(valid, x, jnp.nan), measures)
+    out = GrowResult(ts=ts, states=states, measures=measures, evolution=joined, contact=series,
+                     t_contact=t_contact, t_region_contact=t_region,
+                     phase_models=tuple(r[0] for r in runs), switches=tuple(switches),
+                     stop_reason=reason)
+    return _finish(out, last, ft1, throw, reason)

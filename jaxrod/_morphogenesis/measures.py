@@ -26,7 +26,8 @@ class MorphoMeasures(eqx.Module):
 
     - `depth`: `D_a = -min y`; `peak`: `P_a = max y`;
     - `width`: `W_a = 2 (1/2 - x_v)`, `x_v` the smallest `x` on the left half
-      (`u <= 1/2`) with a vertical tangent (`cos theta = 0`), or `1` if none;
+      (`u <= 1/2`) with a vertical tangent (`cos theta = 0`; the widest point of an omega
+      shape, not its neck), or `1` if none;
     - `aspect`: `A_a = W_a / D_a`;
     - `net_axial_stress`: `n3_bar = |int n3 dS0|`, `n3 = n_x cos theta + n_y sin theta`;
     - `net_foundation_stress`: `sigma_bar = |int sigma dS0|` (both over the current domain);
@@ -52,18 +53,22 @@ def morpho_measures(model: GrowingRod2D, state: MorphoState, solution: Solution,
     """
     if int(num) < 3:
         raise ValueError(f"num must be >= 3, got {num}")
+    solution = model.shape(state, solution)
     zs = solution.evaluate(jnp.linspace(0.0, 1.0, int(num)))
     depth = -jnp.min(zs[:, Y])
     peak = jnp.max(zs[:, Y])
     left = solution.evaluate(jnp.linspace(0.0, 0.5, int(num)))
     cth = jnp.cos(left[:, THETA])
-    cross = (cth[:-1] > 0) & (cth[1:] <= 0)
+    # Every vertical tangent (cos theta changes sign, either way), x by linear interpolation;
+    # the width is taken at the smallest such x (the widest point of an omega-shaped
+    # invagination, not its neck).
+    cross = (cth[:-1] > 0) != (cth[1:] > 0)
     has = jnp.any(cross)
-    i = jnp.argmax(cross)
-    c0, c1 = cth[i], cth[i + 1]
-    frac = c0 / jnp.where(has, c0 - c1, 1.0)
-    xv = left[i, X] + frac * (left[i + 1, X] - left[i, X])
-    width = jnp.where(has, 2.0 * (0.5 - xv), 1.0)
+    c0, c1 = cth[:-1], cth[1:]
+    frac = c0 / jnp.where(cross, c0 - c1, 1.0)
+    xs = left[:-1, X] + frac * (left[1:, X] - left[:-1, X])
+    xv = jnp.min(jnp.where(cross, xs, jnp.inf))
+    width = jnp.where(has, 2.0 * (0.5 - jnp.where(has, xv, 0.5)), 1.0)
     lower, upper = model.domain(state)
     u = model.grid  # the same points, read as u in [0, 1] on the current domain
     z = solution.evaluate(u)
@@ -120,7 +125,7 @@ def tracked_points(model: GrowingRod2D, result: "GrowResult",  # noqa: F821
     def at(state, sol):
         lower, upper = model.domain(state)
         u = (s0 - lower) / (upper - lower)
-        r = sol.evaluate(jnp.clip(u, 0.0, 1.0))[:, :2]
+        r = model.shape(state, sol).evaluate(jnp.clip(u, 0.0, 1.0))[:, :2]
         inside = (u >= 0) & (u <= 1)
         return jnp.where(inside[:, None], r, jnp.nan)
 

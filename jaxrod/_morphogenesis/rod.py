@@ -22,6 +22,7 @@ with the foundation's own rate and a sloughing law `mu_dot` ([`jaxrod.AbstractSl
 [`jaxrod.grow`][] integrates it with [`jaxrod.evolve`][].
 """
 
+import copy
 import math
 
 import equinox as eqx
@@ -39,6 +40,7 @@ from .._evolution.quasistatic import (
 from .._geometry import near_contact
 from .._interpolation import cumulative_integral, hermite_scalar as _hermite, smooth_interp
 from .._misc import as_float as _f, concrete_float as _concrete_float
+from .contact import HalfRodMechanics, half_guess_from_full
 from .foundations import AbstractFoundation, ElasticFoundation
 from .laws import (
     AbstractGrowthLaw2D,
@@ -129,7 +131,19 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     - `min_excess`: the run also stops cleanly once sloughing has shortened the rod to
       `l < 1 + min_excess` (default 1e-3): the invagination flattens out and at `l = 1` the
       buckled equilibrium ceases to exist.
-    - `num_intervals`: collocation intervals (static, default 48).
+    - `contact`: self-contact model (static): `"none"` (default; the run stops cleanly before
+      the rod touches itself), `"point"` (frictionless symmetric self-contact at a point, then
+      along a region, Appendix B.1-B.2) or `"area"` (the same with the enclosed area held
+      constant after first contact, (3.33), B.3). With contact the phases free -> point ->
+      region are located events of one run of [`jaxrod.grow`][].
+    - `repulsion`: the strength `q >= 0` of the horizontal repulsion (3.32) by neighbouring
+      crypts (default `None`: none).
+    - `gap`: the half-width `x0 > 0` of the contact opening: the rod touches its mirror image
+      when it reaches `x = 1/2 - x0` (default 0.02, the thesis's value).
+    - `symmetric`: solve for symmetric shapes on the half domain (B.7) (static; default: when
+      `contact != "none"` or `repulsion` is given, which need it).
+    - `num_intervals`: collocation intervals (static, default 48; with `symmetric`, per block
+      of the half domain: see [`jaxrod.HalfRodMechanics`][]).
     - `start`: optional [`jaxrod.Guess`][] / [`jaxrod.Solution`][] for the first solve
       (default `None`: built automatically, see `guess`).
     - `homotopy_steps`: static number of growth-continuation steps of the automatic guess
@@ -146,12 +160,20 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     contact_gap: Float[Array, ""]
     min_excess: Float[Array, ""]
     start: Guess | Solution | None
+    repulsion: Float[Array, ""]
+    gap: Float[Array, ""]
+    phase: Float[Array, ""]
+    area_on: Float[Array, ""]
+    area_target: Float[Array, ""]
     num_intervals: int = eqx.field(static=True)
     homotopy_steps: int = eqx.field(static=True)
+    contact: str = eqx.field(static=True)
+    symmetric: bool = eqx.field(static=True)
 
     def __init__(self, foundation=None, growth=None, chi=0.0, bending=1.0, direction=-1,
                  num_intervals=48, start=None, homotopy_steps=8, *, sloughing=None,
-                 ageing_rate=1.0, contact_gap=0.01, min_excess=1e-3):
+                 ageing_rate=1.0, contact_gap=0.01, min_excess=1e-3, contact="none",
+                 repulsion=None, gap=0.02, symmetric=None):
         foundation = ElasticFoundation() if foundation is None else foundation
         growth = UniformGrowth() if growth is None else growth
         sloughing = NoSloughing() if sloughing is None else sloughing
@@ -181,6 +203,26 @@ class GrowingRod2D(AbstractQuasiStaticModel):
             fv = _concrete_float(v)
             if fv is not None and not (fv >= 0 and math.isfinite(fv)):
                 raise ValueError(f"{name} must be finite and >= 0, got {fv}")
+        if contact not in ("none", "point", "area"):
+            raise ValueError(f"contact must be 'none', 'point' or 'area', got {contact!r}")
+        qv = None if repulsion is None else _concrete_float(repulsion)
+        if qv is not None and not (qv >= 0 and math.isfinite(qv)):
+            raise ValueError(f"repulsion q must be finite and >= 0 (3.32), got {qv}")
+        gv = _concrete_float(gap)
+        if gv is not None and not (0 < gv < 0.5 and math.isfinite(gv)):
+            raise ValueError(f"gap x0 must be in (0, 1/2) (the contact opening is 2 x0 wide), "
+                             f"got {gv}")
+        if symmetric is None:
+            symmetric = contact != "none" or repulsion is not None
+        if not symmetric and (contact != "none" or repulsion is not None):
+            raise ValueError("contact and repulsion need symmetric=True (the half domain, B.7)")
+        if contact != "none" and direction != -1:
+            raise ValueError("self-contact is modelled for downward invaginations only "
+                             "(theta(S_c) = -pi/2, B.11): use direction=-1")
+        cg = _concrete_float(contact_gap)
+        if contact != "none" and cg is not None and gv is not None and not cg < 2 * gv:
+            raise ValueError(f"contact_gap ({cg}) must be smaller than the contact opening "
+                             f"2 x0 = {2 * gv} with contact")
         if start is not None and not isinstance(start, (Guess, Solution)):
             raise ValueError(f"start must be a Guess, a Solution or None, got {type(start)}")
         self.foundation, self.growth, self.sloughing = foundation, growth, sloughing
@@ -191,6 +233,10 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         self.start = start
         self.num_intervals = int(num_intervals)
         self.homotopy_steps = int(homotopy_steps)
+        self.contact, self.symmetric = contact, bool(symmetric)
+        self.repulsion = _f(0.0 if repulsion is None else repulsion)
+        self.gap = _f(gap)
+        self.phase, self.area_on, self.area_target = _f(0.0), _f(0.0), _f(0.0)
 
     @property
     def mesh(self) -> Float[Array, " nodes"]:
@@ -199,8 +245,15 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     @property
     def grid(self) -> Float[Array, " points"]:
-        """The state grid on `S0 in [0, 1]`: mesh nodes and interval midpoints, `(2 N + 1,)`."""
-        return jnp.linspace(0.0, 1.0, 2 * self.num_intervals + 1)
+        """The state grid on `S0 in [0, 1]`: mesh nodes and interval midpoints, `(2 N + 1,)`
+        (`(4 N + 1,)` with `symmetric`)."""
+        return jnp.linspace(0.0, 1.0, 2 * self._grid_intervals + 1)
+
+    @property
+    def _grid_intervals(self) -> int:
+        # With `symmetric` the half domain has two blocks of `num_intervals` before contact:
+        # the slow fields get the same resolution, `2 num_intervals` intervals over [0, 1].
+        return 2 * self.num_intervals if self.symmetric else self.num_intervals
 
     def initial_state(self, t0: ArrayLike = 0.0) -> MorphoState:
         """`gamma = growth.initial(t0)`, the foundation's initial state, `kappa_hat = 0`, age
@@ -220,12 +273,18 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 
     def mechanics(self, t, state):
         lower, upper = self.domain(state)
+        if self.symmetric:
+            return HalfRodMechanics(
+                self.grid, state.gamma, state.foundation, state.kappa, self.foundation,
+                self.bending, lower, self.repulsion, self.gap, self.phase, self.area_on,
+                self.area_target,
+            )
         return MorphoMechanics(self.grid, state.gamma, state.foundation, state.kappa,
                                self.foundation, self.bending, lower, upper)
 
     def _integral(self, values):
         """Simpson's rule over `[0, 1]` of values on the state grid."""
-        h = 1.0 / self.num_intervals
+        h = 1.0 / self._grid_intervals
         return h / 6 * jnp.sum(values[:-2:2] + 4 * values[1:-1:2] + values[2::2], axis=0)
 
     def length(self, state: MorphoState) -> Scalar:
@@ -250,7 +309,41 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         """
         if self.start is not None:
             return Guess(self.mesh, self.start.values, self.start.parameters)
+        if self.symmetric:
+            return _half_guess(self, t, state)
         return _auto_guess(self, t, state)
+
+    def _half_guess(self, t, state):
+        """The free-phase stacked guess: the automatic whole-domain guess, restricted to the
+        half domain, then continued in the repulsion `q` from 0 (`homotopy_steps` solves)."""
+        full = copy.copy(self)
+        object.__setattr__(full, "symmetric", False)  # the whole-domain twin (static fields)
+        object.__setattr__(full, "num_intervals", self._grid_intervals)
+        g = full._auto_guess(t, state)  # on the same state grid
+        state = jax.tree_util.tree_map(jax.lax.stop_gradient, state)
+        mdl = jax.tree_util.tree_map(jax.lax.stop_gradient, self)
+        sol = solve_bvp(full.mechanics(t, state), LobattoIIIA(), g, throw=False)
+        lower, upper = self.domain(state)
+        mech = mdl.mechanics(t, state)
+        guess = half_guess_from_full(
+            mech, lambda s0: sol.evaluate((s0 - lower) / (upper - lower)), self.mesh
+        )
+
+        def step(z, lam):
+            m = eqx.tree_at(lambda m_: m_.repulsion, mech, lam * mdl.repulsion)
+            out = solve_bvp(m, LobattoIIIA(), Guess(self.mesh, z, guess.parameters), throw=False)
+            return out.values, None
+
+        lams = jnp.linspace(0.0, 1.0, self.homotopy_steps + 1)[1:]
+        z, _ = jax.lax.scan(step, guess.values, lams)
+        return Guess(self.mesh, z, guess.parameters)
+
+    def shape(self, state: MorphoState, solution: Solution) -> Solution:
+        """The equilibrium on the whole domain `u in [0, 1]` (with `symmetric`, the half
+        solution and its mirror image, [`jaxrod.HalfRodMechanics`][]; else `solution`)."""
+        if not self.symmetric:
+            return solution
+        return self.mechanics(0.0, state).full_solution(solution)
 
     def _auto_guess(self, t, state):
         mesh = self.mesh
@@ -284,6 +377,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     def fields(self, state: MorphoState, solution: Solution) -> RodFields:
         """The [`jaxrod.RodFields`][] on the state grid at `state` and its equilibrium."""
         grid = self.grid
+        solution = self.shape(state, solution)
         lower, upper = self.domain(state)
         u = jnp.clip((grid - lower) / (upper - lower), 0.0, 1.0)
         c = cumulative_integral(state.gamma)
@@ -330,7 +424,70 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         when sloughing has shortened it to within `min_excess` of the gap (`l - 1 <
         min_excess`), where the buckled state flattens out and ceases to exist."""
         flat = self.length(state) - 1.0 < self.min_excess
+        if self.symmetric:
+            return self.contact_status(state, values) != 0
         return near_contact(values[:, X], values[:, Y], self.contact_gap) | flat
+
+    def contact_status(self, state: MorphoState, values) -> Array:
+        """Why a symmetric run must stop (`0`: it need not), from the stacked node values:
+        `1` self-contact away from the axis (the reflected polyline comes within
+        `contact_gap` of itself); `2` the rod crosses its mirror image (`x > 1/2`); `3` the
+        point-contact force became tensile (`lambda_c < 0`: the rod would lift off); `4` a
+        point force at the end of the contact region became tensile; `5` sloughing has
+        flattened the rod (`l - 1 < min_excess`). Codes index `CONTACT_STOPS`."""
+        # The middle block is a point (free, point contact) or the straight contact segment
+        # (region): draw it as one segment between its neighbours' ends (repeated nodes), so
+        # that neither drift of its carried values nor round-off in collinear pieces can fake
+        # a self-crossing.
+        # Outside region contact the blocks meet at one point: use the left block's end for
+        # it (the carried right-hand start differs by round-off, which at the kink-free but
+        # sharply turning contact point can fake a crossing of the neighbouring chords).
+        region = self.phase > 1.5
+        first = jnp.arange(values.shape[0]) < values.shape[0] // 2
+        rx = values[:, 12].at[0].set(jnp.where(region, values[0, 12], values[-1, 0]))
+        ry = values[:, 13].at[0].set(jnp.where(region, values[0, 13], values[-1, 1]))
+        cx = jnp.where(first, values[-1, 0], rx[0])
+        cy = jnp.where(first, values[-1, 1], ry[0])
+        xs = jnp.concatenate([values[:, 0], cx, rx])
+        ys = jnp.concatenate([values[:, 1], cy, ry])
+        fx = jnp.concatenate([xs, (1.0 - xs)[::-1]])
+        fy = jnp.concatenate([ys, ys[::-1]])
+        touching = near_contact(fx, fy, self.contact_gap)
+        crossed = jnp.any(xs > 0.5 + 1e-6)
+        l1, c0 = values[-1, :6], values[0, 6:12]
+        c1, r0 = values[-1, 6:12], values[0, 12:18]
+        jump1, jump2 = c0[NX] - l1[NX], r0[NX] - c1[NX]
+        # Contact forces turning tensile are located events (`located_stop`); here only
+        # clearly tensile ones (a switch starts from zero force, within the ODE tolerance).
+        tol = 1e-2 * (1.0 + jnp.abs(l1[NX]) + jnp.abs(r0[NX]))
+        tensile_point = (self.phase > 0.5) & (self.phase < 1.5) & (jump1 + jump2 < -tol)
+        tensile_region = (self.phase > 1.5) & ((jump1 < -tol) | (jump2 < -tol))
+        flat = self.length(state) - 1.0 < self.min_excess
+        code = jnp.where(flat, 5, 0)
+        code = jnp.where(tensile_region, 4, code)
+        code = jnp.where(tensile_point, 3, code)
+        code = jnp.where(crossed, 2, code)
+        return jnp.where(touching, 1, code)
+
+    def located_stop(self, t, state, values, parameters):
+        """With contact: minus the smallest contact point force (the run stops where one turns
+        tensile: the rod would lift off its mirror; [`jaxrod.HalfRodMechanics`][])."""
+        if not self.symmetric or self.contact == "none":
+            return None
+        l1, c0 = values[-1, :6], values[0, 6:12]
+        c1, r0 = values[-1, 6:12], values[0, 12:18]
+        jump1, jump2 = c0[NX] - l1[NX], r0[NX] - c1[NX]
+        point = -(jump1 + jump2)
+        region = jnp.maximum(-jump1, -jump2)
+        return jnp.where(self.phase < 0.5, -1.0, jnp.where(self.phase < 1.5, point, region))
+
+    def switch(self, t, state, values, parameters):
+        """With contact: the located phase switch ([`jaxrod.HalfRodMechanics`][]), on the
+        carried node values; else none."""
+        if not self.symmetric or self.contact == "none":
+            return None
+        mech = self.mechanics(t, state)
+        return mech.switch_value(mech.node_solution(self.mesh, values, parameters))
 
     def check(self, state):
         gamma = state.gamma
@@ -360,3 +517,19 @@ class GrowingRod2D(AbstractQuasiStaticModel):
 @eqx.filter_jit
 def _auto_guess(model, t, state):
     return model._auto_guess(t, state)
+
+
+@eqx.filter_jit
+def _half_guess(model, t, state):
+    return model._half_guess(t, state)
+
+
+CONTACT_STOPS = (
+    "",
+    "self-contact away from the axis of symmetry (the rod comes within contact_gap of itself "
+    "or its mirror image elsewhere than at the contact point)",
+    "the rod crosses its mirror image (x > 1/2 on the left half)",
+    "the point-contact force became tensile (lambda_c < 0): the rod would lift off its mirror",
+    "a point force at an end of the contact region became tensile",
+    "sloughing has flattened the rod (l - 1 < min_excess)",
+)

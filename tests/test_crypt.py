@@ -1,0 +1,189 @@
+"""Tests for self-contact, spatial competition and the crypt (thesis Sections 3.3.5, 3.4.7-3.4.8,
+Appendix B): `GrowingRod2D(contact=..., repulsion=..., gap=...)` and `jaxrod.grow`'s phases.
+
+Compilation dominates: every contact run here shares one compiled simulation (remodelling
+foundation k = 50, rho = 10, uniform growth, the half domain with N = 8 intervals per block;
+`contact="point"` and `"area"` and every value of q are the same compiled run), plus one
+whole-domain run for the comparison with today's `grow` and a finer mesh for convergence.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxrod as jr
+from jaxrod._morphogenesis.contact import BLOCK, M, X
+
+N = 8
+f64 = lambda x: jnp.asarray(x, jnp.float64)
+TOL = dict(rtol=f64(1e-7), atol=f64(1e-9))
+T1 = 5.0
+SAVES = f64([0.5, 1.0, 2.0, 3.0, 4.0, 4.5, 5.0])
+
+
+def rod(contact="point", q=0.0, n=N, **kw):
+    return jr.GrowingRod2D(jr.RemodellingFoundation(f64(10.0), f64(50.0)),
+                           jr.UniformGrowth(f64(1.0)), num_intervals=n, contact=contact,
+                           repulsion=f64(q), gap=f64(0.02), **kw)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    out = {}
+    for name, contact, q in (("point", "point", 0.0), ("area", "area", 0.0),
+                             ("q10", "point", 10.0)):
+        model = rod(contact, q)
+        out[name] = (model, jr.grow(model, f64(T1), SAVES, **TOL, throw=False))
+    return out
+
+
+def test_phases_and_switch_times(runs):
+    """Free until the located first contact, then point contact (then region contact where
+    reached); the phase of each save time follows the switch times."""
+    for name, (_, res) in runs.items():
+        tc, tr = float(res.t_contact), float(res.t_region_contact)
+        assert 0.5 < tc < T1, (name, tc, res.stop_reason)
+        # contact alone and constant area run to T1 in point contact; with q = 10 the run
+        # stops cleanly (with its reason) before T1, keeping what it computed
+        assert bool(res.successful) or (bool(res.stopped) and res.stop_reason), name
+        ph = np.asarray(res.contact.phase)
+        ts = np.asarray(res.ts)
+        expect = np.where(ts <= tc, 0, np.where(np.isfinite(tr) & (ts > tr), 2, 1))
+        valid = np.asarray(res.valid)
+        np.testing.assert_array_equal(ph[valid], expect[valid], err_msg=name)
+        # the first contact is where the neck reaches x = 1/2 - x0
+        _, before, after = res.switches[0]
+        assert float(after.parameters[0]) == pytest.approx(float(after.parameters[1]))
+
+
+def test_contact_time_without_repulsion_equals_constant_area(runs):
+    """The thesis (Section 3.4.7): constant area changes nothing before contact."""
+    assert float(runs["point"][1].t_contact) == pytest.approx(float(runs["area"][1].t_contact),
+                                                              abs=1e-9)
+
+
+def test_repulsion_hastens_contact(runs):
+    assert float(runs["q10"][1].t_contact) < float(runs["point"][1].t_contact) - 0.05
+
+
+def test_switch_continuity(runs):
+    """At each switch the new formulation reproduces the old solution (shape and moment), to
+    the discretisation error: the blocks are re-cut at the contact point, so the two solutions
+    live on different meshes (N = 8 per block here)."""
+    u = jnp.linspace(0.0, 1.0, 401)
+    for name, (_, res) in runs.items():
+        for t, before, after in res.switches:
+            a, b = before.evaluate(u), after.evaluate(u)
+            err = float(jnp.max(jnp.abs(a[:, :2] - b[:, :2])))
+            assert err < 1e-3, (name, float(t), err)
+            assert float(jnp.max(jnp.abs(a[:, M] - b[:, M]))) < 1e-2
+
+
+def test_contact_forces_compressive(runs):
+    for name in ("point", "area"):
+        res = runs[name][1]
+        c = res.contact
+        contact = np.asarray(c.phase) > 0
+        assert contact.any()
+        assert np.all(np.asarray(c.contact_force)[contact] >= 0), name
+        region = np.asarray(c.phase) == 2
+        assert np.all(np.asarray(c.contact_force_end)[region] >= 0), name
+
+
+def test_enclosed_area_constant(runs):
+    model, res = runs["area"]
+    a0 = float(res.phase_models[1].area_target)
+    contact = np.asarray(res.contact.phase) > 0
+    area = np.asarray(res.contact.enclosed_area)[contact]
+    np.testing.assert_allclose(area, a0, rtol=1e-8, atol=1e-10)
+    # without the constraint the enclosed area changes
+    free_area = np.asarray(runs["point"][1].contact.enclosed_area)
+    free_area = free_area[np.isfinite(free_area)]
+    assert np.ptp(free_area) > 1e-3
+
+
+def test_gap_never_below_x0(runs):
+    """No point of the left half comes closer than x0 to the axis between the clamp and the
+    contact point, nor at a later local maximum of x."""
+    for name, (model, res) in runs.items():
+        for i in np.flatnonzero(np.asarray(res.valid)):
+            sol = jax.tree_util.tree_map(lambda x, i=i: x[i], res.evolution.mechanics)
+            left = sol.values[:, :BLOCK]
+            assert float(jnp.max(left[:, X])) <= 0.5 - 0.02 + 1e-8, name
+            right = sol.values[:, 2 * BLOCK:3 * BLOCK]
+            x = right[:, X]
+            interior_max = (x[1:-1] > x[:-2]) & (x[1:-1] > x[2:])
+            assert float(jnp.max(jnp.where(interior_max, x[1:-1], 0.0))) <= 0.48 + 1e-8, name
+
+
+def test_free_phase_matches_whole_domain_grow(runs):
+    """Before contact the symmetric half-domain run is today's `grow` on the whole domain."""
+    _, res = runs["point"]
+    full = jr.GrowingRod2D(jr.RemodellingFoundation(f64(10.0), f64(50.0)),
+                           jr.UniformGrowth(f64(1.0)), num_intervals=2 * N)
+    ref = jr.grow(full, f64(1.0), SAVES[:2], **TOL)
+    for key in ("depth", "peak", "width", "net_axial_stress", "net_foundation_stress"):
+        a, b = getattr(res.measures, key)[:2], getattr(ref.measures, key)
+        print(key, np.asarray(a), np.asarray(b))
+        # different meshes (half: h = 1/32 per block; whole: h = 1/16), same state grid
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=key)
+
+
+def test_contact_time_converges_in_tolerance(runs):
+    model, res = runs["point"]
+    loose = jr.grow(model, f64(T1), SAVES[:2], rtol=f64(1e-5), atol=f64(1e-7), max_phase=0,
+                    throw=False)
+    print(float(loose.t_contact), float(res.t_contact), loose.stop_reason)
+    assert abs(float(loose.t_contact) - float(res.t_contact)) < 1e-3
+
+
+@pytest.mark.slow
+def test_contact_time_converges_in_mesh(runs):
+    tc8 = float(runs["point"][1].t_contact)
+    model = rod("point", 0.0, n=12)
+    tc12 = float(jr.grow(model, f64(4.6), SAVES[:2], **TOL, max_phase=0, throw=False).t_contact)
+    assert abs(tc12 - tc8) < 2e-2
+
+
+@pytest.mark.slow
+def test_aspect_gradient_through_contact(runs):
+    """d(final D_a / W_a)/dq and d/drho by forward-mode autodiff through the located switch,
+    the phase hand-over and the implicitly differentiated solves, against central
+    differences (which reuse the compiled forward run)."""
+    import diffrax
+
+    t1, saves = f64(4.75), f64([2.0, 4.75])
+
+    def ratio(q, rho, adjoint=diffrax.RecursiveCheckpointAdjoint()):
+        model = jr.GrowingRod2D(jr.RemodellingFoundation(rho, f64(50.0)),
+                                jr.UniformGrowth(f64(1.0)), num_intervals=N, contact="point",
+                                repulsion=q, gap=f64(0.02))
+        res = jr.grow(model, t1, saves, **TOL, throw=False, adjoint=adjoint, max_phase=1)
+        return res.measures.depth[-1] / res.measures.width[-1], res
+
+    value, res = ratio(f64(10.0), f64(10.0))
+    assert float(res.t_contact) < 4.5 and int(res.contact.phase[-1]) == 1
+    forward = lambda q, rho: ratio(q, rho, diffrax.ForwardMode())[0]  # noqa: E731
+    _, dq = jax.jvp(lambda q: forward(q, f64(10.0)), (f64(10.0),), (f64(1.0),))
+    _, drho = jax.jvp(lambda rho: forward(f64(10.0), rho), (f64(10.0),), (f64(1.0),))
+    h = 1e-3
+    fd_q = (ratio(f64(10.0 + h), f64(10.0))[0] - ratio(f64(10.0 - h), f64(10.0))[0]) / (2 * h)
+    fd_rho = (ratio(f64(10.0), f64(10.0 + h))[0] - ratio(f64(10.0), f64(10.0 - h))[0]) / (2 * h)
+    print(float(dq), float(fd_q), float(drho), float(fd_rho))
+    np.testing.assert_allclose(dq, fd_q, rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(drho, fd_rho, rtol=1e-3, atol=1e-6)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="repulsion q"):
+        rod(q=-1.0)
+    with pytest.raises(ValueError, match="gap x0"):
+        jr.GrowingRod2D(contact="point", gap=0.0)
+    with pytest.raises(ValueError, match="downward"):
+        jr.GrowingRod2D(contact="point", direction=1)
+    with pytest.raises(ValueError, match="contact must be"):
+        jr.GrowingRod2D(contact="touching")
+    with pytest.raises(ValueError, match="symmetric"):
+        jr.GrowingRod2D(contact="point", symmetric=False)
+

@@ -118,24 +118,57 @@ def test_gap_never_below_x0(runs):
 
 
 def test_free_phase_matches_whole_domain_grow(runs):
-    """Before contact the symmetric half-domain run is today's `grow` on the whole domain."""
+    """Before contact the symmetric half-domain run is today's `grow` on the whole domain, at
+    every save time up to the contact time (t_contact = 4.41 here)."""
     _, res = runs["point"]
+    saves = SAVES[:5]  # t <= 4 < t_contact
+    assert float(saves[-1]) < float(res.t_contact)
     full = jr.GrowingRod2D(jr.RemodellingFoundation(f64(10.0), f64(50.0)),
                            jr.UniformGrowth(f64(1.0)), num_intervals=2 * N)
-    ref = jr.grow(full, f64(1.0), SAVES[:2], **TOL)
+    ref = jr.grow(full, saves[-1], saves, **TOL)
+    assert bool(ref.successful)
+    assert np.all(np.asarray(res.contact.phase)[:5] == 0)
     for key in ("depth", "peak", "width", "net_axial_stress", "net_foundation_stress"):
-        a, b = getattr(res.measures, key)[:2], getattr(ref.measures, key)
+        a, b = getattr(res.measures, key)[:5], getattr(ref.measures, key)
         print(key, np.asarray(a), np.asarray(b))
         # different meshes (half: h = 1/32 per block; whole: h = 1/16), same state grid
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=key)
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-6, err_msg=key)
+    # the free phase has an omega-shaped invagination well before contact (W_a < 1)
+    assert float(res.measures.width[2]) < 0.8
 
 
 def test_contact_time_converges_in_tolerance(runs):
+    """The located first contact moves by less than 1e-3 from rtol = 1e-7 to 1e-5 (the same
+    compiled simulation: the tolerances are traced)."""
     model, res = runs["point"]
-    loose = jr.grow(model, f64(T1), SAVES[:2], rtol=f64(1e-5), atol=f64(1e-7), max_phase=0,
+    loose = jr.grow(model, f64(T1), SAVES, rtol=f64(1e-5), atol=f64(1e-7), max_phase=0,
                     throw=False)
     print(float(loose.t_contact), float(res.t_contact), loose.stop_reason)
+    assert "max_phase = 0" in loose.stop_reason
     assert abs(float(loose.t_contact) - float(res.t_contact)) < 1e-3
+
+
+def test_region_switch_where_moment_vanishes(runs):
+    """With q = 10 point contact spreads to a region: at the located switch the moment at the
+    contact point vanishes, m(S_c) = 0 (the switch criterion of Section 3.4.7), and the region
+    formulation starts from the point-contact shape with a zero-length region and m = 0,
+    n_x = 0 on it."""
+    model, res = runs["q10"]
+    tc, tr = float(res.t_contact), float(res.t_region_contact)
+    assert tc < tr < T1, (tc, tr, res.stop_reason)
+    t, before, after = res.switches[1]
+    assert float(t) == tr
+    m_scale = float(jnp.max(jnp.abs(before.values[:, M])))
+    m_c = float(before.values[N, M])  # the left block's last node is the contact point
+    print(tr, m_c, m_scale)
+    assert m_scale > 0.1
+    assert abs(m_c) < 1e-6 * m_scale
+    assert float(before.values[N, X]) == pytest.approx(0.48, abs=1e-10)
+    s1, s2 = float(after.parameters[0]), float(after.parameters[1])
+    assert s2 - s1 == pytest.approx(0.0, abs=1e-6)
+    assert float(jnp.max(jnp.abs(after.values[N:2 * N + 2, M]))) < 1e-8
+    # the run goes on in region contact (it does not stop at the switch)
+    assert float(res.t_final) > tr + 0.1, res.stop_reason
 
 
 @pytest.mark.slow

@@ -435,21 +435,16 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         point-contact force became tensile (`lambda_c < 0`: the rod would lift off); `4` a
         point force at the end of the contact region became tensile; `5` sloughing has
         flattened the rod (`l - 1 < min_excess`). Codes index `CONTACT_STOPS`."""
-        # The middle block is a point (free, point contact) or the straight contact segment
-        # (region): draw it as one segment between its neighbours' ends (repeated nodes), so
-        # that neither drift of its carried values nor round-off in collinear pieces can fake
-        # a self-crossing.
-        # Outside region contact the blocks meet at one point: use the left block's end for
-        # it (the carried right-hand start differs by round-off, which at the kink-free but
-        # sharply turning contact point can fake a crossing of the neighbouring chords).
-        region = self.phase > 1.5
-        first = jnp.arange(values.shape[0]) < values.shape[0] // 2
-        rx = values[:, 12].at[0].set(jnp.where(region, values[0, 12], values[-1, 0]))
-        ry = values[:, 13].at[0].set(jnp.where(region, values[0, 13], values[-1, 1]))
-        cx = jnp.where(first, values[-1, 0], rx[0])
-        cy = jnp.where(first, values[-1, 1], ry[0])
-        xs = jnp.concatenate([values[:, 0], cx, rx])
-        ys = jnp.concatenate([values[:, 1], cy, ry])
+        # The polyline of the left half: the left block's nodes, then the right block's
+        # without its first node. The middle block (a point, or the straight contact segment
+        # on x = 1/2 - x0) and the right block's start are left out: the chord from the left
+        # block's end to the right block's second node stands for them. Drawing them would
+        # put collinear pieces in a row whose round-off fakes a self-crossing: at a switch to
+        # region contact the region starts with zero length and the solve may return
+        # `S2 - S1` of order -1e-8, so the polyline would double back on itself; at a point
+        # contact the carried right-hand start differs from the left end by round-off.
+        xs = jnp.concatenate([values[:, 0], values[1:, 12]])
+        ys = jnp.concatenate([values[:, 1], values[1:, 13]])
         fx = jnp.concatenate([xs, (1.0 - xs)[::-1]])
         fy = jnp.concatenate([ys, ys[::-1]])
         touching = near_contact(fx, fy, self.contact_gap)

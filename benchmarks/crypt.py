@@ -63,7 +63,10 @@ def main():
         res = run()
         warm.append(time.perf_counter() - t)
     crypt = statistics.median(warm)
-    d, w = float(res.measures.depth[-1]), float(res.measures.width[-1])
+    # At the last save time reached (NaN after it if the run stopped early; see `t_final`
+    # and `stop_reason`).
+    last = int(jnp.flatnonzero(res.valid)[-1])
+    d, w = float(res.measures.depth[last]), float(res.measures.width[last])
     print(f"phases: {len(res.phase_models)}, t_contact = {float(res.t_contact):.6g}, "
           f"t_region_contact = {float(res.t_region_contact):.6g}, stop: {res.stop_reason!r}")
     print(f"final D_a = {d:.4g}, W_a = {w:.4g}, D_a / W_a = {d / w:.4g}")
@@ -78,6 +81,8 @@ def main():
         "final_depth": d,
         "final_width": w,
         "t_final": float(res.t_final),
+        "t_last_save": float(res.ts[last]),
+        "stop_reason": res.stop_reason,
         "intervals_per_block": N,
         "rtol": RTOL,
         "machine": platform.machine(),

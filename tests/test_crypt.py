@@ -220,3 +220,36 @@ def test_bad_input():
     with pytest.raises(ValueError, match="symmetric"):
         jr.GrowingRod2D(contact="point", symmetric=False)
 
+
+
+@pytest.mark.slow
+def test_crypt_cli_json(capsys):
+    """`jaxrod crypt --json` (Fig. 3.21's defaults: q = 10, point contact) with uniform growth
+    on a small mesh, through first contact: the report's keys, the located contact time
+    (the library's t_contact = 2.0097 for t0 = 0 at rtol 1e-7), the phase series and
+    `final_depth_over_width = D_a / W_a` at the last save."""
+    import json
+
+    from jaxrod.internal import main
+
+    argv = ["crypt", "--t", "2.5", "--growth", "uniform", "--intervals", str(N), "--saves",
+            "5", "--json"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("t", "depth", "width", "aspect", "peak", "phase"):
+        assert len(report[key]) == 5, key
+    assert report["t_contact"] == pytest.approx(2.0097, abs=2e-3)
+    assert report["t_region_contact"] is None
+    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 1.0]
+    assert report["final_depth_over_width"] == pytest.approx(
+        report["depth"][-1] / report["width"][-1])
+    assert report["successful"] and report["stop_reason"] == ""
+
+
+def test_crypt_cli_bad_arguments(capsys):
+    from jaxrod.internal import main
+
+    for argv in (["--q", "-1"], ["--gap", "0"], ["--contact", "touching"]):
+        with pytest.raises(SystemExit) as err:
+            main(["crypt", *argv])
+        assert err.value.code == 2, argv

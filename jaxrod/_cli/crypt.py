@@ -74,9 +74,9 @@ def crypt_report(full: dict) -> dict:
     keys = ("t", "depth", "width", "aspect", "peak", "phase")
     out = {k: full[k] for k in keys}
     d, w = full["depth"], full["width"]
-    last = None
-    if d and w and d[-1] is not None and w[-1] is not None and w[-1] > 0:
-        last = d[-1] / w[-1]
+    # At the last save time reached (a run that stopped early has None after it).
+    reached = [i for i in range(len(d)) if d[i] is not None and w[i] is not None and w[i] > 0]
+    last = d[reached[-1]] / w[reached[-1]] if reached else None
     out.update(
         t_contact=full["t_contact"], t_region_contact=full["t_region_contact"],
         final_depth_over_width=last, t_final=full["t_final"], successful=full["successful"],

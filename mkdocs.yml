@@ -26,6 +26,7 @@ nav:
       - "03 Morphogenesis": notebooks/03_morphogenesis.ipynb
       - "04 Growth and homeostasis": notebooks/04_growth_homeostasis.ipynb
       - "05 Inverse problems": notebooks/05_inverse.ipynb
+      - "06 Crypt: self-contact": notebooks/06_crypt.ipynb
   - API reference:
       - api/index.md
       - "BVP engine": api/bvp.md

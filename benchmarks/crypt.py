@@ -21,6 +21,7 @@ Run: `python benchmarks/crypt.py`. The last line of output is one JSON object.
 """
 
 import json
+import math
 import os
 import platform
 import statistics
@@ -88,6 +89,9 @@ def main():
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
     }
+    # Strict JSON: a time not reached (NaN) is null.
+    out = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+           for k, v in out.items()}
     print(json.dumps(out))
 
 

@@ -21,7 +21,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 import jaxrod  # noqa: F401  (x64)
-from jaxrod._straight.homeostasis2d import (
+from jaxrod import (
     homeostasis2d_map,
     homeostasis2d_series,
     solve_homeostasis_2d,

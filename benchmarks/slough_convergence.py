@@ -25,12 +25,14 @@ import time
 import numpy as np
 
 import jaxrod  # noqa: F401  (x64)
-from jaxrod._straight.eulerian_slough import (
+from jaxrod import (
+    bimodality_condition,
     homeostasis_spectrum,
     selected_base_stress,
     simulate_slough_eulerian,
+    slough_rate,
+    solve_homeostasis,
 )
-from jaxrod._straight.homeostasis import bimodality_condition, slough_rate, solve_homeostasis
 
 K, RHO, MU, NS = 200.0, 35.0, 10.0, -0.5
 

@@ -185,6 +185,14 @@ from ._profiles import (  # noqa: E402
     as_profile as as_profile,
 )
 from ._results import RESULTS as RESULTS, SolverError as SolverError  # noqa: E402
+from ._straight.eulerian_slough import (  # noqa: E402
+    EulerianSloughRun as EulerianSloughRun,
+    HomeostasisSpectrum as HomeostasisSpectrum,
+    eulerian_fields as eulerian_fields,
+    homeostasis_spectrum as homeostasis_spectrum,
+    selected_base_stress as selected_base_stress,
+    simulate_slough_eulerian as simulate_slough_eulerian,
+)
 from ._straight.homeostasis import (  # noqa: E402
     HomeostasisMap as HomeostasisMap,
     HomeostasisSolution as HomeostasisSolution,
@@ -209,6 +217,8 @@ from ._straight.homeostasis2d import (  # noqa: E402
     bimodality_threshold_2d as bimodality_threshold_2d,
     continue_homeostasis_2d as continue_homeostasis_2d,
     homeostasis2d_map as homeostasis2d_map,
+    homeostasis2d_rhs as homeostasis2d_rhs,
+    homeostasis2d_series as homeostasis2d_series,
     homeostasis2d_summary as homeostasis2d_summary,
     solve_homeostasis_2d as solve_homeostasis_2d,
     straight_buckling_determinant as straight_buckling_determinant,

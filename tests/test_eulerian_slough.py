@@ -6,12 +6,12 @@ and small perturbations decay at the leading eigenvalue's rate."""
 import numpy as np
 import pytest
 
-from jaxrod._straight.eulerian_slough import (
+from jaxrod import (
     homeostasis_spectrum,
     selected_base_stress,
     simulate_slough_eulerian,
+    slough_rate,
 )
-from jaxrod._straight.homeostasis import slough_rate
 
 K, RHO, MU, NS = 200.0, 35.0, 10.0, -0.5
 NUM = 41

@@ -1,6 +1,6 @@
 """Tests for the homeostasis of the bent half crypt (thesis Appendix C, `solve_homeostasis_2d`):
 reduction to the 1D solver, the series start (against the 1D closed-form series and by a fitted
-order), forward-mode derivatives against finite differences, the curvature-dependent
+order), forward- and reverse-mode derivatives against finite differences, the curvature-dependent
 bimodality threshold, the ill-posed (singular) points, and bad input."""
 
 import json
@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxrod import RESULTS
-from jaxrod._straight.homeostasis import slough_rate, solve_homeostasis
-from jaxrod._straight.homeostasis2d import (
+from jaxrod import (
+    RESULTS,
     bimodality_threshold_2d,
     homeostasis2d_series,
+    slough_rate,
+    solve_homeostasis,
     solve_homeostasis_2d,
     straight_buckling_determinant,
 )
@@ -58,6 +59,7 @@ def test_straight_shape_is_the_1d_solution(k, rho):
 def test_series_is_the_1d_series_for_a_straight_shape(n0):
     """The jet recursion reproduces the hand-derived 1D series coefficients (feedback on and
     off at the base): n = n0 + k c s^2/2 - k p3 s^4/4, p = a s + p3 s^3, v = -g0 s + v3 s^3."""
+    # white-box: the coefficient recursions themselves
     from jaxrod._straight.homeostasis import _series_coefficients
     from jaxrod._straight.homeostasis2d import _taylor_coefficients
 
@@ -77,7 +79,7 @@ def test_series_is_the_1d_series_for_a_straight_shape(n0):
 
 def test_series_solves_the_singular_system():
     """Bent case: the truncated series satisfies s y' = F(s, y) to O(s^(order + 1))."""
-    from jaxrod._straight.homeostasis2d import homeostasis2d_rhs
+    from jaxrod import homeostasis2d_rhs
 
     params = tuple(jnp.asarray(x) for x in (200.0, 35.0, MU, N_STAR, N0, 0.16, 0.01, 2.0, 0.16))
     order = 4
@@ -124,9 +126,10 @@ def test_prescribed_depth_solves_for_the_curvature(bent):
     np.testing.assert_allclose(sol.m0, bent.m0, rtol=1e-7)
 
 
-def test_forward_derivatives_match_finite_differences():
-    """A directional derivative in (k, kappa, n0) through the implicit base moment, against
-    central differences (one `jax.jvp`: a full `jacfwd` costs a batched compile)."""
+def test_derivatives_match_finite_differences():
+    """Forward (`jax.jvp`) and reverse (`jax.grad`) derivatives in (k, kappa, n0) through the
+    implicit base moment, against central differences. Both use one compiled Jacobian (the
+    tangent rule `J @ dtheta`, which is what lets `jax.grad` through the integrator's loop)."""
 
     def outputs(x):
         k, kappa, n0 = x
@@ -139,6 +142,14 @@ def test_forward_derivatives_match_finite_differences():
     h = 1e-4
     fd = (outputs(x + h * direction) - outputs(x - h * direction)) / (2 * h)
     np.testing.assert_allclose(jvp, fd, rtol=2e-5, atol=1e-8)
+    weights = jnp.array([3.0, 1.0, 0.5, 0.2])
+    grad = jax.grad(lambda x: weights @ outputs(x))(x)
+    np.testing.assert_allclose(grad @ direction, weights @ jvp, rtol=1e-10)
+    hs = jnp.array([1e-2, 1e-5, 1e-6])
+    fd_grad = jnp.stack([weights @ (outputs(x.at[i].add(hs[i])) - outputs(x.at[i].add(-hs[i])))
+                         / (2 * hs[i]) for i in range(3)])
+    np.testing.assert_allclose(grad, fd_grad, rtol=2e-5, atol=1e-9)
+    assert np.all(np.abs(np.asarray(grad)) > 1e-8)  # every direction really moves the output
 
 
 def test_curvature_moves_the_bimodality_threshold():
@@ -229,3 +240,8 @@ def test_cli_buckled(tmp_path, capsys):
         assert (out / name).stat().st_size > 0
     with pytest.raises(SystemExit):
         main(argv + ["--bending-stiffness", "0"])
+
+
+def test_grid_derivatives_are_refused():
+    with pytest.raises(ValueError, match="grid"):
+        jax.jvp(lambda s0: solve(s0=s0).depth, (5e-4,), (1.0,))

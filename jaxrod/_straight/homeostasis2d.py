@@ -76,6 +76,7 @@ import functools
 
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -439,6 +440,58 @@ def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_step
     )
 
 
+def _inexact(tree):
+    return eqx.partition(tree, eqx.is_inexact_array)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
+def _solve_ad(params, depth, u0, ts, s0, static):
+    """`_solve`, differentiable in forward *and* reverse mode.
+
+    The integrator is a `lax.while_loop`, which JAX can push tangents through but cannot
+    transpose. The tangent map is therefore written as `J @ dtheta`, with `J` the Jacobian with
+    respect to the ten scalars `theta = (params, depth)` by forward mode (`_jacobian`, one
+    vmapped JVP of ten columns, compiled once and shared by `jax.jvp` and `jax.grad`): `J`
+    depends only on the primal and a matrix product transposes, so `jax.grad` works (the
+    cotangent is `J^T ct`). The guess `u0` has no effect on a converged solution (zero
+    tangent); the grid `s` and `s0` are not differentiable (a clear error)."""
+    return _solve(params, depth, u0, ts, s0, **dict(static))
+
+
+@functools.partial(jax.jit, static_argnums=(5,))
+def _jacobian(params, depth, u0, ts, s0, static):
+    flat, unravel = jax.flatten_util.ravel_pytree((params, depth))
+
+    def inexact_out(theta):
+        p, d = unravel(theta)
+        return _inexact(_solve(p, d, u0, ts, s0, **dict(static)))[0]
+
+    return jax.jacfwd(inexact_out)(flat)
+
+
+def _solve_ad_jvp(static, primals, tangents):
+    params, depth, u0, ts, s0 = primals
+    dparams, ddepth, _, dts, ds0 = tangents
+    zero = jax.custom_derivatives.SymbolicZero
+    if not (isinstance(dts, zero) and isinstance(ds0, zero)):
+        raise ValueError("solve_homeostasis_2d: derivatives with respect to the grid `s` or the "
+                         "series start `s0` are not supported; differentiate with respect to "
+                         "the physical parameters, kappa or depth.")
+    out = _solve(params, depth, u0, ts, s0, **dict(static))
+    jac = _jacobian(params, depth, u0, ts, s0, static)
+    dtheta = jax.tree.map(lambda t, p: jnp.zeros_like(p) if isinstance(t, zero) else t,
+                          (dparams, ddepth), (params, depth),
+                          is_leaf=lambda t: isinstance(t, zero))
+    dflat, _ = jax.flatten_util.ravel_pytree(dtheta)
+    dout = jax.tree.map(lambda j: j @ dflat, jac)
+    _, rest = _inexact(out)
+    drest = jax.tree.map(lambda x: np.zeros(np.shape(x), jax.dtypes.float0), rest)
+    return out, eqx.combine(dout, drest)
+
+
+_solve_ad.defjvp(_solve_ad_jvp, symbolic_zeros=True)
+
+
 def solve_homeostasis_2d(
     k: ArrayLike = 200.0,
     rho: ArrayLike = 35.0,
@@ -480,8 +533,10 @@ def solve_homeostasis_2d(
     The series start (order `order`, at `s = s0`) and the stopping rules (stagnation
     `-v <= v_tol s`, loss of stretch `1 + n3 <= 0`) are those of [`jaxrod.solve_homeostasis`][];
     the integrator is an adaptive Dormand-Prince 5(4) with steps landing on the kinks of `g`
-    (see `_integrate`). Differentiable in forward mode (`jax.jvp`, `jax.jacfwd`) in every array
-    argument, the base moment by the implicit function theorem (optimistix); `vmap`-able.
+    (see `_integrate`). Differentiable in forward (`jax.jvp`, `jax.jacfwd`)
+    and reverse mode (`jax.grad`, `jax.vjp`) in the physical parameters, `kappa` and `depth`
+    (not in the grid `s` or `s0`), the base moment by the implicit function theorem
+    (optimistix); `vmap`-able.
     `throw=True` (default) raises a [`jaxrod.SolverError`][] when the solve fails, naming the
     reason (its `partial` is the solution); `throw=False` reports it in `result` /
     `successful`. Bad parameters always raise a `ValueError`.
@@ -527,13 +582,13 @@ def solve_homeostasis_2d(
                 raise ValueError("solve_homeostasis_2d: s must be non-decreasing within [0, 1]")
     depth_mode = depth is not None
     u0 = jnp.stack([_f(m0_guess), params[7]]) if depth_mode else jnp.stack([_f(m0_guess)])
-    sol = _solve(
-        params, _f(depth) if depth_mode else _f(0.0), u0, grid, _f(s0), depth_mode=depth_mode,
-        order=int(order), rtol=float(rtol), atol=float(atol),
-        max_steps=int(max_steps), v_tol=float(v_tol),
-        newton=(float(newton_rtol), float(newton_atol), int(newton_steps)),
-        homotopy_steps=int(homotopy_steps),
+    static = (
+        ("depth_mode", depth_mode), ("order", int(order)), ("rtol", float(rtol)),
+        ("atol", float(atol)), ("max_steps", int(max_steps)), ("v_tol", float(v_tol)),
+        ("newton", (float(newton_rtol), float(newton_atol), int(newton_steps))),
+        ("homotopy_steps", int(homotopy_steps)),
     )
+    sol = _solve_ad(params, _f(depth) if depth_mode else _f(0.0), u0, grid, _f(s0), static)
     if throw:
         detail = ""
         if _is_concrete(sol.s_end, sol.k, sol.m0):

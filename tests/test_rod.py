@@ -57,9 +57,11 @@ def test_numerical_critical_growth_matches_dispersion_relation(critical):
     s0 = np.asarray(critical.mode.mesh) * L0
     y_num = np.asarray(critical.mode.values[:, 1])
     y_ana = np.asarray(mode(jnp.asarray(s0)))
-    y_num = y_num / y_num[np.argmax(np.abs(y_num))]
-    y_ana = y_ana / y_ana[np.argmax(np.abs(y_ana))]
-    assert np.max(np.abs(y_num - y_ana)) < 1e-4
+    # A mode is defined up to its sign, and this one is antisymmetric: its two peaks are equal
+    # to rounding, so normalising by the value at `argmax |y|` picks either; compare up to sign.
+    y_num = y_num / np.max(np.abs(y_num))
+    y_ana = y_ana / np.max(np.abs(y_ana))
+    assert min(np.max(np.abs(y_num - y_ana)), np.max(np.abs(y_num + y_ana))) < 1e-4
 
 
 def test_numerical_critical_growth_other_thesis_case():

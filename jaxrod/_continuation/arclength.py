@@ -455,7 +455,7 @@ def continue_branch(
     step (arclength `s` from its start) to `locate_tol` in the parameter: a fold by a
     bracketing secant (Illinois) iteration on the tangent's parameter component (regular at a
     fold); a branch point, where corrected points are ill-determined, from the zero of a
-    quintic through six samples of the bordered determinant 3-9 % of the step away from it.
+    quintic through six samples of the bordered determinant 10-30 % of the step away from it.
     They are returned as [`jaxrod.SpecialPoint`][]s with the
     branch's `measure` there; branch points are reported, not followed (the tangent predictor
     keeps to the traced branch; see [`jaxrod.switch_at_branch_point`][] to leave it).

@@ -3,7 +3,7 @@
 import jax
 import jax.numpy as jnp
 
-from ..._interpolation import hermite_derivative_basis, hermite_evaluate
+from ..._interpolation import hermite_basis, hermite_derivative_basis
 from .base import AbstractBVPSolver
 
 # Interior Lobatto points of the 5-point rule on [0, 1] (the midpoint, where the collocation
@@ -104,16 +104,19 @@ class LobattoIIIA(AbstractBVPSolver):
     def defect(self, model, args, mesh, values, derivatives, q):
         h = mesh[1:] - mesh[:-1]
         safe_h = jnp.where(h > 0, h, 1.0)
-        out = []
+        z0, z1 = values[:-1], values[1:]
+        f0, f1 = derivatives[:-1], derivatives[1:]
+        # Both Lobatto points of every interval in one batch (one copy of the vector field in
+        # the compiled program); the interpolant and its derivative there in closed form.
+        us, ss, dss = [], [], []
         for t in _DEFECT_POINTS:
-            u = mesh[:-1] + t * h
-            s = hermite_evaluate(mesh, values, derivatives, u)
-            # Derivative of the cubic Hermite interpolant on each interval, in closed form.
-            z0, z1 = values[:-1], values[1:]
-            f0, f1 = derivatives[:-1], derivatives[1:]
+            h00, h10, h01, h11 = hermite_basis(t)
             dh00, dh10, dh01, dh11 = hermite_derivative_basis(t)
-            ds = (dh00 * z0 + dh01 * z1) / safe_h[:, None] + dh10 * f0 + dh11 * f1
-            f = jax.vmap(lambda uu, zz: model.vector_field(uu, zz, q, args))(u, s)
-            rel = jnp.abs(ds - f) / (1 + jnp.abs(f))
-            out.append(jnp.max(rel, axis=1))
-        return jnp.where(h > 0, jnp.maximum(*out), 0.0)
+            us.append(mesh[:-1] + t * h)
+            ss.append(h00 * z0 + h01 * z1 + h[:, None] * (h10 * f0 + h11 * f1))
+            dss.append((dh00 * z0 + dh01 * z1) / safe_h[:, None] + dh10 * f0 + dh11 * f1)
+        u, s, ds = (jnp.concatenate(v) for v in (us, ss, dss))
+        f = jax.vmap(lambda uu, zz: model.vector_field(uu, zz, q, args))(u, s)
+        rel = jnp.max(jnp.abs(ds - f) / (1 + jnp.abs(f)), axis=1)
+        num = h.shape[0]
+        return jnp.where(h > 0, jnp.maximum(rel[:num], rel[num:]), 0.0)

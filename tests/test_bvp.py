@@ -442,3 +442,30 @@ def test_interpolant_and_defect_orders(bratu_ladder):
     assert 2.7 <= defect_order <= 3.3
     # On this problem the (relative, derivative-based) estimate bounds the interpolant's error.
     assert np.all(defects > errors)
+
+
+def test_collocation_jacobian_blocks_match_autodiff():
+    """LobattoIIIA's closed-form Jacobian blocks (from the field's Jacobians at the nodes and the
+    midpoints) equal forward-mode autodiff of its interval residual, with and without unknown
+    parameters (parameters differing from node to node, as in a Newton iterate)."""
+    from jaxrod._bvp._solver.base import AbstractBVPSolver
+
+    def field(u, z, q, args):
+        return jnp.stack([z[1] * (1 + u), -q[0] * jnp.sin(z[0]) + q[1] * z[1] ** 2 + args])
+
+    model = jaxrod.BVP(field, lambda za, zb, q, args: jnp.stack([za[0], zb[0], za[1], zb[1]]))
+    mesh = jnp.linspace(0.0, 1.0, 12) ** 1.5
+    key1, key2 = jax.random.split(jax.random.PRNGKey(3))
+    z = jax.random.normal(key1, (12, 2))
+    for q in (jax.random.normal(key2, (12, 2)), jnp.zeros((12, 0))):
+        m = model if q.shape[1] else jaxrod.BVP(
+            lambda u, z, q, args: field(u, z, jnp.array([1.3, 0.4]), args),
+            lambda za, zb, q, args: jnp.stack([za[0], zb[0]]),
+        )
+        closed = COLLOCATION.interval_jacobians(m, 0.7, mesh, z, q)
+        auto = AbstractBVPSolver.interval_jacobians(COLLOCATION, m, 0.7, mesh, z, q)
+        for c, a in zip(closed, auto, strict=True):
+            assert c.shape == a.shape
+            scale = 1 + float(jnp.max(jnp.abs(a), initial=0))
+            np.testing.assert_allclose(c, a, rtol=0, atol=1e-14 * scale)
+        assert float(jnp.max(jnp.abs(closed[0]))) > 0.5  # not vacuous

@@ -16,6 +16,9 @@ it:
   `$JAXROD_CACHE_DIR`, default `.pytest_cache/jax` under the repository: the two xdist workers
   and the notebook kernels (which inherit the variable, see `test_notebooks.py`) reuse each
   other's programs, and a second run reuses the first's. `JAXROD_CACHE_DIR=off` disables it.
+- One BLAS thread per worker (`OPENBLAS_NUM_THREADS=1` unless set): with two xdist workers on
+  two cores, OpenBLAS's own threads oversubscribe the machine and a small dense `eigvals` (the
+  dynamic stability test) runs ~80x slower than single-threaded.
 - Shared compiled structures: `helpers.py` builds every Chapter 2 rod the same way, the session
   fixtures below compute the expensive shared objects once, and `XDIST_GROUPS` sends the files
   that share them to one worker (`pytest -n 2 --dist loadgroup`, as `.ci/run` does).
@@ -27,6 +30,14 @@ from pathlib import Path
 if os.environ.get("JAXROD_TEST_FAST_COMPILE", "1") != "0":
     fast = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
     os.environ["XLA_FLAGS"] = f"{fast} {os.environ.get('XLA_FLAGS', '')}".strip()
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # for the notebook kernels and CLI subprocesses
+if os.environ["OPENBLAS_NUM_THREADS"] == "1":
+    # pytest's plugins may have loaded numpy (and its BLAS) already: limit it in-process too
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
 
 _ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("JAXROD_CACHE_DIR", str(_ROOT / ".pytest_cache" / "jax"))

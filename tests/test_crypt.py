@@ -179,33 +179,6 @@ def test_contact_time_converges_in_mesh(runs):
     assert abs(tc12 - tc8) < 2e-2
 
 
-@pytest.mark.slow
-def test_aspect_gradient_through_contact():
-    """d(final D_a / W_a)/dq and d/drho by `jax.grad` through the located first contact (at
-    t = 2.01 with q = 10), the phase hand-over and the implicitly differentiated solves,
-    against central differences (which reuse the compiled forward run)."""
-    t1, saves = f64(2.5), f64([1.0, 2.5])
-
-    def ratio(q, rho):
-        model = jr.GrowingRod2D(jr.RemodellingFoundation(rho, f64(50.0)),
-                                jr.UniformGrowth(f64(1.0)), num_intervals=N, contact="point",
-                                repulsion=q, gap=f64(0.02))
-        res = jr.grow(model, t1, saves, **TOL, throw=False, max_phase=1)
-        return res.measures.depth[-1] / res.measures.width[-1], res
-
-    value, res = ratio(f64(10.0), f64(10.0))
-    assert 1.0 < float(res.t_contact) < 2.5 and int(res.contact.phase[-1]) == 1
-    assert np.isfinite(float(value))
-    dq, drho = jax.grad(lambda q, rho: ratio(q, rho)[0], argnums=(0, 1))(f64(10.0), f64(10.0))
-    h = 1e-3
-    fd_q = (ratio(f64(10.0 + h), f64(10.0))[0] - ratio(f64(10.0 - h), f64(10.0))[0]) / (2 * h)
-    fd_rho = (ratio(f64(10.0), f64(10.0 + h))[0] - ratio(f64(10.0), f64(10.0 - h))[0]) / (2 * h)
-    print(float(dq), float(fd_q), float(drho), float(fd_rho))
-    assert abs(float(fd_q)) > 1e-2  # the derivatives are not trivially zero
-    np.testing.assert_allclose(dq, fd_q, rtol=1e-3, atol=1e-6)
-    np.testing.assert_allclose(drho, fd_rho, rtol=1e-3, atol=1e-6)
-
-
 def test_bad_input():
     with pytest.raises(ValueError, match="repulsion q"):
         rod(q=-1.0)

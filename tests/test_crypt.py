@@ -179,6 +179,40 @@ def test_contact_time_converges_in_mesh(runs):
     assert abs(tc12 - tc8) < 2e-2
 
 
+@pytest.mark.slow
+def test_aspect_gradient_through_contact():
+    """d(final D_a / W_a)/dq and d/drho by forward-mode autodiff (`jax.jvp` with
+    `diffrax.ForwardMode()`) through the located first contact (at t = 2.01 with q = 10),
+    the phase hand-over and the implicitly differentiated solves, against central
+    differences (which reuse the compiled forward run). (Reverse mode, `jax.grad`, does not
+    work yet through the contact run: a linear solve of its backward pass gets NaN input.)"""
+    import diffrax
+
+    t1, saves = f64(2.5), f64([1.0, 2.5])
+
+    def ratio(q, rho, adjoint=diffrax.RecursiveCheckpointAdjoint()):
+        model = jr.GrowingRod2D(jr.RemodellingFoundation(rho, f64(50.0)),
+                                jr.UniformGrowth(f64(1.0)), num_intervals=N, contact="point",
+                                repulsion=q, gap=f64(0.02))
+        res = jr.grow(model, t1, saves, **TOL, throw=False, adjoint=adjoint, max_phase=1)
+        return res.measures.depth[-1] / res.measures.width[-1], res
+
+    value, res = ratio(f64(10.0), f64(10.0))
+    assert 1.0 < float(res.t_contact) < 2.5 and int(res.contact.phase[-1]) == 1
+    assert np.isfinite(float(value))
+    forward = lambda q, rho: ratio(q, rho, diffrax.ForwardMode())[0]  # noqa: E731
+    _, dq = jax.jvp(lambda q: forward(q, f64(10.0)), (f64(10.0),), (f64(1.0),))
+    _, drho = jax.jvp(lambda rho: forward(f64(10.0), rho), (f64(10.0),), (f64(1.0),))
+    h = 1e-3
+    fd_q = (ratio(f64(10.0 + h), f64(10.0))[0] - ratio(f64(10.0 - h), f64(10.0))[0]) / (2 * h)
+    fd_rho = (ratio(f64(10.0), f64(10.0 + h))[0] - ratio(f64(10.0), f64(10.0 - h))[0]) / (2 * h)
+    print(float(dq), float(fd_q), float(drho), float(fd_rho))
+    assert abs(float(fd_q)) > 1e-2  # the derivatives are not trivially zero
+    # measured: dq = 0.0946504 (differences: 0.0946503), drho = 0.00475855 (0.00475855)
+    np.testing.assert_allclose(dq, fd_q, rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(drho, fd_rho, rtol=1e-4, atol=1e-8)
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="repulsion q"):
         rod(q=-1.0)

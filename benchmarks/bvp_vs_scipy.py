@@ -28,7 +28,7 @@ Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.blo
 median over repeats; scipy median over repeats, interleaved with jaxrod's repeats (the machine
 may be shared: interleaving exposes both to the same load). Batched throughput: a batch of
 foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the batched function), all from
-the same guess, run as jaxrod runs its batched drivers (`jaxrod._misc.map_batches`: tiles of 16
+the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches`: tiles of 16
 lanes, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
 (`vmap_solves_per_s`); solves/s = batch / median warm time.
 
@@ -73,8 +73,14 @@ from _scipy_rod import hermite_max_abs, make_scipy_problem  # noqa: E402
 from scipy.integrate import solve_bvp as scipy_solve_bvp  # noqa: E402
 
 import jaxrod  # noqa: E402
-from jaxrod._bvp import block_banded as _block_banded, discretise as _discretise  # noqa: E402
-from jaxrod._misc import map_batches  # noqa: E402
+from jaxrod.internal import (  # noqa: E402
+    collocation_factorise,
+    collocation_jacobian_blocks,
+    collocation_residual,
+    factorise as block_factorise,
+    map_batches,
+    solve as block_solve,
+)
 
 LENGTH = 20.0
 STIFFNESS = 0.15
@@ -223,16 +229,16 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
         return jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
 
     def residual(k):
-        return _discretise.residual(solver, mk(k), None, mesh, x, n)
+        return collocation_residual(solver, mk(k), None, mesh, x, n)
 
     def blocks(k):
-        return _discretise.jacobian_blocks(solver, mk(k), None, mesh, x, n)
+        return collocation_jacobian_blocks(solver, mk(k), None, mesh, x, n)
 
     def step(k):
         model = mk(k)
-        r, rb = _discretise.residual(solver, model, None, mesh, x, n)
-        fact = _discretise.factorise_at(solver, model, None, mesh, x, n)
-        return _block_banded.solve(fact, -r, -rb)
+        r, rb = collocation_residual(solver, model, None, mesh, x, n)
+        fact = collocation_factorise(solver, model, None, mesh, x, n)
+        return block_solve(fact, -r, -rb)
 
     out = {}
     rows = []
@@ -240,8 +246,8 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
         wrap = (lambda f: jax.jit(jax.vmap(f))) if vm else jax.jit
         karg = jnp.linspace(0.14, 0.16, batch) if vm else jnp.asarray(STIFFNESS)
         residual_f, blocks_f, step_f = wrap(residual), wrap(blocks), wrap(step)
-        fact_f = wrap(lambda a, b, ca, cb: _block_banded.factorise(a, b, ca, cb))
-        solve_f = wrap(_block_banded.solve)
+        fact_f = wrap(lambda a, b, ca, cb: block_factorise(a, b, ca, cb))
+        solve_f = wrap(block_solve)
         blk = blocks_f(karg)
         fact = fact_f(*blk)
         r, rb = residual_f(karg)
@@ -440,6 +446,13 @@ def main():
     vmap_t = statistics.median(vmap_times)
     if not np.array_equal(np.asarray(vsols.values), np.asarray(sols.values)):
         raise RuntimeError("tiled and vmapped batches disagree")
+    # The tile size: the library default (TILE) and its neighbours.
+    tile_throughput = {TILE: batch / batch_t}
+    for tile in (1, 4, 64):
+        fn = jax.jit(lambda ks, values, tile=tile: map_batches(lambda k: one(k, values), ks,
+                                                               batch_size=tile))
+        _, _, times = throughput_of(fn)
+        tile_throughput[tile] = batch / statistics.median(times)
     conv = np.asarray(sols.successful)
     steps = np.asarray(sols.num_steps)
     amps = np.asarray(jax.vmap(jaxrod.max_deflection)(sols))
@@ -537,6 +550,7 @@ def main():
         "speedup_vs_scipy_jitted": sm["t"] / jit_t,
         "vmap_solves_per_s": vmap_throughput,
         "tile": TILE,
+        "batched_solves_per_s_by_tile": {str(k): v for k, v in sorted(tile_throughput.items())},
         "devices": jax.device_count(),
         "compile_seconds": compile_s,
         "cached_compile_seconds": cached_compile_s,

@@ -2,7 +2,7 @@
 
 Development -> homeostasis for the sloughing rod of `jaxrod.simulate_slough` (free top end
 `n(1) = 0`, from the unstressed rod `p = s`), simulated in the Eulerian frame
-(`jaxrod._straight.eulerian_slough`, where the model closes in the attachments `p(s, t)` and
+(`jaxrod.simulate_slough_eulerian`, where the model closes in the attachments `p(s, t)` and
 nothing shrinks), against the homeostatic state of `solve_homeostasis` selected by `n(1) = 0`.
 
 1. mesh: the discrete steady state for N = 51 .. 401 against the continuous homeostasis

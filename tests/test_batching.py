@@ -1,4 +1,5 @@
-"""`jaxrod._misc.map_batches`: tiles of a `vmap`, spread over the devices, equal to single solves.
+"""`jaxrod.internal.map_batches`: tiles of a `vmap`, spread over the devices, equal to single
+solves.
 
 The multi-device path runs in a subprocess with two host CPU devices
 (`XLA_FLAGS=--xla_force_host_platform_device_count=2`), as CI has one CPU device otherwise.
@@ -15,13 +16,13 @@ import numpy as np
 import pytest
 
 import jaxrod
-from jaxrod._misc import map_batches
+from jaxrod.internal import map_batches
 
 SCRIPT = textwrap.dedent(
     """
     import jax, jax.numpy as jnp, numpy as np
     import jaxrod
-    from jaxrod._misc import map_batches
+    from jaxrod.internal import map_batches
 
     assert jax.device_count() == 2, jax.devices()
     bratu = jaxrod.BVP(

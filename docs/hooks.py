@@ -74,14 +74,15 @@ SUBPACKAGE_GROUP = {
 
 
 def public_names(init: Path) -> list[tuple[str, str]]:
-    """`(name, source module)` for every `from .mod import X as X` in `init`, in file order."""
+    """`(name, source module)` for every `from .mod import X as X` (or `Y as X`, a renamed
+    re-export) in `init`, in file order."""
     tree = ast.parse(init.read_text())
     out = []
     for node in tree.body:
         if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module:
             for alias in node.names:
-                if alias.asname == alias.name and not alias.name.startswith("_"):
-                    out.append((alias.name, node.module))
+                if alias.asname and not alias.asname.startswith("_"):
+                    out.append((alias.asname, node.module))
     return out
 
 

@@ -201,8 +201,9 @@ def test_aspect_gradient_through_contact():
     assert 1.0 < float(res.t_contact) < 2.5 and int(res.contact.phase[-1]) == 1
     assert np.isfinite(float(value))
     forward = lambda q, rho: ratio(q, rho, diffrax.ForwardMode())[0]  # noqa: E731
-    _, dq = jax.jvp(lambda q: forward(q, f64(10.0)), (f64(10.0),), (f64(1.0),))
-    _, drho = jax.jvp(lambda rho: forward(f64(10.0), rho), (f64(10.0),), (f64(1.0),))
+    # one tangent program for both directions (both arguments perturbed): one compilation
+    _, dq = jax.jvp(forward, (f64(10.0), f64(10.0)), (f64(1.0), f64(0.0)))
+    _, drho = jax.jvp(forward, (f64(10.0), f64(10.0)), (f64(0.0), f64(1.0)))
     h = 1e-3
     fd_q = (ratio(f64(10.0 + h), f64(10.0))[0] - ratio(f64(10.0 - h), f64(10.0))[0]) / (2 * h)
     fd_rho = (ratio(f64(10.0), f64(10.0 + h))[0] - ratio(f64(10.0), f64(10.0 - h))[0]) / (2 * h)

@@ -55,14 +55,18 @@ def scipy_solve(m0_bracket):
         params = (K, RHO, MU, NS, N0, SW, EB, KAPPA, SK)
         y = np.asarray(homeostasis2d_series(S0, params, m0, 4))
         s, sw = S0, 1.0
-        while True:
+        # The next crossing of n3 = n* goes the other way than the last one (an event right at
+        # the restart point would otherwise be found again and again).
+        crossing.direction = -1.0 if crossing(s, y, sw) > 0 else 1.0
+        for _ in range(100):
             sol = solve_ivp(rhs, (s, 1.0), y, method="DOP853", rtol=1e-10, atol=1e-12,
                             args=(sw,), events=crossing)
             if sol.status == 1:
                 s, y, sw = sol.t_events[0][0], sol.y_events[0][0], 1.0 - sw
-                s += 1e-12
+                crossing.direction = -crossing.direction
                 continue
             return sol.y[2, -1]
+        raise RuntimeError("scipy peer: more than 100 switches of the feedback")
 
     return brentq(theta1, *m0_bracket, xtol=1e-12)
 

@@ -83,7 +83,7 @@ import optimistix as optx
 from jax.experimental.jet import jet
 
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
-from .._misc import as_float as _f, is_concrete as _is_concrete
+from .._misc import as_float as _f, is_concrete as _is_concrete, map_batches
 from .._results import RESULTS, raise_if_failed
 from .homeostasis import (
     _DP_A,
@@ -787,6 +787,19 @@ class Homeostasis2DMap(eqx.Module):
     g: Float[Array, "nk nr num"]
 
 
+@functools.partial(jax.jit, static_argnames=("rtol", "atol", "homotopy_steps"))
+def _map_solve(kk, rr, rest, grid, *, rtol, atol, homotopy_steps):
+    # One compiled program per grid shape and options: the parameters are arguments, so a
+    # second map (other k, rho, kappa, ...) reuses it.
+    def point(k, rho):
+        params = (k, rho) + rest
+        return _solve(params, _f(0.0), jnp.zeros(1), grid, _f(5e-4), depth_mode=False, order=4,
+                      rtol=rtol, atol=atol, max_steps=20000, v_tol=1e-6,
+                      newton=(1e-10, 1e-11, 40), homotopy_steps=homotopy_steps)
+
+    return map_batches(point, kk, rr)
+
+
 def homeostasis2d_map(
     k_values: Float[ArrayLike, " nk"],
     rho_values: Float[ArrayLike, " nr"],
@@ -819,13 +832,8 @@ def homeostasis2d_map(
     grid = jnp.linspace(0.0, 1.0, int(num))
     rest = tuple(_f(p) for p in (mu, n_star, n0, sigma_w, bending_stiffness, kappa, sigma_kappa))
 
-    def point(k, rho):
-        params = (k, rho) + rest
-        return _solve(params, _f(0.0), jnp.zeros(1), grid, _f(5e-4), depth_mode=False, order=4,
-                      rtol=float(rtol), atol=float(atol), max_steps=20000, v_tol=1e-6,
-                      newton=(1e-10, 1e-11, 40), homotopy_steps=int(homotopy_steps))
-
-    sols = jax.jit(jax.vmap(point))(kk, rr)
+    sols = _map_solve(kk, rr, rest, grid, rtol=float(rtol), atol=float(atol),
+                      homotopy_steps=int(homotopy_steps))
     g = sols.g
     ok = sols.successful
     gmax = jnp.max(g, axis=-1)

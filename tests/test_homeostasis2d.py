@@ -242,6 +242,15 @@ def test_cli_buckled(tmp_path, capsys):
         main(argv + ["--bending-stiffness", "0"])
 
 
+def test_straight_failure_reports_the_1d_reason():
+    """Where the straight crypt has no homeostatic state (a stagnation point before s = 1 at
+    k = 100, rho = 50), the 2D solver says so, as the 1D solver does."""
+    one = solve_homeostasis(100.0, 50.0, MU, N_STAR, N0, throw=False)
+    two = solve(k=100.0, rho=50.0, kappa=0.0, throw=False)
+    assert one.result == RESULTS.stagnation_point
+    assert two.result == RESULTS.stagnation_point and not bool(two.successful)
+
+
 def test_grid_derivatives_are_refused():
     with pytest.raises(ValueError, match="grid"):
         jax.jvp(lambda s0: solve(s0=s0).depth, (5e-4,), (1.0,))

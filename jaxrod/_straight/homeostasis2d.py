@@ -404,6 +404,10 @@ def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_step
         u_start = jnp.zeros_like(u0) if not depth_mode else u0.at[1].set(0.0)
         u0, _ = jax.lax.scan(step, jax.lax.stop_gradient(u_start), fracs)
     u, converged = _newton(params, depth, u0, depth_mode, opts, newton)
+    # A Newton run that went non-finite (its residual is NaN wherever the integration stops
+    # early) is reported from its starting point, so the result says why the integration
+    # stopped (e.g. a stagnation point: no homeostatic state) rather than "non-finite state".
+    u = jnp.where(jnp.all(jnp.isfinite(u)), u, u0)
     args = (params, depth, depth_mode, opts)
     jac = jax.jacfwd(_residual)(u, args)
     det = jnp.linalg.det(jac) if depth_mode else jac[0, 0]

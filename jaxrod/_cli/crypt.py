@@ -11,13 +11,11 @@ shapes with their reflections about `x = 0` and `x = 1` (`crypt.png`), an animat
 """
 
 import argparse
-import contextlib
 import json
 import os
-import sys
 
 from .args import integer, number as _number, save_figure, write_json
-from .grow import GROWTHS, SLOUGHINGS, _model, _report, add_contact_arguments
+from .grow import GROWTHS, SLOUGHINGS, _report, add_contact_arguments, simulate
 
 __all__ = ["add_parser", "run"]
 
@@ -153,24 +151,9 @@ def run(ns: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    import jaxrod as jr
-
-    try:
-        model = _model(ns)
-    except ValueError as err:
-        raise SystemExit(f"jaxrod crypt: error: {err}") from None
-    t0 = 0.01
-    saves = jnp.linspace(ns.t / ns.saves, ns.t, ns.saves)
-    print(f"jaxrod crypt: k = {ns.k:g}, rho = {ns.rho:g}, q = {ns.q}, contact = {ns.contact}, "
-          f"{ns.growth} growth, to t = {ns.t:g} (the first run compiles, a few minutes)...",
-          file=sys.stderr)
-    with contextlib.redirect_stdout(sys.stderr):
-        try:
-            res = jr.grow(model, jnp.asarray(ns.t, jnp.float64), saves, t0=t0, rtol=ns.rtol,
-                          atol=1e-2 * ns.rtol, progress="stderr", throw=True)
-        except jr.MorphogenesisError as err:
-            print(f"jaxrod crypt: {err}", file=sys.stderr)
-            res = err.result
+    banner = (f"k = {ns.k:g}, rho = {ns.rho:g}, q = {ns.q}, contact = {ns.contact}, "
+              f"{ns.growth} growth, to t = {ns.t:g} (the first run compiles, a few minutes)...")
+    model, res = simulate(ns, "crypt", jnp.linspace(ns.t / ns.saves, ns.t, ns.saves), banner)
     report = crypt_report(_report(ns, res, model))
     if ns.out is not None:
         _plots(ns, report)

@@ -243,11 +243,13 @@ def _plots(ns, report):
     plt.close(fig)
 
 
-def run(ns: argparse.Namespace) -> int:
-    """Run `jaxrod grow` with parsed arguments `ns`; returns the exit status."""
-    import jax
+T0 = 0.01  # the runs start just after t = 0 (the first buckled state is built there)
 
-    jax.config.update("jax_enable_x64", True)
+
+def simulate(ns: argparse.Namespace, command: str, saves, banner: str | None):
+    """`(model, result)` of the run `ns` asks for (`jaxrod grow` / `jaxrod crypt`): the model
+    from the options (a bad option exits with `jaxrod <command>: error: ...`), grown with
+    progress on stderr; a run that fails mid-way keeps the trajectory it computed."""
     import jax.numpy as jnp
 
     import jaxrod as jr
@@ -255,19 +257,29 @@ def run(ns: argparse.Namespace) -> int:
     try:
         model = _model(ns)
     except ValueError as err:
-        raise SystemExit(f"jaxrod grow: error: {err}") from None
-    t0 = 0.01
-    saves = jnp.linspace(t0, ns.t, ns.saves)
-    if not ns.json:
-        print(f"jaxrod grow: {ns.foundation} foundation, {ns.growth} growth, to t = {ns.t:g} "
-              "(the first run compiles, ~1-2 min)...", file=sys.stderr)
+        raise SystemExit(f"jaxrod {command}: error: {err}") from None
+    if banner is not None:
+        print(f"jaxrod {command}: {banner}", file=sys.stderr)
     with contextlib.redirect_stdout(sys.stderr):
         try:
-            res = jr.grow(model, jnp.asarray(ns.t, jnp.float64), saves, t0=t0, rtol=ns.rtol,
+            res = jr.grow(model, jnp.asarray(ns.t, jnp.float64), saves, t0=T0, rtol=ns.rtol,
                           atol=1e-2 * ns.rtol, progress="stderr", throw=True)
         except jr.MorphogenesisError as err:
-            print(f"jaxrod grow: {err}", file=sys.stderr)
+            print(f"jaxrod {command}: {err}", file=sys.stderr)
             res = err.result
+    return model, res
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run `jaxrod grow` with parsed arguments `ns`; returns the exit status."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    banner = None if ns.json else (f"{ns.foundation} foundation, {ns.growth} growth, to "
+                                   f"t = {ns.t:g} (the first run compiles, ~1-2 min)...")
+    model, res = simulate(ns, "grow", jnp.linspace(T0, ns.t, ns.saves), banner)
     report = _report(ns, res, model)
     if ns.out is not None:
         _plots(ns, report)

@@ -127,9 +127,12 @@ def test_prescribed_depth_solves_for_the_curvature(bent):
 
 
 def test_derivatives_match_finite_differences():
-    """Forward (`jax.jvp`) and reverse (`jax.grad`) derivatives in (k, kappa, n0) through the
-    implicit base moment, against central differences. Both use one compiled Jacobian (the
-    tangent rule `J @ dtheta`, which is what lets `jax.grad` through the integrator's loop)."""
+    """Forward- and reverse-mode (`jax.grad`) derivatives in (k, kappa, n0) through the
+    implicit base moment, against central differences. Both run the one tangent rule
+    `J @ dtheta` (which is what lets `jax.grad` through the integrator's loop). The forward
+    derivative is taken with `jax.linearize`, which runs that rule exactly as `jax.jvp` does
+    but compiles the same programs as `jax.grad` (a `jax.jvp` beside it would compile the
+    Jacobian a second time: JAX's partial evaluation re-lowers a jitted call under `grad`)."""
 
     def outputs(x):
         k, kappa, n0 = x
@@ -138,7 +141,8 @@ def test_derivatives_match_finite_differences():
 
     x = jnp.array([200.0, 0.5, -0.55])
     direction = jnp.array([10.0, 0.3, 0.004])
-    _, jvp = jax.jvp(outputs, (x,), (direction,))
+    _, tangent = jax.linearize(outputs, x)
+    jvp = tangent(direction)
     h = 1e-4
     fd = (outputs(x + h * direction) - outputs(x - h * direction)) / (2 * h)
     np.testing.assert_allclose(jvp, fd, rtol=2e-5, atol=1e-8)

@@ -83,7 +83,14 @@ def switch_branch(
     # higher-order terms move it slightly off `a`).
     sol = solve_for_growth(rod, guess.values[i, Y], guess, at=normal.mode.mesh[i], solver=solver)
     growth = float(sol.parameters[0])
-    fixed = solve_bvp(rod.with_growth(jnp.asarray(growth)), solver, Guess(sol.mesh, sol.values))
+    # Re-solved at that growth on the mode's own mesh, not on `solve_for_growth`'s mesh split at
+    # the peak: that mesh is not symmetric about the middle of the rod, so on it the discrete
+    # problem lacks the rod's reflection symmetry, its symmetry-breaking branch points are
+    # unfolded into near-crossings and sharp turns (which the continuation can only step over
+    # while the unfolding is small), and the "symmetric" branch drifts off symmetry.
+    mesh = normal.mode.mesh
+    fixed = solve_bvp(rod.with_growth(jnp.asarray(growth)), solver,
+                      Guess(mesh, sol.evaluate(mesh)))
     return fixed, growth
 
 

@@ -17,6 +17,7 @@ from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
 from .._geometry import self_intersection
+from .._interpolation import hermite_evaluate
 from .._results import RESULTS
 
 _DEBUG = False
@@ -38,6 +39,15 @@ class ArclengthProblem(AbstractBVP):
     Newton system block-banded: the same solver and factorisation as every other jaxrod solve.
     Its Jacobian is Keller's bordered matrix `[[F_z, F_lam], [dz^T, dlam]]`, regular at folds
     and singular at branch points. `check` runs the wrapped model's own parameter checks.
+
+    `z0_derivatives` (optional) are the node derivatives of the base point (its
+    [`jaxrod.Solution`][]`.derivatives`): `z0(u)` between nodes is then its cubic Hermite
+    interpolant, the collocation's own, so that the base point satisfies the condition with
+    `step = 0` exactly. Interpolated linearly instead (without them), `z0` misses the base
+    point's collocation cubic by `h^2 z''/8` at the collocation midpoints: the hyperplane is
+    shifted along the branch by a fixed amount, which on strongly deformed states (large
+    `z''`, e.g. the Chapter 2 rod past `gamma ~ 7`) reaches 1e-3 and blocks every step shorter
+    than that.
     """
 
     model: AbstractBVP
@@ -48,6 +58,7 @@ class ArclengthProblem(AbstractBVP):
     dz: jax.Array
     dlam: jax.Array
     step: jax.Array
+    z0_derivatives: jax.Array | None = None
 
     def bind(self, lam):
         """The wrapped model with the continued parameter set to `lam`."""
@@ -56,7 +67,10 @@ class ArclengthProblem(AbstractBVP):
     def vector_field(self, u, z, q, args):
         n = self.z0.shape[1]
         f = self.bind(q[0]).vector_field(u, z[:n], q[1:], args)
-        z0 = _interp_rows(self.mesh, self.z0, u)
+        if self.z0_derivatives is None:
+            z0 = _interp_rows(self.mesh, self.z0, u)
+        else:
+            z0 = hermite_evaluate(self.mesh, self.z0, self.z0_derivatives, u)
         dz = _interp_rows(self.mesh, self.dz, u)
         return jnp.concatenate([f, jnp.stack([jnp.dot(dz, z[:n] - z0)])])
 
@@ -238,9 +252,9 @@ def _f64(x):
     return np.asarray(x, dtype=np.float64)
 
 
-def _problem(model, where, mesh, z, lam, dz, dlam, ds):
+def _problem(model, where, mesh, z, lam, dz, dlam, ds, fz):
     return ArclengthProblem(
-        model, where, _f64(mesh), _f64(z), _f64(lam), _f64(dz), _f64(dlam), _f64(ds),
+        model, where, _f64(mesh), _f64(z), _f64(lam), _f64(dz), _f64(dlam), _f64(ds), _f64(fz),
     )
 
 
@@ -257,11 +271,12 @@ class _Trial:
         self.s = s
         self.out = out
         host = jax.device_get((out.point.values, out.sol.parameters, out.dz, out.dlam,
-                               out.sign_det, out.log_abs_det, out.ok))
+                               out.sign_det, out.log_abs_det, out.ok, out.point.derivatives))
         self.z, params, self.dz = host[0], host[1], host[2]
         self.lam = float(params[0])
         self.dlam, self.sign, self.logdet = float(host[3]), float(host[4]), float(host[5])
         self.ok = bool(host[6])
+        self.f = host[7]
 
 
 class _At:
@@ -503,6 +518,7 @@ def continue_branch(
     params, amps, sols, tangents = [lam], [measure(start)], [start], [(dz, dlam)]
     special = []
     z = np.asarray(start.values)
+    fz = np.asarray(start.derivatives)
     reason = f"reached max_points = {max_points}"
     result = RESULTS.max_points
     ds = step
@@ -510,10 +526,11 @@ def continue_branch(
     jumps, jumped, last_ds = 0, False, None
     cos_max = np.cos(max_angle)
 
-    def evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn):
+    def evaluate_from(z_base, f_base, lam_base, dz_base, dlam_base, guess_fn):
         def evaluate(s):
             gz, glam = guess_fn(s)
-            problem = _problem(model, where, jmesh, z_base, lam_base, dz_base, dlam_base, s)
+            problem = _problem(model, where, jmesh, z_base, lam_base, dz_base, dlam_base, s,
+                               f_base)
             return _Trial(s, _correct(problem, _guess(mesh, gz, glam, q, n), solver, args), n)
         return evaluate
 
@@ -542,7 +559,7 @@ def continue_branch(
 
     while len(params) < max_points:
         pred_z, pred_lam = z + ds * dz, lam + ds * dlam
-        problem = _problem(model, where, jmesh, z, lam, dz, dlam, ds)
+        problem = _problem(model, where, jmesh, z, lam, dz, dlam, ds, fz)
         new = _Trial(ds, _correct(problem, _guess(mesh, pred_z, pred_lam, q, n), solver, args), n)
         reject = not new.ok
         if not reject:
@@ -620,7 +637,7 @@ def continue_branch(
                 return (h00 * z_base + h10 * m0[0] + h01 * z_new + h11 * m1[0],
                         h00 * lam_base + h10 * m0[1] + h01 * lam_new + h11 * m1[1])
 
-            evaluate = evaluate_from(z_base, lam_base, dz_base, dlam_base, guess_fn)
+            evaluate = evaluate_from(z_base, fz, lam_base, dz_base, dlam_base, guess_fn)
             base = _Known(z, lam, dz, dlam, last_sign, last_logdet)
             found = []
             if fold:
@@ -639,7 +656,7 @@ def continue_branch(
                     record(kind, None, index, located[1], located[2])
         last_sign, last_logdet = new.sign, new.logdet
         jumps, jumped, last_ds = 0, False, ds
-        z, lam, dz, dlam = new.z, new.lam, next_z, next_l
+        z, fz, lam, dz, dlam = new.z, new.f, new.lam, next_z, next_l
         params.append(lam)
         amps.append(measure(point))
         sols.append(point)
@@ -723,7 +740,8 @@ def switch_at_branch_point(
     z = np.asarray(sol.values)
     tz, tl = np.asarray(point.tangent_values), float(point.tangent_parameter)
     at = eqx.tree_at(where, model, _f64(lam))
-    problem = _problem(at, where, jmesh, z, lam, tz, tl, 0.0)
+    fz = np.asarray(sol.derivatives)
+    problem = _problem(at, where, jmesh, z, lam, tz, tl, 0.0, fz)
     base = _correct(problem, _guess(mesh, z, lam, q, n), solver, args)
     rng = np.random.default_rng(0)
     m = n + 2 + q.shape[0]
@@ -737,7 +755,7 @@ def switch_at_branch_point(
     scale = np.sqrt(_norm2(mesh, phi_z, phi_l))
     phi_z, phi_l = phi_z / scale, phi_l / scale
     a = direction * float(amplitude)
-    problem = _problem(at, where, jmesh, z, lam, phi_z, phi_l, a)
+    problem = _problem(at, where, jmesh, z, lam, phi_z, phi_l, a, fz)
     out = _correct(problem, _guess(mesh, z + a * phi_z, lam + a * phi_l, q, n), solver, args)
     if not bool(out.sol.successful):
         raise RuntimeError(

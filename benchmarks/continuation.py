@@ -18,19 +18,19 @@ and the batched pitchfork phase diagram.
 Fig. 2.1(b): the Chapter 2 extensible rod (MODEL.md section 1; k = 0.15, L0 = 20), state
 z = (x, y, theta, n_x, n_y, m) on u = S0 / L0 in [0, 1], clamped at both ends.
 
-1. jaxrod branch (`branch_seconds`). The primary buckled branch traced from gamma* up to
-   max|y| = 3: the critical growth and mode from `numerical_critical_growth` (200 intervals, its
-   default mesh; computed once, outside the timing), a start point at deflection 0.05 at the
-   mode's peak from `solve_for_growth` (then re-solved at its growth with `solve_bvp` to drop the
-   growth unknown, as `jaxrod buckle --branch` does), then `continue_branch` in the growth with
-   `step = 0.05`, `max_step = 0.5` (the fastest of the settings tried in development that stops
-   closest to max|y| = 3: max_step 0.25 needs 18 points, a first step of 0.1 or 0.2 overshoots to
-   max|y| = 3.1) and `max_measure = 3`. The branch stops at the first point past max|y| = 3. The
-   timed part is start point + continuation; warm means a first identical run (compilation) is
-   done and not timed; median over repeats. The measure (`max_deflection`, the exact maximum of
-   the Hermite interpolant) is passed `eqx.filter_jit`-ed: run eagerly it costs ~0.25 s per point
-   (op-by-op dispatch of its Newton refinement), more than the continuation itself, so that
-   variant is timed once too and reported as `branch_seconds_eager_measure`.
+1. jaxrod branch (`branch_seconds`). The primary buckled branch traced from gamma* up to max|y| =
+   3: the critical growth and mode from `numerical_critical_growth` (200 intervals, its default
+   mesh; computed once, outside the timing), a start point at deflection 0.05 at the mode's peak
+   from `solve_for_growth` (then re-solved at its growth with `solve_bvp` on the mode's mesh to
+   drop the growth unknown, as `jaxrod buckle --branch` does), then `continue_branch` in the
+   growth with `step = 0.05`, `max_step = 0.5` (the fastest of the settings tried in development
+   that stops closest to max|y| = 3: max_step 0.25 needs 18 points, a first step of 0.1 or 0.2
+   overshoots to max|y| = 3.1) and `max_measure = 3`. The branch stops at the first point past
+   max|y| = 3. The timed part is start point + continuation; warm means a first identical run
+   (compilation) is done and not timed; median over repeats. The measure (`max_deflection`, the
+   exact maximum of the Hermite interpolant) is passed `eqx.filter_jit`-ed: run eagerly it costs
+   ~0.25 s per point (op-by-op dispatch of its Newton refinement), more than the continuation
+   itself, so that variant is timed once too and reported as `branch_seconds_eager_measure`.
 
 2. scipy branch (`scipy_branch_seconds`). The same ODE written in numpy on S0 in [0, L0]
    (vectorised over nodes, analytic `fun_jac` and `bc_jac`, scipy's fastest configuration),
@@ -120,7 +120,9 @@ def jaxrod_branch(rod, critical, at, amax, measure_fn=measure):
     start = jaxrod.solve_for_growth(rod, amp, critical.guess(amp), at=jnp.asarray(at),
                                     solver=solver)
     start_rod = rod.with_growth(start.parameters[0])
-    start = jaxrod.solve_bvp(start_rod, solver, jaxrod.Guess(start.mesh, start.values))
+    # On the mode's (uniform, symmetric) mesh, as `switch_branch` does.
+    mesh = critical.mode.mesh
+    start = jaxrod.solve_bvp(start_rod, solver, jaxrod.Guess(mesh, start.evaluate(mesh)))
     branch = jaxrod.continue_branch(
         start_rod, growth_of, start, step=STEP, max_step=MAX_STEP, max_points=400,
         bounds=(1.0, 10 * float(critical.growth)), measure=measure_fn, max_measure=amax,

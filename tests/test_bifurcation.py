@@ -220,6 +220,54 @@ def test_k0625_snake_keeps_every_fold_to_first_contact(diagrams):
     assert np.max(np.abs(np.diff(branch.parameter))) < 0.5
 
 
+# The k = 0.625 primary branch without the contact stop, to max|y| = 3: its 23 folds as traced
+# on 400 intervals (the 200-interval trace gives the same folds and branch points, 53 special
+# points in the same order, its folds within 4.7e-4 of these: mesh-converged, so real).
+K0625_FOLDS_400 = [
+    4.313301, 5.742689, 5.190222, 7.752238, 5.034272, 7.927769, 6.566501, 6.575614, 6.462479,
+    7.395344, 6.461966, 8.019455, 7.989394, 10.310970, 7.731947, 9.102346, 7.114069, 8.054365,
+    6.418587, 10.009676, 9.165308, 12.728313, 6.599114,
+]
+
+
+@pytest.fixture(scope="module")
+def snake(critical_growth, normal_forms):
+    """The k = 0.625 primary branch (+1) with the self-contact stop off, without stability."""
+    rod = rod_of(0.625)
+    return jaxrod.bifurcation_diagram(
+        rod, critical=critical_growth(0.625), normal=normal_forms(0.625), directions=(1,),
+        stability=False, stop_on_self_contact=False).branches[1]
+
+
+@pytest.mark.slow
+def test_k0625_snake_keeps_every_fold_to_max_amplitude_3(snake, diagrams):
+    branch = snake
+    # Issue 13: it used to collapse at gamma 7.7475 (200 intervals) / 7.6377 (400).
+    assert branch.reason.startswith("measure exceeded"), branch.reason
+    assert branch.amplitude[-1] > 3.0 and np.all(branch.amplitude[:-1] <= 3.0)
+    # Every fold, in order.
+    np.testing.assert_allclose(branch.folds, K0625_FOLDS_400, atol=1e-3, rtol=0)
+    assert list(branch.fold_index) == sorted(branch.fold_index)
+    # Between folds the growth is monotone and it turns at each one: nothing skipped.
+    edges = [0, *branch.fold_index.tolist(), len(branch.parameter)]
+    for j, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        d = np.diff(branch.parameter[a:b])
+        assert np.all(np.sign(d) == (-1) ** (j + 1)), j
+    # It stays on the primary branch: the mode is odd about the middle of the rod
+    # (y(1 - u) = -y(u)), the mesh symmetric, and every point keeps that symmetry, which the
+    # secondary branches through its 30 branch points break.
+    mesh = branch.mesh
+    np.testing.assert_allclose(mesh, 1 - mesh[::-1], atol=1e-15)
+    y = branch.values[:, :, 1]
+    assert np.max(np.abs(y + y[:, ::-1])) < 1e-8
+    assert len(branch.branch_points) == 30
+    # With the contact stop, the same trace up to the first contact (the same points).
+    stopped = diagrams[0.625][2].branches[1]
+    n = len(stopped.parameter)
+    np.testing.assert_allclose(branch.parameter[:n], stopped.parameter, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(branch.folds[:3], stopped.folds, atol=1e-12, rtol=0)
+
+
 def _consistent_counts(diagram):
     branch = diagram.branches[1]
     counts = diagram.unstable_modes[1]

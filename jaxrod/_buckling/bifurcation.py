@@ -216,7 +216,7 @@ def bifurcation_diagram(
     switch_amplitude: float = 0.05,
     step: float = 0.05,
     max_step: float = 0.25,
-    max_points: int = 400,
+    max_points: int = 2500,
     stability: bool = True,
     stability_intervals: int = 80,
     stability_refinements: int = 2,
@@ -236,8 +236,10 @@ def bifurcation_diagram(
     4. pseudo-arclength continuation ([`jaxrod.continue_branch`][]) in the growth, first in
        the direction of growing amplitude (towards `gamma > gamma*` when supercritical, below it
        when subcritical), until `max|y| >= max_amplitude`, the rod touches itself
-       (`stop_on_self_contact`), the step collapses, or `max_points`; folds and secondary
-       branch points are located (reported on the branch, not followed);
+       (`stop_on_self_contact`), the step collapses, or `max_points` (the default 2500 leaves
+       room for snaking branches: at k = 0.625, L0 = 20 without the contact stop, the primary
+       branch turns at 23 folds and takes ~1800 points to reach max|y| = 3); folds and
+       secondary branch points are located (reported on the branch, not followed);
     5. the dynamic stability test ([`jaxrod.dynamic_stability`][], thesis Appendix A.4) at
        every point (for a rod without imperfection the mirror branch, which has the same
        spectrum, reuses the marks). The number of unstable modes can change only where the

@@ -6,7 +6,7 @@ import json
 import os
 import sys
 
-from .args import number
+from .args import integer, number
 
 __all__ = ["add_parser", "run"]
 
@@ -46,6 +46,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="amplitude bound for --branch (default 3)")
     buckle.add_argument("--no-contact-stop", action="store_true",
                         help="with --branch, do not stop where the rod first touches itself")
+    buckle.add_argument("--max-points", type=integer("--max-points", 2, 100000), default=2500,
+                        help="with --branch, at most this many continuation points (default "
+                             "2500; k = 0.625 without the contact stop needs ~1800 to reach "
+                             "max|y| = 3)")
     buckle.add_argument("--out", default=None, help="directory for the PNG and JSON")
     buckle.add_argument("--json", action="store_true", help="print one JSON object")
     buckle.set_defaults(func=run)
@@ -166,7 +170,8 @@ def _branch(ns, report, critical):
     log("normal form, branch switching and continuation of the primary branch...")
     diagram = jaxrod.bifurcation_diagram(
         rod, critical=critical, directions=(ns.direction,), max_amplitude=ns.amax,
-        stop_on_self_contact=not ns.no_contact_stop, progress=not ns.json,
+        stop_on_self_contact=not ns.no_contact_stop, max_points=ns.max_points,
+        progress=not ns.json,
     )
     d = ns.direction
     branch, stable = diagram.branches[d], diagram.stable[d]

@@ -173,9 +173,10 @@ def _stability_diagram(diagrams, subcritical_diagram, k):
 def test_k01_fold_crossed_inside_a_step_is_located(diagrams):
     rod, critical, diagram = diagrams[0.1]
     branch = diagram.branches[1]
-    # Issue 13: the fold is at 2.6410524 (converged), 2.6410530 on 200 intervals; the old
-    # secant test reported 2.638839.
-    assert abs(branch.folds[0] - 2.6410530) < 1e-7
+    # Issue 13: the fold is at 2.6410524 (converged), 2.6410528 on 200 intervals (the mode's
+    # uniform mesh; 2.6410530 on the mesh split at the mode's peak that the branch used to
+    # start from); the old secant test reported 2.638839.
+    assert abs(branch.folds[0] - 2.6410528) < 1e-7
     assert abs(branch.folds[0] - 2.6410524) < 1e-6
     # Located, not sampled: a trace with five times smaller steps locates the same folds and
     # branch points to 1e-8, in the same order.

@@ -312,11 +312,17 @@ def _illinois(evaluate, lo, hi, value, done, max_iter=40):
     flo, fhi = value(lo), value(hi)
     side = 0
     for _ in range(max_iter):
-        if flo == 0 or fhi == 0 or done(lo, hi, flo, fhi):
+        # `done` sees the trials' own values: the Illinois-halved ones only steer the secant
+        # (tested on them, a bracket end that kept its side a few times looked converged).
+        if flo == 0 or fhi == 0 or done(lo, hi, value(lo), value(hi)):
             break
         s = _secant(lo, hi, flo, fhi)
         trial = evaluate(s)
         if not trial.ok:
+            if _DEBUG:
+                print(f"    locate s={s:.12g} failed: steps {int(trial.out.sol.num_steps)} "
+                      f"residual {float(trial.out.sol.residual_norm):.3e} "
+                      f"result {trial.out.sol.result}", file=sys.stderr)
             s = 0.5 * (lo.s + hi.s)
             trial = evaluate(s)
             if not trial.ok:

@@ -10,14 +10,29 @@ import scipy.special
 import jaxrod
 
 
-class Bratu(jaxrod.AbstractBVP):
+class TwoPoint(jaxrod.AbstractBVP):
+    """`y'' + lam (a exp(y) + b sin(y)) = 0`, `y(0) = y(1) = 0`: Bratu's problem for `(a, b) =
+    (1, 0)`, the pendulum's for `(0, 1)`. One class with array fields, so that both share one
+    pytree structure and so one compiled corrector (the zero terms vanish exactly)."""
+
     lam: jax.Array
+    a: jax.Array
+    b: jax.Array
 
     def vector_field(self, u, z, q, args):
-        return jnp.stack([z[1], -self.lam * jnp.exp(z[0])])
+        return jnp.stack([z[1], -self.lam * (self.a * jnp.exp(z[0]) + self.b * jnp.sin(z[0]))])
 
     def boundary_residual(self, za, zb, q, args):
         return jnp.stack([za[0], zb[0]])
+
+
+def Bratu(lam):
+    """Bratu's problem `y'' + lam exp(y) = 0`, `y(0) = y(1) = 0`."""
+    return TwoPoint(jnp.asarray(lam, float), jnp.asarray(1.0), jnp.asarray(0.0))
+
+
+def _lam(model):
+    return model.lam
 
 
 def _bratu_fold():
@@ -35,7 +50,7 @@ def branch():
     mesh = jnp.linspace(0.0, 1.0, 65)
     start = jaxrod.solve_bvp(model, jaxrod.LobattoIIIA(), jaxrod.Guess(mesh, jnp.zeros((65, 2))))
     return model, jaxrod.continue_branch(
-        model, lambda b: b.lam, start, step=0.2, max_step=0.5, bounds=(0.5, 4.0),
+        model, _lam, start, step=0.2, max_step=0.5, bounds=(0.5, 4.0),
         max_points=60, measure=lambda s: float(jnp.max(s.values[:, 0])),
     )
 
@@ -70,7 +85,7 @@ def test_branch_points_solve_the_problem(branch):
 def test_bad_steps_rejected(branch):
     model, br = branch
     with pytest.raises(ValueError, match="step"):
-        jaxrod.continue_branch(model, lambda b: b.lam, br.solutions[0], step=-1.0)
+        jaxrod.continue_branch(model, _lam, br.solutions[0], step=-1.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,8 +99,9 @@ def test_fold_is_located_whatever_the_step(branch):
     # discretisation error (O(h^4) at 64 intervals).
     model, coarse = branch
     fine = jaxrod.continue_branch(
-        model, lambda b: b.lam, coarse.solutions[0], step=0.02, max_step=0.02,
+        model, _lam, coarse.solutions[0], step=0.02, max_step=0.02,
         bounds=(0.5, 4.0), max_points=400, measure=lambda s: float(jnp.max(s.values[:, 0])),
+        max_measure=1.3,  # just past the fold (max y = 1.187 there): 202 points, not 400
     )
     assert len(fine.folds) == 1 and len(coarse.folds) == 1
     assert abs(fine.folds[0] - coarse.folds[0]) < 1e-9
@@ -97,22 +113,11 @@ def test_fold_is_located_whatever_the_step(branch):
     assert coarse.amplitude[i - 1] < fold.amplitude < coarse.amplitude[i]
 
 
-class Pendulum(jaxrod.AbstractBVP):
+def Pendulum(lam):
     """`y'' + lam sin(y) = 0`, `y(0) = y(1) = 0`: the flat state `y = 0` has branch points at
     `lam = (j pi)^2`; the buckled branch through the first has `sqrt(lam) = 2 K(m)`, `m =
     sin^2(max|y| / 2)` (the elastica)."""
-
-    lam: jax.Array
-
-    def vector_field(self, u, z, q, args):
-        return jnp.stack([z[1], -self.lam * jnp.sin(z[0])])
-
-    def boundary_residual(self, za, zb, q, args):
-        return jnp.stack([za[0], zb[0]])
-
-
-def _lam(model):
-    return model.lam
+    return TwoPoint(jnp.asarray(lam, float), jnp.asarray(0.0), jnp.asarray(1.0))
 
 
 def _amp(sol):

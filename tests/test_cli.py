@@ -41,7 +41,8 @@ def test_cli_turns_the_compilation_cache_on(monkeypatch, capsys):
     assert default_cache_dir() == "/somewhere"
 
 
-@pytest.mark.parametrize("argv", [["--k", "-1"], ["--L0", "0"], ["--gamma", "nan"]])
+@pytest.mark.parametrize("argv", [["--k", "-1"], ["--L0", "0"], ["--gamma", "nan"],
+                                  ["--max-points", "1"]])
 def test_bad_arguments_exit_with_message(argv, capsys):
     with pytest.raises(SystemExit) as err:
         main(["buckle", *argv])

@@ -52,7 +52,9 @@ def switch_branch(
     0.05; [`jaxrod.NormalForm.predict`][]: `z0 + a phi + a^2 w2 + a^3 w3` at
     `gamma* + gamma2 a^2`) is corrected with the deflection at the mode's peak held fixed and
     the growth free ([`jaxrod.solve_for_growth`][]), so the corrector can neither fall back onto
-    the flat state nor jump to the mirror branch; the point is then re-solved at that growth.
+    the flat state nor jump to the mirror branch; the point is then re-solved at that growth on
+    the mode's mesh (uniform: symmetric about the middle of the rod, so that the discrete rod
+    keeps the reflection symmetry of (2.9)-(2.13) and a symmetric branch stays symmetric).
     `direction = +1` is the branch with a positive deflection at the mode's peak, `-1` its mirror
     image (`y -> -y`).
 

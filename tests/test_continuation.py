@@ -202,3 +202,22 @@ def test_points_have_derivatives_of_their_own_vector_field(branch):
         f = jax.vmap(lambda u, z, lam=lam: Bratu(jnp.asarray(lam)).vector_field(
             u, z, None, None))(sol.mesh, sol.values)
         np.testing.assert_allclose(sol.derivatives, f, rtol=1e-12, atol=1e-12)
+
+
+def test_step_shorter_than_the_discretisation_error_is_taken(branch):
+    # The arclength hyperplane passes through the base point itself (its collocation cubic is
+    # interpolated, not the chord between nodes, which misses it by h^2 z''/8 at the midpoints:
+    # more than this 1e-7 step here, 2e-3 on the k = 0.625 rod at gamma 7.75, where it
+    # collapsed the step). So a step far below the discretisation error lands where it is
+    # aimed, on either side of the fold.
+    model, br = branch
+    for j in (3, int(br.fold_index[0]) + 2):
+        lam, sol = float(br.parameter[j]), br.solutions[j]
+        short = jaxrod.continue_branch(
+            Bratu(lam), _lam, sol, tangent=br.tangents[j], step=1e-7, max_step=1e-7,
+            min_step=1e-8, max_points=3, measure=lambda s: float(jnp.max(s.values[:, 0])))
+        assert short.reason.startswith("reached max_points"), short.reason
+        dz, dlam = np.diff(short.values, axis=0), np.diff(short.parameter)
+        steps = np.sqrt(np.trapezoid(np.sum(dz**2, axis=2), np.asarray(sol.mesh), axis=1)
+                        + dlam**2)
+        np.testing.assert_allclose(steps, 1e-7, rtol=1e-3)

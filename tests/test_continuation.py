@@ -10,14 +10,29 @@ import scipy.special
 import jaxrod
 
 
-class Bratu(jaxrod.AbstractBVP):
+class TwoPoint(jaxrod.AbstractBVP):
+    """`y'' + lam (a exp(y) + b sin(y)) = 0`, `y(0) = y(1) = 0`: Bratu's problem for `(a, b) =
+    (1, 0)`, the pendulum's for `(0, 1)`. One class with array fields, so that both share one
+    pytree structure and so one compiled corrector (the zero terms vanish exactly)."""
+
     lam: jax.Array
+    a: jax.Array
+    b: jax.Array
 
     def vector_field(self, u, z, q, args):
-        return jnp.stack([z[1], -self.lam * jnp.exp(z[0])])
+        return jnp.stack([z[1], -self.lam * (self.a * jnp.exp(z[0]) + self.b * jnp.sin(z[0]))])
 
     def boundary_residual(self, za, zb, q, args):
         return jnp.stack([za[0], zb[0]])
+
+
+def Bratu(lam):
+    """Bratu's problem `y'' + lam exp(y) = 0`, `y(0) = y(1) = 0`."""
+    return TwoPoint(jnp.asarray(lam, float), jnp.asarray(1.0), jnp.asarray(0.0))
+
+
+def _lam(model):
+    return model.lam
 
 
 def _bratu_fold():
@@ -35,7 +50,7 @@ def branch():
     mesh = jnp.linspace(0.0, 1.0, 65)
     start = jaxrod.solve_bvp(model, jaxrod.LobattoIIIA(), jaxrod.Guess(mesh, jnp.zeros((65, 2))))
     return model, jaxrod.continue_branch(
-        model, lambda b: b.lam, start, step=0.2, max_step=0.5, bounds=(0.5, 4.0),
+        model, _lam, start, step=0.2, max_step=0.5, bounds=(0.5, 4.0),
         max_points=60, measure=lambda s: float(jnp.max(s.values[:, 0])),
     )
 
@@ -70,7 +85,7 @@ def test_branch_points_solve_the_problem(branch):
 def test_bad_steps_rejected(branch):
     model, br = branch
     with pytest.raises(ValueError, match="step"):
-        jaxrod.continue_branch(model, lambda b: b.lam, br.solutions[0], step=-1.0)
+        jaxrod.continue_branch(model, _lam, br.solutions[0], step=-1.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,8 +99,9 @@ def test_fold_is_located_whatever_the_step(branch):
     # discretisation error (O(h^4) at 64 intervals).
     model, coarse = branch
     fine = jaxrod.continue_branch(
-        model, lambda b: b.lam, coarse.solutions[0], step=0.02, max_step=0.02,
+        model, _lam, coarse.solutions[0], step=0.02, max_step=0.02,
         bounds=(0.5, 4.0), max_points=400, measure=lambda s: float(jnp.max(s.values[:, 0])),
+        max_measure=1.3,  # just past the fold (max y = 1.187 there): 202 points, not 400
     )
     assert len(fine.folds) == 1 and len(coarse.folds) == 1
     assert abs(fine.folds[0] - coarse.folds[0]) < 1e-9
@@ -97,22 +113,11 @@ def test_fold_is_located_whatever_the_step(branch):
     assert coarse.amplitude[i - 1] < fold.amplitude < coarse.amplitude[i]
 
 
-class Pendulum(jaxrod.AbstractBVP):
+def Pendulum(lam):
     """`y'' + lam sin(y) = 0`, `y(0) = y(1) = 0`: the flat state `y = 0` has branch points at
     `lam = (j pi)^2`; the buckled branch through the first has `sqrt(lam) = 2 K(m)`, `m =
     sin^2(max|y| / 2)` (the elastica)."""
-
-    lam: jax.Array
-
-    def vector_field(self, u, z, q, args):
-        return jnp.stack([z[1], -self.lam * jnp.sin(z[0])])
-
-    def boundary_residual(self, za, zb, q, args):
-        return jnp.stack([za[0], zb[0]])
-
-
-def _lam(model):
-    return model.lam
+    return TwoPoint(jnp.asarray(lam, float), jnp.asarray(0.0), jnp.asarray(1.0))
 
 
 def _amp(sol):
@@ -197,3 +202,22 @@ def test_points_have_derivatives_of_their_own_vector_field(branch):
         f = jax.vmap(lambda u, z, lam=lam: Bratu(jnp.asarray(lam)).vector_field(
             u, z, None, None))(sol.mesh, sol.values)
         np.testing.assert_allclose(sol.derivatives, f, rtol=1e-12, atol=1e-12)
+
+
+def test_step_shorter_than_the_discretisation_error_is_taken(branch):
+    # The arclength hyperplane passes through the base point itself (its collocation cubic is
+    # interpolated, not the chord between nodes, which misses it by h^2 z''/8 at the midpoints:
+    # more than this 1e-7 step here, 2e-3 on the k = 0.625 rod at gamma 7.75, where it
+    # collapsed the step). So a step far below the discretisation error lands where it is
+    # aimed, on either side of the fold.
+    model, br = branch
+    for j in (3, int(br.fold_index[0]) + 2):
+        lam, sol = float(br.parameter[j]), br.solutions[j]
+        short = jaxrod.continue_branch(
+            Bratu(lam), _lam, sol, tangent=br.tangents[j], step=1e-7, max_step=1e-7,
+            min_step=1e-8, max_points=3, measure=lambda s: float(jnp.max(s.values[:, 0])))
+        assert short.reason.startswith("reached max_points"), short.reason
+        dz, dlam = np.diff(short.values, axis=0), np.diff(short.parameter)
+        steps = np.sqrt(np.trapezoid(np.sum(dz**2, axis=2), np.asarray(sol.mesh), axis=1)
+                        + dlam**2)
+        np.testing.assert_allclose(steps, 1e-7, rtol=1e-3)

@@ -52,7 +52,9 @@ def switch_branch(
     0.05; [`jaxrod.NormalForm.predict`][]: `z0 + a phi + a^2 w2 + a^3 w3` at
     `gamma* + gamma2 a^2`) is corrected with the deflection at the mode's peak held fixed and
     the growth free ([`jaxrod.solve_for_growth`][]), so the corrector can neither fall back onto
-    the flat state nor jump to the mirror branch; the point is then re-solved at that growth.
+    the flat state nor jump to the mirror branch; the point is then re-solved at that growth on
+    the mode's mesh (uniform: symmetric about the middle of the rod, so that the discrete rod
+    keeps the reflection symmetry of (2.9)-(2.13) and a symmetric branch stays symmetric).
     `direction = +1` is the branch with a positive deflection at the mode's peak, `-1` its mirror
     image (`y -> -y`).
 
@@ -83,7 +85,14 @@ def switch_branch(
     # higher-order terms move it slightly off `a`).
     sol = solve_for_growth(rod, guess.values[i, Y], guess, at=normal.mode.mesh[i], solver=solver)
     growth = float(sol.parameters[0])
-    fixed = solve_bvp(rod.with_growth(jnp.asarray(growth)), solver, Guess(sol.mesh, sol.values))
+    # Re-solved at that growth on the mode's own mesh, not on `solve_for_growth`'s mesh split at
+    # the peak: that mesh is not symmetric about the middle of the rod, so on it the discrete
+    # problem lacks the rod's reflection symmetry, its symmetry-breaking branch points are
+    # unfolded into near-crossings and sharp turns (which the continuation can only step over
+    # while the unfolding is small), and the "symmetric" branch drifts off symmetry.
+    mesh = normal.mode.mesh
+    fixed = solve_bvp(rod.with_growth(jnp.asarray(growth)), solver,
+                      Guess(mesh, sol.evaluate(mesh)))
     return fixed, growth
 
 
@@ -209,7 +218,7 @@ def bifurcation_diagram(
     switch_amplitude: float = 0.05,
     step: float = 0.05,
     max_step: float = 0.25,
-    max_points: int = 400,
+    max_points: int = 2500,
     stability: bool = True,
     stability_intervals: int = 80,
     stability_refinements: int = 2,
@@ -229,8 +238,10 @@ def bifurcation_diagram(
     4. pseudo-arclength continuation ([`jaxrod.continue_branch`][]) in the growth, first in
        the direction of growing amplitude (towards `gamma > gamma*` when supercritical, below it
        when subcritical), until `max|y| >= max_amplitude`, the rod touches itself
-       (`stop_on_self_contact`), the step collapses, or `max_points`; folds and secondary
-       branch points are located (reported on the branch, not followed);
+       (`stop_on_self_contact`), the step collapses, or `max_points` (the default 2500 leaves
+       room for snaking branches: at k = 0.625, L0 = 20 without the contact stop, the primary
+       branch turns at 23 folds and takes ~1800 points to reach max|y| = 3); folds and
+       secondary branch points are located (reported on the branch, not followed);
     5. the dynamic stability test ([`jaxrod.dynamic_stability`][], thesis Appendix A.4) at
        every point (for a rod without imperfection the mirror branch, which has the same
        spectrum, reuses the marks). The number of unstable modes can change only where the

@@ -21,7 +21,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .._buckling.rod import AbstractPlanarRod
 from .._bvp._solver.collocation import LobattoIIIA
@@ -338,6 +337,8 @@ def fit_profile(problem: FitProblem, theta0, start: Solution, *, method: str = "
                 break
         theta, sol, jumps = state.theta, state.sol, int(state.jumps)
     else:
+        import optax  # only the Adam fit needs it: not imported with jaxrod
+
         opt = optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
         # optax's step count is int32 (bias correction `decay ** count`): allow the promotion
         # even under `jax_numpy_dtype_promotion = "strict"`.

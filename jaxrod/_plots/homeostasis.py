@@ -4,9 +4,12 @@ Uses the non-interactive `Agg` canvas (`matplotlib.figure.Figure`, no pyplot sta
 functions are safe in scripts, tests and the CLI.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 import numpy as np
-from matplotlib.figure import Figure
 
 from .._custom_types import ArrayLike, Float
 from .._straight.homeostasis import (
@@ -17,6 +20,10 @@ from .._straight.homeostasis import (
     sloughing_boundary,
     solve_homeostasis,
 )
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with jaxrod
+    from matplotlib.figure import Figure
+
 
 __all__ = [
     "plot_homeostasis_contours",
@@ -39,6 +46,8 @@ def plot_homeostasis_map(result: HomeostasisMap) -> Figure:
     (triangles), no homeostatic solution (stagnation or failure, crosses); dashed line: the
     analytic boundary `k_c(rho)` of (4.61).
     """
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(6.0, 4.5))
     ax = fig.add_subplot()
     kk, rr = np.meshgrid(np.asarray(result.k), np.asarray(result.rho), indexing="ij")
@@ -90,6 +99,8 @@ def plot_homeostasis_profiles(
     )
     ks, rs = np.broadcast_arrays(ks, rs)
     vary_k = np.ptp(ks) > 0 or np.ptp(rs) == 0
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(11.0, 3.6))
     axes = fig.subplots(1, 3)
     for kk, rr in zip(ks, rs, strict=True):
@@ -115,6 +126,8 @@ def plot_homeostasis_profiles(
 def plot_homeostasis_contours(result: HomeostasisMap) -> Figure:
     """Fig. 4.16: contours of `n(1)` and `|v(1)|` over `(k, rho)`, with the analytic boundary
     (4.61) dotted; blank where there is no homeostatic solution."""
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(10.0, 4.0))
     axes = fig.subplots(1, 2)
     k, rho = np.asarray(result.k), np.asarray(result.rho)
@@ -156,6 +169,8 @@ def plot_material_points(
     lmu = np.asarray(sloughing_boundary(result, t))
     s = np.asarray(result.s)
     s0_grid = np.asarray(material_label(result, t))
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(10.0, 4.0))
     ax1, ax2 = fig.subplots(1, 2)
     tt = np.asarray(t)

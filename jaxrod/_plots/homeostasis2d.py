@@ -1,10 +1,17 @@
 """Matplotlib figures for the homeostasis of the bent half crypt (thesis Appendix C); each
 function returns the Figure (`matplotlib.figure.Figure`, no pyplot state)."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.figure import Figure
 
 from .._straight.homeostasis2d import Homeostasis2DBranch, Homeostasis2DMap, Homeostasis2DSolution
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with jaxrod
+    from matplotlib.figure import Figure
+
 
 __all__ = ["plot_homeostasis2d", "plot_homeostasis2d_branch", "plot_homeostasis2d_map"]
 
@@ -14,6 +21,8 @@ def plot_homeostasis2d(sol: Homeostasis2DSolution,
     """Four panels: the crypt (the half crypt and its mirror image, base at the centre), the
     growth profile `g(s)`, the axial stress `n3(s)` and the flow velocity `v(s)`, each beside
     the straight homeostatic state `straight` when given (Section 4.4, Figs. 4.14-4.15)."""
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(10, 7), layout="constrained")
     ax = fig.subplots(2, 2)
     x, y = np.asarray(sol.x), np.asarray(sol.y)
@@ -43,6 +52,8 @@ def plot_homeostasis2d_branch(branch: Homeostasis2DBranch, every: int = 1) -> Fi
     `s_gmax` of the growth maximum and `g''(0)` sign against the depth."""
     sols = branch.solutions
     n = branch.values.shape[0]
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(12, 3.8), layout="constrained")
     ax = fig.subplots(1, 3)
     cmap = __import__("matplotlib").colormaps["viridis"]
@@ -69,6 +80,8 @@ def plot_homeostasis2d_map(result: Homeostasis2DMap) -> Figure:
     """Fig. 4.13 for the bent crypt: bimodal (squares) / not (triangles) / failed (crosses)
     over `(k, rho)`, with the 1D boundary (4.61) (dashed) and the curvature-corrected
     prediction (filled where `k > k_c` at the solution's base curvature)."""
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(6, 4.5), layout="constrained")
     ax = fig.subplots()
     k, rho = np.asarray(result.k), np.asarray(result.rho)

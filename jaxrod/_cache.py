@@ -1,13 +1,17 @@
 """JAX's persistent compilation cache for jaxrod's entry points.
 
 Compilation is user time: jaxrod's compiled programs hold no host callbacks, so JAX can store
-them on disk and a second process reuses them. The command line, the benchmarks, the notebooks
+them on disk and a second process reuses them; `cached_jit` stores the traced programs of
+jaxrod's drivers as well (`jax.export`), so that a second process does not trace them again. The command line, the benchmarks, the notebooks
 and the test session call [`jaxrod.internal.enable_compilation_cache`][] at start-up.
 """
 
 import os
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 ENV_VAR = "JAXROD_CACHE_DIR"
 NO_CACHE_VAR = "JAXROD_NO_CACHE"
@@ -37,7 +41,9 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
       or `JAXROD_NO_CACHE=1` disables it).
 
     Every program is cached, however quick its compilation (`jax_persistent_cache_min_*` set to
-    0), so that the many small programs of a continuation run are reused too.
+    0), so that the many small programs of a continuation run are reused too. jaxrod's drivers
+    (those written with `cached_jit`) also store their traced programs in `<path>/programs`, so
+    that a later process skips tracing them as well as compiling them.
     """
     path = default_cache_dir() if path is None else path
     if path is None:
@@ -46,4 +52,300 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    _programs_state["dir"] = os.path.join(path, _PROGRAMS)
     return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Programs stored traced: `cached_jit`.
+# ---------------------------------------------------------------------------------------------
+#
+# JAX's persistent cache stores the *compiled* program, but every new process still traces the
+# Python function and lowers it to StableHLO before it can look the program up, and for
+# jaxrod's drivers that is most of a warm process's time (tracing the Newton solver, its
+# Jacobian and the model's vector field: ~1 s per driver). `cached_jit` stores the traced and
+# lowered program itself (`jax.export`), keyed by the function, the exact static arguments and
+# the array shapes, and replays it in later processes without running the Python function.
+
+_PROGRAMS = "programs"
+_programs_state: dict = {"dir": None, "env": None}
+
+
+class _Leaf:
+    """An array argument or result in the key or the stored output structure: its shape and
+    dtype (results: only its position)."""
+
+    __slots__ = ("shape", "dtype", "weak")
+
+    def __init__(self, shape=(), dtype="", weak=False):
+        self.shape, self.dtype, self.weak = tuple(shape), str(dtype), bool(weak)
+
+    def __reduce__(self):
+        return (_Leaf, (self.shape, self.dtype, self.weak))
+
+
+def _environment_key() -> bytes:
+    """Everything besides the arguments that the traced program depends on: jaxrod's source
+    (every file of the package), the versions of JAX and the libraries jaxrod traces through,
+    the backend, the devices, whether the native kernel is used, and the JAX options that change
+    tracing."""
+    if _programs_state["env"] is None:
+        import hashlib
+        import importlib.metadata as md
+
+        from ._bvp import _native
+
+        digest = hashlib.sha256()
+        root = os.path.dirname(os.path.abspath(__file__))
+        for folder, dirs, files in sorted(os.walk(root)):
+            dirs.sort()
+            for name in sorted(files):
+                if name.endswith((".py", ".cc")):
+                    path = os.path.join(folder, name)
+                    digest.update(os.path.relpath(path, root).encode())
+                    with open(path, "rb") as f:
+                        digest.update(f.read())
+        versions = []
+        for dist in ("jax", "jaxlib", "equinox", "lineax", "optimistix", "diffrax", "jaxtyping"):
+            try:
+                versions.append((dist, md.version(dist)))
+            except md.PackageNotFoundError:
+                versions.append((dist, None))
+        config = tuple(
+            (name, str(getattr(jax.config, name, None)))
+            for name in (
+                "jax_enable_x64",
+                "jax_numpy_dtype_promotion",
+                "jax_default_matmul_precision",
+                "jax_enable_checks",
+                "jax_debug_nans",
+                "jax_debug_infs",
+                "jax_disable_jit",
+            )
+        )
+        devices = jax.devices()
+        digest.update(
+            repr(
+                (versions, config, jax.default_backend(), len(devices), devices[0].device_kind,
+                 _native.available(), os.environ.get("JAXROD_NATIVE", ""))
+            ).encode()
+        )
+        _programs_state["env"] = digest.digest()
+    return _programs_state["env"]
+
+
+def _skeleton(tree, traced_ok=False):
+    """`tree` with every array leaf replaced by its `_Leaf` (shape, dtype, weak type), and the
+    array leaves; `None` if some leaf is traced (then `cached_jit` just jits)."""
+    leaves = []
+
+    def leaf(x):
+        if isinstance(x, jax.core.Tracer) and not traced_ok:
+            raise _Traced
+        if isinstance(x, (jax.Array, np.ndarray, np.generic)):
+            x = jnp.asarray(x) if not isinstance(x, jax.Array) else x
+            leaves.append(x)
+            return _Leaf(x.shape, x.dtype, getattr(x, "weak_type", False))
+        return x
+
+    try:
+        return jax.tree_util.tree_map(leaf, tree), leaves
+    except _Traced:
+        return None, None
+
+
+class _Traced(Exception):
+    pass
+
+
+# Functions and classes are pickled by name, so a key may only name code whose source is part
+# of the key (jaxrod's) or fixed by a version in it; anything else (a user's vector field or
+# model class) makes the call a plain jit.
+_KNOWN_MODULES = (
+    "jaxrod", "equinox", "jax", "jaxlib", "numpy", "lineax", "optimistix", "diffrax",
+    "jaxtyping", "ml_dtypes", "builtins", "functools", "operator", "_operator", "copyreg",
+    "collections", "enum", "typing", "dataclasses", "abc",
+)
+
+
+def _known(obj) -> bool:
+    module = getattr(obj, "__module__", None) or ""
+    return module.split(".")[0] in _KNOWN_MODULES
+
+
+def _key_bytes(tree) -> bytes:
+    """A pickle of `tree` that names only known code (`ValueError` otherwise)."""
+    import io
+    import pickle
+    import types
+
+    class KeyPickler(pickle.Pickler):
+        def reducer_override(self, obj):
+            code = (type, types.FunctionType, types.BuiltinFunctionType, types.MethodType)
+            if isinstance(obj, code) and not _known(obj):
+                raise ValueError(f"{obj!r} is not jaxrod's")
+            if isinstance(obj, types.FunctionType) and obj.__name__ == "<lambda>":
+                raise ValueError("a lambda has no stable name")
+            return NotImplemented
+
+    buffer = io.BytesIO()
+    KeyPickler(buffer, protocol=4).dump(tree)
+    return buffer.getvalue()
+
+
+def _serialisable() -> bool:
+    """Whether `jax.export` can serialise here (it needs the `flatbuffers` package)."""
+    if "serialisable" not in _programs_state:
+        try:
+            import flatbuffers  # noqa: F401
+
+            _programs_state["serialisable"] = True
+        except ImportError:
+            _programs_state["serialisable"] = False
+    return _programs_state["serialisable"]
+
+
+class _Program:
+    """One stored program: the exported function of the flat array arguments, and the structure
+    of its output with `_Leaf`s where the arrays go."""
+
+    def __init__(self, exported, out_skeleton, name):
+        def run(*arrays):
+            return exported.call(*arrays)
+
+        # The replay is named for the function (profiles, the compilation cache's file names).
+        run.__name__ = run.__qualname__ = f"stored_{name}"
+        self.call = jax.jit(run)
+        self.out_skeleton = out_skeleton
+        flat, self.out_treedef = jax.tree_util.tree_flatten(out_skeleton)
+        self.out_flat = flat
+        self.out_slots = [i for i, x in enumerate(flat) if isinstance(x, _Leaf)]
+
+    def __call__(self, leaves):
+        flat = list(self.out_flat)
+        for i, x in zip(self.out_slots, self.call(*leaves) or ()):  # no array results: None
+            flat[i] = x
+        return jax.tree_util.tree_unflatten(self.out_treedef, flat)
+
+
+def _export(jitted, skeleton, leaves):
+    """Trace `jitted` for these arguments through `jax.export`: the exported program and the
+    output skeleton."""
+    from jax import export
+
+    from ._bvp import _native
+
+    box = {}
+
+    def flat(*arrays):
+        it = iter(arrays)
+        args, kwargs = jax.tree_util.tree_map(
+            lambda x: next(it) if isinstance(x, _Leaf) else x, skeleton
+        )
+        out = jitted(*args, **kwargs)
+        out_skeleton, out_leaves = _skeleton(out, traced_ok=True)
+        box["out"] = out_skeleton
+        return out_leaves
+
+    flat.__name__ = flat.__qualname__ = getattr(jitted, "__name__", "fn")
+    checks = [export.DisabledSafetyCheck.custom_call(t) for t in _native.TARGETS]
+    specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type) for x in leaves]
+    exported = export.export(jax.jit(flat), disabled_checks=checks)(*specs)
+    return exported, box["out"]
+
+
+def cached_jit(fn):
+    """`equinox.filter_jit(fn)`, whose traced program is also stored on disk for later processes.
+
+    With the compilation cache on ([`jaxrod.internal.enable_compilation_cache`][]), a call with
+    concrete arguments looks its program up in `<cache>/programs`, keyed by the function, its
+    static (non-array) arguments, the array shapes and dtypes, jaxrod's source and the versions
+    of JAX and the libraries it traces through. A stored program runs without tracing `fn`
+    (with the compiled program from JAX's cache it runs without compiling too); a new one is
+    traced once by `jax.export` and stored. Calls with traced arguments (inside `jit`, `vmap`,
+    `grad`), static arguments that cannot be pickled, several devices, or a function that
+    cannot be exported, are plain `equinox.filter_jit` calls. Results are the same arrays either
+    way (the stored program is the one `fn` traces to).
+    """
+    import functools
+    import hashlib
+    import pickle
+    import tempfile
+
+    jitted = eqx.filter_jit(fn)
+    programs: dict = {}
+    name = f"{fn.__module__}.{fn.__qualname__}"
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        folder = _programs_state["dir"]
+        if folder is None or not _serialisable() or jax.device_count() != 1:
+            return jitted(*args, **kwargs)
+        flat, treedef = jax.tree_util.tree_flatten((args, kwargs))
+        spec, leaves = [], []
+        for x in flat:
+            if isinstance(x, jax.core.Tracer):
+                return jitted(*args, **kwargs)
+            if isinstance(x, (np.ndarray, np.generic)):
+                x = jnp.asarray(x)
+            if isinstance(x, jax.Array):
+                leaves.append(x)
+                spec.append((_Leaf, x.shape, x.dtype, x.weak_type))
+            else:
+                spec.append((type(x), x))
+        # This process's programs, by structure and static values (as `filter_jit` keys them).
+        fast = (treedef, tuple(spec))
+        try:
+            program = seen.get(fast)
+        except TypeError:  # an unhashable static value
+            fast, program = None, None
+        if program is None:
+            program = _program_for(args, kwargs)
+            if fast is not None:
+                seen[fast] = program
+        if program is False:
+            return jitted(*args, **kwargs)
+        return program(leaves)
+
+    def _program_for(args, kwargs):
+        skeleton, leaves = _skeleton((args, kwargs))
+        try:
+            material = _key_bytes((name, skeleton))
+        except Exception:  # a static argument without a stable pickle: no stable key
+            return False
+        key = hashlib.sha256(_environment_key() + material).hexdigest()[:40]
+        if key not in programs:
+            folder = _programs_state["dir"]
+            programs[key] = _load_or_export(folder, key, jitted, skeleton, leaves, pickle, tempfile)
+        return programs[key]
+
+    seen: dict = {}
+    wrapper.jitted = jitted
+    return wrapper
+
+
+def _load_or_export(folder, key, jitted, skeleton, leaves, pickle, tempfile):
+    from jax import export
+
+    path = os.path.join(folder, key + ".jaxprog")
+    if os.path.exists(path):
+        try:
+            with open(path, "rb") as f:
+                blob, out_skeleton = pickle.load(f)
+            return _Program(export.deserialize(bytearray(blob)), out_skeleton, jitted.__name__)
+        except Exception:  # unreadable or stale: trace again and overwrite
+            pass
+    try:
+        exported, out_skeleton = _export(jitted, skeleton, leaves)
+        data = pickle.dumps((bytes(exported.serialize()), out_skeleton), protocol=4)
+    except Exception:  # not exportable (e.g. host callbacks) or no serialiser: plain jit
+        return False
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)  # atomic: a concurrent process never reads half a file
+    except OSError:
+        pass
+    return _Program(exported, out_skeleton, jitted.__name__)

@@ -23,6 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from ._cache import cached_jit
+
 __all__ = ["RESULTS", "InvalidInputError", "SolverError"]
 
 
@@ -221,7 +223,7 @@ def raise_flagged(flags, indices, messages) -> None:
         raise InvalidInputError(messages[first][int(indices[first])])
 
 
-@eqx.filter_jit
+@cached_jit
 def _check_flags(method, args):
     return traced_check_flags(method, *args)
 

@@ -130,11 +130,20 @@ _PROBE = textwrap.dedent(
     t0 = time.perf_counter()
     sol = jaxrod.solve_bvp(bratu, jaxrod.LobattoIIIA(), guess, jnp.asarray(1.0))
     jax.block_until_ready(sol)
-    print(json.dumps(dict(
+    counts = dict(
         seconds=time.perf_counter() - t0, successful=bool(sol.successful),
         hits=events.get("/jax/compilation_cache/cache_hits", 0),
         misses=events.get("/jax/compilation_cache/cache_misses", 0),
-    )))
+    )
+    # A jaxrod model (no user code in the key): its traced program is stored too.
+    traced = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, secs, fun_name=None, **kw: traced.append(fun_name)
+        if name == "/jax/core/compile/jaxpr_trace_duration" else None)
+    rod = jaxrod.ExtensibleRod(length=8.0, foundation_stiffness=0.1, growth=1.1)
+    rod_guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, 9), jnp.zeros((9, 6)))
+    rod_sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(), rod_guess)
+    print(json.dumps(dict(counts, rod_traced=traced, rod_values=rod_sol.values.tolist())))
     """
 )
 
@@ -166,6 +175,14 @@ def test_persistent_compilation_cache_hits_in_a_second_process(tmp_path):
     second = run()
     assert second["successful"]
     assert second["hits"] >= 1 and second["misses"] == 0, second
+    # The rod solve's program was stored traced by the first process (`cached_jit`) and the
+    # second replays it without tracing solve_bvp, to the same numbers.
+    assert os.listdir(cache / "programs"), "no stored program"
+    assert any(name == "_solve_bvp" for name in first["rod_traced"]), first["rod_traced"]
+    assert not any(name == "_solve_bvp" for name in second["rod_traced"]), second["rod_traced"]
+    assert "stored__solve_bvp" in second["rod_traced"]  # the replay: no solver code traced
+    assert second["rod_values"] == first["rod_values"]
+    assert np.max(np.abs(np.asarray(first["rod_values"])[:, 1])) == 0.0  # flat below gamma*
     print(f"first process {first['seconds']:.2f} s, second {second['seconds']:.2f} s")
 
 
@@ -178,3 +195,45 @@ def test_solve_inside_user_jit_with_closed_over_model():
     jitted = jax.jit(lambda g: jaxrod.solve_bvp(rod, SOLVER, g))(guess)
     assert bool(jitted.successful)
     assert float(jnp.max(jnp.abs(jitted.values - eager.values))) < 1e-12
+
+
+def test_cached_jit_stores_only_what_it_can_key(tmp_path):
+    """`cached_jit` stores a program keyed by jaxrod code and static values, replays it with
+    the same results as `equinox.filter_jit`, and leaves user code (a lambda as a static
+    argument), traced arguments and a disabled cache to plain `filter_jit`."""
+    from jaxrod._cache import _programs_state, cached_jit, enable_compilation_cache
+
+    def scale(x, factor, fn=None):
+        y = x * factor
+        return (y if fn is None else fn(y)), {"sum": jnp.sum(y), "tag": "done"}
+
+    scale.__module__ = "jaxrod._probe"  # as if defined in jaxrod (its source is in the key)
+    cached = cached_jit(scale)
+    saved = dict(_programs_state)
+    try:
+        enable_compilation_cache(str(tmp_path))
+        folder = tmp_path / "programs"
+        x = jnp.arange(3.0)
+        out = cached(x, 2.0)
+        assert len(os.listdir(folder)) == 1
+        ref = eqx.filter_jit(scale)(x, 2.0)
+        assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
+        assert all(np.array_equal(a, b) for a, b in
+                   zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(ref)))
+        assert out[1]["tag"] == "done"
+        cached(x, 3.0)  # another static value: another program
+        cached(jnp.arange(4.0), 2.0)  # another shape: another program
+        assert len(os.listdir(folder)) == 3
+        # A fresh wrapper (a new process) loads the stored program.
+        again = cached_jit(scale)(x, 2.0)
+        assert np.array_equal(again[0], out[0])
+        assert len(os.listdir(folder)) == 3
+        # User code in the key, and traced arguments: plain jit, nothing stored.
+        lam = cached(x, 2.0, lambda y: y + 1)
+        assert np.array_equal(lam[0], x * 2.0 + 1)
+        grad = jax.grad(lambda v: cached(v, 2.0)[1]["sum"])(x)
+        assert np.array_equal(grad, jnp.full(3, 2.0))
+        assert len(os.listdir(folder)) == 3
+    finally:
+        _programs_state.clear()
+        _programs_state.update(saved)

@@ -10,6 +10,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.problem import FreeParameter, InteriorSplit
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._cache import cached_jit
 from .._results import RESULTS, SolverError, check_inputs, is_traced, raise_if_failed
 from .critical import CriticalGrowth, numerical_critical_growth
 from .rod import AbstractPlanarRod, Y
@@ -60,7 +61,7 @@ def solve_for_growth(
     return sol
 
 
-@eqx.filter_jit
+@cached_jit
 def _solve_for_growth(rod, amplitude, guess, at, solver):
     problem = amplitude_problem(rod, at)
     split = problem.model
@@ -207,7 +208,7 @@ def _blend(s0, s1, w):
     return _blend_jit(s0, s1, np.asarray(w, dtype=np.float64))
 
 
-@eqx.filter_jit
+@cached_jit
 def _blend_jit(s0, s1, w):
     values = (1 - w) * s0.values + w * s1.values
     params = (1 - w) * s0.parameters + w * s1.parameters

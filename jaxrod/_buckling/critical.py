@@ -12,6 +12,7 @@ from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._cache import cached_jit
 from .._results import RESULTS, check_inputs, is_traced, raise_if
 from .rod import NX, AbstractPlanarRod, ExtensibleRod, X, Y, is_homogeneous
 
@@ -122,7 +123,7 @@ class CriticalGrowth(eqx.Module):
         return _critical_guess(self, self.peak(), jnp.asarray(amplitude, jnp.float64))
 
 
-@eqx.filter_jit
+@cached_jit
 def _critical_guess(critical, i, amplitude):
     unit = critical.mode.values / critical.mode.values[i, Y]
     return Guess(critical.flat.mesh, critical.flat.values + amplitude * unit,
@@ -220,7 +221,7 @@ def numerical_critical_growth(
     return out
 
 
-@eqx.filter_jit
+@cached_jit
 def _numerical_critical_growth(
     rod, *, num_intervals, growth_range, num_scan, scan_intervals, solver
 ):

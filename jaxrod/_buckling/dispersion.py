@@ -39,6 +39,7 @@ import jax
 import jax.lax as lax
 import jax.numpy as jnp
 
+from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Scalar, ScalarLike
 from .._results import check_inputs, is_traced
 
@@ -310,7 +311,7 @@ def _infinite_critical_growth_checks(k):
     return _check_k(k, "infinite_critical_growth", allow_zero=True)
 
 
-@eqx.filter_jit
+@cached_jit
 def _infinite_critical_growth(k, checked=True):
     k = _check_k(k, "infinite_critical_growth", allow_zero=True, checked=checked)
     return 1 + 2 * k + 2 * jnp.sqrt(k + k**2)
@@ -387,7 +388,7 @@ def _critical_growths_checks(k, length):
     return _check_k(k, where, allow_zero=False), _check_length(length, where)
 
 
-@eqx.filter_jit
+@cached_jit
 def _critical_growths(k, length, num_modes, num_scan, checked=True):
     # One message prefix for critical_growth and critical_growths, so that they share compiles.
     where = "critical_growth"
@@ -631,7 +632,7 @@ def _buckling_mode_checks(k, length, gamma):
     return k, length, gamma
 
 
-@eqx.filter_jit
+@cached_jit
 def _buckling_mode(k, length, gamma, mode_index, num_scan, num_samples, checked=True):
     where = "buckling_mode"
     k = _check_k(k, where, allow_zero=False, checked=checked)

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._bvp.solution import Solution
+from .._cache import cached_jit
 from .._custom_types import Array, Float
 from .._interpolation import hermite_cell
 from .rod import NX, NY, THETA, AbstractPlanarRod
@@ -56,7 +57,7 @@ def energies(rod: AbstractPlanarRod, sol: Solution) -> RodEnergies:
     return _energies(*_floats_as_arrays((rod, sol)))
 
 
-@eqx.filter_jit
+@cached_jit
 def _energies(rod, sol):
     length = rod.length
 
@@ -91,7 +92,7 @@ def net_axial_stress(rod: AbstractPlanarRod, sol: Solution):
     return _net_axial_stress(*_floats_as_arrays((rod, sol)))
 
 
-@eqx.filter_jit
+@cached_jit
 def _net_axial_stress(rod, sol):
 
     def n3(s0, z):
@@ -100,7 +101,7 @@ def _net_axial_stress(rod, sol):
     return jnp.abs(_simpson(rod, sol, n3) / rod.length)
 
 
-@eqx.filter_jit
+@cached_jit
 def max_abs_component(sol: Solution, index: int):
     """`max_u |z_index(u)|` of the Hermite interpolant, located to O(h^4).
 

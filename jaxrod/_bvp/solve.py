@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
+from .._cache import cached_jit
 from .._results import (
     RESULTS,
     InvalidInputError,
@@ -212,7 +213,7 @@ def _check_mesh(mesh):
         raise InvalidInputError(_MESH_MESSAGE)
 
 
-@eqx.filter_jit
+@cached_jit
 def _solve_bvp(model, solver, guess, args, *, adjoint):
     """[`jaxrod.solve_bvp`][] called with concrete values: the solve, whether the mesh is bad
     and the model's parameter checks (`traced_check_flags`), in one program without callbacks;

@@ -102,13 +102,13 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         return (~stop) & (step < max_steps)
 
     def body(carry):
-        x, state, dx_next, step, _, chord, result, nfact = carry
+        x, state, dx_next, step, _, chord, result, nfact, r, rb = carry
         need = ~chord
         state = _refactorise_where(factorise, need, x, state, dynamic)
         nfact = nfact + need.astype(nfact.dtype)
 
+        # The residual at x is carried from the line search that found x (or the start).
         def newton_direction():
-            r, rb = residual(solver, model, args, mesh, x, n)
             return lin_solve(state, -r, -rb), finite(x, r, rb)
 
         # A chord step is the simplified correction already computed at this iterate.
@@ -120,22 +120,21 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         skip = small | singular | ~finite_x
 
         def ls_cond(ls):
-            lam, accepted, _, _ = ls
+            lam, accepted = ls[:2]
             return (~accepted) & (lam > 2.0**-_MAX_HALVINGS)
 
         def ls_body(ls):
-            lam, _, _, _ = ls
+            lam = ls[0]
             xt = x + lam * dx
             rt, rbt = residual(solver, model, args, mesh, xt, n)
             dxt = lin_solve(state, -rt, -rbt)
             norm_t = _scaled_norm(dxt, x, rtol, atol)
             ok = finite(dxt) & (norm_t <= (1 - 0.5 * lam) * norm_dx + 1.0)
             # A chord step is tried once, in full; whether it is kept is decided below.
-            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt
+            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt, rt, rbt
 
-        lam, accepted, xt, dxt = lax.while_loop(
-            ls_cond, ls_body, (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx))
-        )
+        ls0 = (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx), r, rb)
+        lam, accepted, xt, dxt, rt, rbt = lax.while_loop(ls_cond, ls_body, ls0)
         norm_next = _scaled_norm(dxt, xt, rtol, atol)
         full = (~skip) & accepted & (lam == 1.0)
         contracting = finite(dxt) & (norm_next <= CHORD_CONTRACTION * norm_dx)
@@ -145,13 +144,15 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         # means the iterate has converged; apply it and stop.
         done = full & ~discard & (norm_next <= 1.0)
         xt = jnp.where(done, xt + dxt, xt)
-        x_new = jnp.where(singular | ~finite_x | discard, x, xt)
+        keep = singular | ~finite_x | discard
+        x_new = jnp.where(keep, x, xt)
+        r_new, rb_new = jnp.where(keep, r, rt), jnp.where(keep, rb, rbt)
         stop = small | done | ((singular | ~finite_x) & ~chord)
         # A chord step that fails (singular or non-finite) is retried as a Newton step.
         new_chord = full & ~done & contracting
         result = RESULTS.where(singular & ~chord, RESULTS.singular, RESULTS.successful)
         result = RESULTS.where(~finite_x & ~chord, RESULTS.nonfinite, result)
-        return x_new, state, dxt, step + 1, stop, new_chord, result, nfact
+        return x_new, state, dxt, step + 1, stop, new_chord, result, nfact, r_new, rb_new
 
     state0 = jax.eval_shape(lambda: factorise(x0, dynamic))
     state0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), state0)
@@ -164,7 +165,8 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         jnp.asarray(False),
         RESULTS.successful,
         jnp.asarray(0),
+        *residual(solver, model, args, mesh, x0, n),
     )
-    x, _, _, steps, stop, _, result, nfact = lax.while_loop(cond, body, carry)
+    x, _, _, steps, stop, _, result, nfact, _, _ = lax.while_loop(cond, body, carry)
     result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
     return jax.lax.stop_gradient(x), steps, result, nfact

@@ -2,8 +2,9 @@
 
 Compilation is user time: jaxrod's compiled programs hold no host callbacks, so JAX can store
 them on disk and a second process reuses them; `cached_jit` stores the traced programs of
-jaxrod's drivers as well (`jax.export`), so that a second process does not trace them again. The command line, the benchmarks, the notebooks
-and the test session call [`jaxrod.internal.enable_compilation_cache`][] at start-up.
+jaxrod's drivers as well (`jax.export`), so that a second process does not trace them again.
+The command line, the benchmarks, the notebooks and the test session call
+[`jaxrod.internal.enable_compilation_cache`][] at start-up.
 """
 
 import os
@@ -15,6 +16,7 @@ import numpy as np
 
 ENV_VAR = "JAXROD_CACHE_DIR"
 NO_CACHE_VAR = "JAXROD_NO_CACHE"
+NO_PROGRAMS_VAR = "JAXROD_NO_STORED_PROGRAMS"
 _OFF = ("", "0", "off", "none", "false")
 
 
@@ -43,7 +45,8 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     Every program is cached, however quick its compilation (`jax_persistent_cache_min_*` set to
     0), so that the many small programs of a continuation run are reused too. jaxrod's drivers
     (those written with `cached_jit`) also store their traced programs in `<path>/programs`, so
-    that a later process skips tracing them as well as compiling them.
+    that a later process skips tracing them as well as compiling them
+    (`JAXROD_NO_STORED_PROGRAMS=1` keeps only the compilation cache).
     """
     path = default_cache_dir() if path is None else path
     if path is None:
@@ -52,7 +55,8 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    _programs_state["dir"] = os.path.join(path, _PROGRAMS)
+    off = os.environ.get(NO_PROGRAMS_VAR, "").strip().lower() not in _OFF
+    _programs_state["dir"] = None if off else os.path.join(path, _PROGRAMS)
     return path
 
 

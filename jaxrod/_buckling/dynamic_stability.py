@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._bvp.solution import Solution
+from .._cache import cached_jit
 from .rod import NX, NY, AbstractPlanarRod, X, Y
 
 
@@ -72,7 +73,7 @@ def dynamic_stability(
     )
 
 
-@eqx.filter_jit
+@cached_jit
 def _linearisation(rod, sol, um):
     """`df/dz` and the local growth at the midpoints `um`, and the boundary Jacobians (one
     compiled program, not op-by-op dispatch: this runs at every point of a branch)."""

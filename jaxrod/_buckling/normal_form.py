@@ -34,6 +34,7 @@ from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
+from .._cache import cached_jit
 from .._custom_types import ScalarLike
 from .._misc import map_batches
 from .._results import RESULTS, InvalidInputError, is_traced, raise_if
@@ -323,7 +324,7 @@ def _check_rod(rod, where):
         )
 
 
-@eqx.filter_jit
+@cached_jit
 def _normal_form(rod, critical, solver):
     growth = critical.growth
     mesh = critical.mode.mesh

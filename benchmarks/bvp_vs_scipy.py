@@ -40,8 +40,9 @@ computations except parameters, constants, tuples and bitcasts is one thunk; a f
 custom call, e.g. one native factorisation of the whole system, is one), with the Newton loop's
 body weighted by the number of steps taken, nested loops (the line search) by one trip and
 conditionals by their larger branch. With `--cli`, also the wall time of a second process's
-first `jaxrod buckle --gamma 2.4` (the first process fills the cache) and of
-`jaxrod buckle --branch`.
+first `jaxrod buckle --gamma 2.4` (the first process fills the cache: compiled programs, and the
+traced programs of jaxrod's drivers, so that the second process neither traces nor compiles
+them) and of `jaxrod buckle --branch`.
 
 Run: `python benchmarks/bvp_vs_scipy.py [--quick] [--profile] [--cli]`. `--profile` adds a
 breakdown of one jaxrod Newton step (residual, Jacobian blocks, block factorisation, block solve)

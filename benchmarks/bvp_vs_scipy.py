@@ -30,7 +30,9 @@ may be shared: interleaving exposes both to the same load). Batched throughput: 
 foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the batched function), all from
 the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches`: tiles of 16
 lanes, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
-(`vmap_solves_per_s`); solves/s = batch / median warm time.
+(`vmap_solves_per_s`); solves/s = batch / median warm time. The same batch is also run in a
+fresh process with one XLA CPU device per core (`--xla_force_host_platform_device_count`),
+by tile size (`batched_solves_per_s_all_cpu_devices_by_tile`).
 
 Compilation. `compile_seconds`: the first `solve_bvp` call (trace + compile + solve) in a fresh
 Python process with an empty persistent compilation cache; `cached_compile_seconds`: the same in a
@@ -200,6 +202,50 @@ sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(), guess, throw=False)
 jax.block_until_ready(sol.values)
 print(json.dumps({{"first_call_s": time.perf_counter() - t0}}))
 """
+
+
+_DEVICES_BATCH = """
+import json, os, sys, time
+import jax, jax.numpy as jnp, numpy as np
+import jaxrod
+from jaxrod.internal import enable_compilation_cache, map_batches
+enable_compilation_cache(sys.argv[1])
+values = jnp.asarray(np.load(sys.argv[2]))
+batch, repeats = int(sys.argv[3]), int(sys.argv[4])
+mesh = jnp.linspace(0.0, 1.0, values.shape[0])
+solver = jaxrod.LobattoIIIA()
+
+def one(k):
+    rod = jaxrod.ExtensibleRod(length={length}, foundation_stiffness=k, growth={growth})
+    return jaxrod.solve_bvp(rod, solver, jaxrod.Guess(mesh, values), throw=False)
+
+ks = jnp.linspace(0.14, 0.16, batch)
+out = {{"devices": jax.device_count()}}
+for tile in (1, 4, 16):
+    fn = jax.jit(lambda ks, tile=tile: map_batches(one, ks, batch_size=tile))
+    sols = jax.block_until_ready(fn(ks))
+    assert bool(np.all(np.asarray(sols.successful)))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(ks))
+        times.append(time.perf_counter() - t0)
+    out[str(tile)] = batch / float(np.median(times))
+print(json.dumps(out))
+"""
+
+
+def devices_throughput(cache_dir, values_path, batch, repeats, devices):
+    """solves/s by tile size in a fresh process with `devices` CPU devices (XLA's
+    `--xla_force_host_platform_device_count`; `map_batches` gives each device a share)."""
+    code = _DEVICES_BATCH.format(length=LENGTH, growth=GROWTH)
+    flags = os.environ.get("XLA_FLAGS", "")
+    env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={devices}")
+    out = subprocess.run(
+        [sys.executable, "-c", code, cache_dir, values_path, str(batch), str(repeats)],
+        capture_output=True, text=True, check=True, env=env,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def first_solve_seconds(cache_dir, values_path):
@@ -467,6 +513,9 @@ def main():
         cache_dir = os.path.join(tmp, "cache")
         compile_s = first_solve_seconds(cache_dir, values_path)
         cached_compile_s = first_solve_seconds(cache_dir, values_path)
+        # All CPU cores as devices (one share of the batch each), by tile size.
+        multi = devices_throughput(cache_dir, values_path, batch, batch_repeats,
+                                   os.cpu_count() or 1)
     # The model is an argument (traced), as in any jitted caller: solve_bvp skips its eager
     # parameter checks then.
     hlo = jitted.lower(rod, guess).compile().as_text()
@@ -512,6 +561,8 @@ def main():
           f"[target <= {TARGET_COMPILE_S:g} s: "
           f"{'met' if compile_s <= TARGET_COMPILE_S else 'NOT met'}], {cached_compile_s:.2f} s "
           f"with the first process's cache; {launches} XLA:CPU thunks per warm solve")
+    print(f"batched over {multi['devices']} CPU devices (fresh process), solves/s by tile: "
+          + ", ".join(f"{k}: {v:.0f}" for k, v in multi.items() if k != "devices"))
     for key, value in cli_times.items():
         print(f"jaxrod buckle: {key} = {value:.1f} s")
 
@@ -556,6 +607,7 @@ def main():
         "compile_seconds": compile_s,
         "cached_compile_seconds": cached_compile_s,
         "launches_per_solve": launches,
+        "batched_solves_per_s_all_cpu_devices_by_tile": multi,
         **cli_times,
         "targets": {
             "speedup_vs_scipy >= 10": bool(speedup >= TARGET_SPEEDUP),

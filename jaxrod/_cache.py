@@ -197,6 +197,12 @@ def _key_bytes(tree) -> bytes:
     return buffer.getvalue()
 
 
+def _debugging() -> bool:
+    """Whether JAX runs in a debugging mode (no jit, NaN/inf checks): then plain jit calls."""
+    config = jax.config
+    return bool(config.jax_disable_jit or config.jax_debug_nans or config.jax_debug_infs)
+
+
 def _serialisable() -> bool:
     """Whether `jax.export` can serialise here (it needs the `flatbuffers` package)."""
     if "serialisable" not in _programs_state:
@@ -283,7 +289,7 @@ def cached_jit(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         folder = _programs_state["dir"]
-        if folder is None or not _serialisable() or jax.device_count() != 1:
+        if folder is None or _debugging() or not _serialisable() or jax.device_count() != 1:
             return jitted(*args, **kwargs)
         flat, treedef = jax.tree_util.tree_flatten((args, kwargs))
         spec, leaves = [], []

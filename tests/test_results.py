@@ -233,6 +233,8 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
         assert np.array_equal(lam[0], x * 2.0 + 1)
         grad = jax.grad(lambda v: cached(v, 2.0)[1]["sum"])(x)
         assert np.array_equal(grad, jnp.full(3, 2.0))
+        with jax.debug_nans(True):  # a debugging mode: plain jit
+            assert np.array_equal(cached(x, 5.0)[0], x * 5.0)
         assert len(os.listdir(folder)) == 3
     finally:
         _programs_state.clear()

@@ -97,7 +97,7 @@ def _environment_key() -> bytes:
         import hashlib
         import importlib.metadata as md
 
-        from ._bvp import _native
+        from ._bvp._native import available as native_available
 
         digest = hashlib.sha256()
         root = os.path.dirname(os.path.abspath(__file__))
@@ -131,7 +131,7 @@ def _environment_key() -> bytes:
         digest.update(
             repr(
                 (versions, config, jax.default_backend(), len(devices), devices[0].device_kind,
-                 _native.available(), os.environ.get("JAXROD_NATIVE", ""))
+                 native_available(), os.environ.get("JAXROD_NATIVE", ""))
             ).encode()
         )
         _programs_state["env"] = digest.digest()
@@ -243,7 +243,7 @@ def _export(jitted, skeleton, leaves):
     output skeleton."""
     from jax import export
 
-    from ._bvp import _native
+    from ._bvp._native import TARGETS as native_targets
 
     box = {}
 
@@ -258,7 +258,7 @@ def _export(jitted, skeleton, leaves):
         return out_leaves
 
     flat.__name__ = flat.__qualname__ = getattr(jitted, "__name__", "fn")
-    checks = [export.DisabledSafetyCheck.custom_call(t) for t in _native.TARGETS]
+    checks = [export.DisabledSafetyCheck.custom_call(t) for t in native_targets]
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type) for x in leaves]
     exported = export.export(jax.jit(flat), disabled_checks=checks)(*specs)
     return exported, box["out"]

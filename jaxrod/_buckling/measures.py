@@ -143,7 +143,7 @@ def max_deflection(sol: Solution):
     return max_abs_component(sol, 1)
 
 
-@eqx.filter_jit
+@cached_jit
 def shape(sol: Solution, num: int = 400):
     """The centreline `(x, y)` sampled at `num` equally spaced `u` (for plotting)."""
     u = jnp.linspace(0.0, 1.0, num)

@@ -11,6 +11,7 @@ from ._custom_types import Array, Float
 
 __all__ = [
     "cumulative_integral",
+    "grid_slopes",
     "hermite_basis",
     "hermite_cell",
     "hermite_derivative_basis",
@@ -88,10 +89,28 @@ def nonuniform_slopes(x, y):
     return jnp.concatenate([d[:1], inner, d[-1:]])
 
 
+def grid_slopes(grid, flat):
+    """Node slopes of node values `flat` (leading axis: nodes) on any increasing `grid`: the
+    slopes of the three-point quadratics (second order everywhere, one-sided at the ends). On
+    a uniform grid these are [`uniform_slopes`][jaxrod._interpolation.uniform_slopes]
+    (central differences inside)."""
+    shape = (-1,) + (1,) * (flat.ndim - 1)
+    h = jnp.reshape(jnp.diff(grid), shape)
+    d = jnp.diff(flat, axis=0) / h
+    h0, h1, d0, d1 = h[:-1], h[1:], d[:-1], d[1:]
+    inner = (h1 * d0 + h0 * d1) / (h0 + h1)
+    c_first = (d[1] - d[0]) / (h[0] + h[1])
+    first = d[0] - c_first * h[0]
+    c_last = (d[-1] - d[-2]) / (h[-2] + h[-1])
+    last = d[-2] + c_last * (h[-2] + 2 * h[-1])
+    return jnp.concatenate([first[None], inner, last[None]], axis=0)
+
+
 def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points ..."]):
-    """C^1 interpolation of `values` on the uniform `grid` at `x`: the cubic Hermite
-    interpolant with finite-difference slopes (second order at the ends), third-order
-    accurate.
+    """C^1 interpolation of `values` on the (uniform or graded) `grid` at `x`: the cubic
+    Hermite interpolant with finite-difference slopes
+    ([`grid_slopes`][jaxrod._interpolation.grid_slopes], second order at the ends),
+    third-order accurate.
 
     Linear interpolation would put kinks in the mechanics wherever a collocation point of a
     moving (sloughing) domain crosses a grid point, and the adaptive time stepper would
@@ -100,16 +119,22 @@ def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points
     flat = values.reshape(values.shape[0], -1)
     if flat.shape[1] == 0:
         return jnp.zeros(jnp.shape(x) + values.shape[1:], values.dtype)
-    slopes = uniform_slopes(flat, grid[1] - grid[0])
+    slopes = grid_slopes(grid, flat)
     out = hermite_evaluate(grid, flat, slopes, x)
     return out.reshape(jnp.shape(x) + values.shape[1:])
 
 
-def cumulative_integral(values: Float[Array, " points"]) -> Float[Array, " points"]:
-    """`C(S0) = int_0^S0 f` at the points of a uniform grid of `[0, 1]`, the exact integral of
-    the `smooth_interp` interpolant (so that, e.g., the length `int gamma` is exactly the
-    arc length of the rod the mechanics solves for): per cell,
-    `dh (f_i + f_{i+1}) / 2 + dh^2 (f'_i - f'_{i+1}) / 12`."""
+def cumulative_integral(values: Float[Array, " points"],
+                        grid: Float[Array, " points"] | None = None) -> Float[Array, " points"]:
+    """`C(S0) = int_0^S0 f` at the points of a grid of `[0, 1]` (uniform if `grid` is `None`,
+    else the given increasing `grid`), the exact integral of the `smooth_interp` interpolant
+    (so that, e.g., the length `int gamma` is exactly the arc length of the rod the mechanics
+    solves for): per cell, `h (f_i + f_{i+1}) / 2 + h^2 (f'_i - f'_{i+1}) / 12`."""
+    if grid is not None:
+        dh = jnp.diff(grid)
+        d = grid_slopes(grid, values)
+        cells = 0.5 * dh * (values[:-1] + values[1:]) + dh**2 / 12 * (d[:-1] - d[1:])
+        return jnp.concatenate([jnp.zeros((1,), values.dtype), jnp.cumsum(cells)])
     dh = 1.0 / (values.shape[0] - 1)
     d = uniform_slopes(values, dh)
     cells = 0.5 * dh * (values[:-1] + values[1:]) + dh**2 / 12 * (d[:-1] - d[1:])

@@ -105,7 +105,7 @@ class HalfRodMechanics(AbstractBVP):
 
     def arclength(self, s0):
         """Current arc length `s(S0)` from the clamp at `1 - L_mu`, and the total length."""
-        c = cumulative_integral(self.gamma)
+        c = cumulative_integral(self.gamma, self.grid)
         upper = 1.0 - self.lower
         e = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, upper]))
         return _hermite(self.grid, c, self.gamma, s0) - e[0], e[1] - e[0]

@@ -54,10 +54,10 @@ def morpho_measures(model: GrowingRod2D, state: MorphoState, solution: Solution,
     if int(num) < 3:
         raise ValueError(f"num must be >= 3, got {num}")
     solution = model.shape(state, solution)
-    zs = solution.evaluate(jnp.linspace(0.0, 1.0, int(num)))
+    zs = solution.evaluate(model.samples(jnp.linspace(0.0, 1.0, int(num))))
     depth = -jnp.min(zs[:, Y])
     peak = jnp.max(zs[:, Y])
-    left = solution.evaluate(jnp.linspace(0.0, 0.5, int(num)))
+    left = solution.evaluate(model.samples(jnp.linspace(0.0, 0.5, int(num))))
     cth = jnp.cos(left[:, THETA])
     # Every vertical tangent (cos theta changes sign, either way), x by linear interpolation;
     # the width is taken at the smallest such x (the widest point of an omega-shaped

@@ -61,6 +61,17 @@ __all__ = [
 X, Y, THETA, NX, NY, M = range(6)
 
 
+def graded_points(v, grading: float):
+    """The graded points `S0 = 1/2 + sinh(a (2 v - 1)) / (2 sinh a)` of uniform `v in [0, 1]`
+    (`a = grading`; `v` itself for `a = 0`): symmetric about `1/2`, spacing `a / sinh a`
+    times the uniform one at `1/2` and `a coth a` times it at the ends, geometric in
+    between (spacing proportional to the distance from `1/2`)."""
+    if grading == 0:
+        return v
+    s0 = 0.5 + jnp.sinh(grading * (2.0 * v - 1.0)) / (2.0 * math.sinh(grading))
+    return jnp.where(v <= 0.0, 0.0, jnp.where(v >= 1.0, 1.0, s0))  # the ends exactly
+
+
 class MorphoState(eqx.Module):
     """Slow state on the state grid: `gamma (points,)`, `foundation (points, c)`,
     `kappa (points,)` (the intrinsic curvature `kappa_hat`), `age (points,)` (3.29) and the
@@ -89,7 +100,7 @@ class MorphoMechanics(AbstractBVP):
 
     def arclength(self, s0):
         """Current arc length `s(S0)` from the domain's left end, and the length `l`."""
-        c = cumulative_integral(self.gamma)
+        c = cumulative_integral(self.gamma, self.grid)
         ends = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, self.upper]))
         return _hermite(self.grid, c, self.gamma, s0) - ends[0], ends[1] - ends[0]
 
@@ -148,6 +159,14 @@ class GrowingRod2D(AbstractQuasiStaticModel):
       (default `None`: built automatically, see `guess`).
     - `homotopy_steps`: static number of growth-continuation steps of the automatic guess
       (default 8).
+    - `grading`: static grading `a >= 0` of the state grid and the collocation mesh toward
+      the centre `S0 = 1/2` (default 0: uniform). With `a > 0` the points are
+      `S0 = 1/2 + sinh(a (2 v - 1)) / (2 sinh a)` of uniform `v` (spacing `a / sinh a` times
+      the uniform one at the centre, proportional to the distance from it further out), and
+      with `symmetric` every block's mesh is graded toward its right end (the contact point
+      or the centre). For growth that concentrates at the centre, e.g. Eulerian Wnt growth
+      (3.37), where `gamma(1/2) = e^t` and the growing zone shrinks to
+      `|S0 - 1/2| ~ sigma_W e^-t` (Fig. 3.21 needs `a ~ 6`).
     """
 
     foundation: AbstractFoundation
@@ -169,11 +188,12 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     homotopy_steps: int = eqx.field(static=True)
     contact: str = eqx.field(static=True)
     symmetric: bool = eqx.field(static=True)
+    grading: float = eqx.field(static=True)
 
     def __init__(self, foundation=None, growth=None, chi=0.0, bending=1.0, direction=-1,
                  num_intervals=48, start=None, homotopy_steps=8, *, sloughing=None,
                  ageing_rate=1.0, contact_gap=0.01, min_excess=1e-3, contact="none",
-                 repulsion=None, gap=0.02, symmetric=None):
+                 repulsion=None, gap=0.02, symmetric=None, grading=0.0):
         foundation = ElasticFoundation() if foundation is None else foundation
         growth = UniformGrowth() if growth is None else growth
         sloughing = NoSloughing() if sloughing is None else sloughing
@@ -223,6 +243,9 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         if contact != "none" and cg is not None and gv is not None and not cg < 2 * gv:
             raise ValueError(f"contact_gap ({cg}) must be smaller than the contact opening "
                              f"2 x0 = {2 * gv} with contact")
+        if isinstance(grading, bool) or not isinstance(grading, (int, float)) or not (
+                math.isfinite(grading) and 0 <= grading <= 20):
+            raise ValueError(f"grading must be a number in [0, 20] (0: uniform), got {grading!r}")
         if start is not None and not isinstance(start, (Guess, Solution)):
             raise ValueError(f"start must be a Guess, a Solution or None, got {type(start)}")
         self.foundation, self.growth, self.sloughing = foundation, growth, sloughing
@@ -234,20 +257,31 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         self.num_intervals = int(num_intervals)
         self.homotopy_steps = int(homotopy_steps)
         self.contact, self.symmetric = contact, bool(symmetric)
+        self.grading = float(grading)
         self.repulsion = _f(0.0 if repulsion is None else repulsion)
         self.gap = _f(gap)
         self.phase, self.area_on, self.area_target = _f(0.0), _f(0.0), _f(0.0)
 
     @property
     def mesh(self) -> Float[Array, " nodes"]:
-        """The uniform collocation mesh on `u in [0, 1]`."""
-        return jnp.linspace(0.0, 1.0, self.num_intervals + 1)
+        """The collocation mesh on `u in [0, 1]`: uniform, or with `grading` graded toward
+        the centre (whole domain) or toward each block's right end (`symmetric`)."""
+        v = jnp.linspace(0.0, 1.0, self.num_intervals + 1)
+        if self.symmetric:
+            return 2.0 * graded_points(0.5 * v, self.grading)
+        return graded_points(v, self.grading)
 
     @property
     def grid(self) -> Float[Array, " points"]:
-        """The state grid on `S0 in [0, 1]`: mesh nodes and interval midpoints, `(2 N + 1,)`
-        (`(4 N + 1,)` with `symmetric`)."""
-        return jnp.linspace(0.0, 1.0, 2 * self._grid_intervals + 1)
+        """The state grid on `S0 in [0, 1]`: `(2 N + 1,)` points (`(4 N + 1,)` with
+        `symmetric`), uniform (mesh nodes and interval midpoints) or graded (`grading`)."""
+        v = jnp.linspace(0.0, 1.0, 2 * self._grid_intervals + 1)
+        return graded_points(v, self.grading)
+
+    def samples(self, v: Float[ArrayLike, " num"]) -> Float[Array, " num"]:
+        """Points `u in [0, 1]` of the whole domain at which to sample a shape, from uniform
+        `v` (graded like the state grid)."""
+        return graded_points(jnp.asarray(v, jnp.float64), self.grading)
 
     @property
     def _grid_intervals(self) -> int:
@@ -283,14 +317,24 @@ class GrowingRod2D(AbstractQuasiStaticModel):
                                self.foundation, self.bending, lower, upper)
 
     def _integral(self, values):
-        """Simpson's rule over `[0, 1]` of values on the state grid."""
-        h = 1.0 / self._grid_intervals
-        return h / 6 * jnp.sum(values[:-2:2] + 4 * values[1:-1:2] + values[2::2], axis=0)
+        """Simpson's rule over `[0, 1]` of values on the state grid (on pairs of cells of
+        unequal length when graded: exact for quadratics)."""
+        if self.grading == 0:
+            h = 1.0 / self._grid_intervals
+            return h / 6 * jnp.sum(values[:-2:2] + 4 * values[1:-1:2] + values[2::2], axis=0)
+        g = self.grid
+        shape = (-1,) + (1,) * (values.ndim - 1)
+        h0 = jnp.reshape(g[1:-1:2] - g[:-2:2], shape)
+        h1 = jnp.reshape(g[2::2] - g[1:-1:2], shape)
+        w = h0 + h1
+        pairs = w / 6 * ((2 - h1 / h0) * values[:-2:2] + w**2 / (h0 * h1) * values[1:-1:2]
+                         + (2 - h0 / h1) * values[2::2])
+        return jnp.sum(pairs, axis=0)
 
     def length(self, state: MorphoState) -> Scalar:
         """The total current length `l = int_{1 - L_mu}^{L_mu} gamma dS0`."""
         lower, upper = self.domain(state)
-        c = cumulative_integral(state.gamma)
+        c = cumulative_integral(state.gamma, self.grid)
         ends = _hermite(self.grid, c, state.gamma, jnp.stack([lower, upper]))
         return ends[1] - ends[0]
 
@@ -380,7 +424,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         solution = self.shape(state, solution)
         lower, upper = self.domain(state)
         u = jnp.clip((grid - lower) / (upper - lower), 0.0, 1.0)
-        c = cumulative_integral(state.gamma)
+        c = cumulative_integral(state.gamma, grid)
         c_lower = _hermite(grid, c, state.gamma, lower)
         active = ((grid >= lower) & (grid <= upper)).astype(grid.dtype)
         return RodFields(
@@ -410,7 +454,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         else:
             lower, upper = self.domain(state)
             bounds = jnp.stack([lower, upper])
-            cg = cumulative_integral(gdot)
+            cg = cumulative_integral(gdot, grid)
             ends = _hermite(grid, cg, gdot, bounds)
             outside = ends[0] + (cg[-1] - ends[1])
             mu_dot = self.sloughing.rate(t, fields)

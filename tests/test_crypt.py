@@ -259,3 +259,31 @@ def test_crypt_cli_bad_arguments(capsys):
         with pytest.raises(SystemExit) as err:
             main(["crypt", *argv])
         assert err.value.code == 2, argv
+
+
+def test_graded_grid_helpers():
+    """The helpers of the graded state grid (`GrowingRod2D(grading=a)`): slopes exact for
+    quadratics, the cumulative integral exact for quadratics, Simpson's rule on unequal pairs
+    exact for quadratics, the grid symmetric about 1/2 with its ends exactly at 0 and 1, and
+    grading 0 the uniform grid."""
+    from jaxrod._interpolation import cumulative_integral, grid_slopes, smooth_interp
+
+    model = jr.GrowingRod2D(num_intervals=8, grading=6.0)
+    g = model.grid
+    assert float(g[0]) == 0.0 and float(g[-1]) == 1.0 and float(g[g.shape[0] // 2]) == 0.5
+    np.testing.assert_allclose(g + g[::-1], 1.0, atol=1e-15)
+    h = np.diff(np.asarray(g))
+    assert h[h.shape[0] // 2] < 0.02 * h[0]  # fine at the centre, coarse at the ends
+    quad = lambda x: 3.0 * x**2 - 2.0 * x + 0.5  # noqa: E731
+    np.testing.assert_allclose(grid_slopes(g, quad(g)), 6.0 * g - 2.0, rtol=1e-9, atol=1e-9)
+    exact = g**3 - g**2 + 0.5 * g
+    np.testing.assert_allclose(cumulative_integral(quad(g), g), exact, rtol=1e-10, atol=1e-12)
+    assert float(model._integral(quad(g))) == pytest.approx(0.5, rel=1e-12)
+    x = jnp.linspace(0.0, 1.0, 101)
+    np.testing.assert_allclose(smooth_interp(x, g, quad(g)), quad(x), rtol=1e-10, atol=1e-12)
+    uniform = jr.GrowingRod2D(num_intervals=8)
+    np.testing.assert_array_equal(uniform.grid, jnp.linspace(0.0, 1.0, 17))
+    m = jr.GrowingRod2D(contact="point", num_intervals=8, grading=6.0).mesh
+    assert float(m[0]) == 0.0 and float(m[-1]) == 1.0 and float(np.diff(m)[-1]) < 0.1 / 8
+    with pytest.raises(ValueError, match="grading"):
+        jr.GrowingRod2D(grading=-1.0)

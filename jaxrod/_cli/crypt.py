@@ -57,6 +57,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="number of save times (default 22: t = 0.25, 0.5, ..., 5.25)")
     p.add_argument("--intervals", type=integer("--intervals", 4, 1024), default=16,
                    help="collocation intervals per block of the half domain (default 16)")
+    p.add_argument("--grading", type=_number("--grading", low=0.0, high=20.0001), default=6.0,
+                   help="grading a of the grid and mesh toward the tip S0 = 1/2, where Wnt "
+                        "growth concentrates (0: uniform; default 6)")
     p.add_argument("--rtol", type=_number("--rtol", low=0.0, strict=True), default=1e-5,
                    help="relative tolerance of the time stepping (default 1e-5)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -155,6 +158,7 @@ def run(ns: argparse.Namespace) -> int:
               f"{ns.growth} growth, to t = {ns.t:g} (the first run compiles, a few minutes)...")
     model, res = simulate(ns, "crypt", jnp.linspace(ns.t / ns.saves, ns.t, ns.saves), banner)
     report = crypt_report(_report(ns, res, model))
+    report["grading"] = ns.grading
     if ns.out is not None:
         _plots(ns, report)
         write_json(report, ns.out, "crypt.json", indent=1)

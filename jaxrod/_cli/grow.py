@@ -133,7 +133,8 @@ def _model(ns):
     return jr.GrowingRod2D(foundation, growth, chi=f(ns.chi), direction=ns.direction,
                            num_intervals=ns.intervals, sloughing=sloughing, contact=contact,
                            repulsion=None if q is None else f(q),
-                           gap=f(getattr(ns, "gap", 0.02)))
+                           gap=f(getattr(ns, "gap", 0.02)),
+                           grading=getattr(ns, "grading", 0.0))
 
 
 def _report(ns, res, model):

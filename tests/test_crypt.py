@@ -1,10 +1,13 @@
 """Tests for self-contact, spatial competition and the crypt (thesis Sections 3.3.5, 3.4.7-3.4.8,
 Appendix B): `GrowingRod2D(contact=..., repulsion=..., gap=...)` and `jaxrod.grow`'s phases.
 
-Compilation dominates: every contact run here shares one compiled simulation (remodelling
-foundation k = 50, rho = 10, uniform growth, the half domain with N = 8 intervals per block;
-`contact="point"` and `"area"` and every value of q are the same compiled run), plus one
-whole-domain run for the comparison with today's `grow` and a finer mesh for convergence.
+Compilation dominates: every forward contact run here shares one compiled simulation
+(remodelling foundation k = 50, rho = 10, uniform growth, the half domain with N = 8 intervals
+per block, 7 save times; `contact="point"` and `"area"`, every value of q and rho, the
+tolerances and the final time are the same compiled run, and so are the reduced-size runs of
+Figs. 3.18-3.20 in `notebooks/06_crypt.ipynb`, which find it in the persistent compilation
+cache), plus the CLI's run (with its progress meter), one whole-domain run for the comparison
+with today's `grow`, a finer mesh for convergence and the reverse-mode gradient.
 """
 
 import jax
@@ -20,6 +23,7 @@ f64 = lambda x: jnp.asarray(x, jnp.float64)
 TOL = dict(rtol=f64(1e-7), atol=f64(1e-9))
 T1 = 5.0
 SAVES = f64([0.5, 1.0, 2.0, 3.0, 4.0, 4.5, 5.0])
+RUN = dict(throw=False)
 
 
 def rod(contact="point", q=0.0, n=N, **kw):
@@ -34,7 +38,7 @@ def runs():
     for name, contact, q in (("point", "point", 0.0), ("area", "area", 0.0),
                              ("q10", "point", 10.0)):
         model = rod(contact, q)
-        out[name] = (model, jr.grow(model, f64(T1), SAVES, **TOL, throw=False))
+        out[name] = (model, jr.grow(model, f64(T1), SAVES, **TOL, **RUN))
     return out
 
 
@@ -141,8 +145,7 @@ def test_contact_time_converges_in_tolerance(runs):
     """The located first contact moves by less than 1e-3 from rtol = 1e-7 to 1e-5 (the same
     compiled simulation: the tolerances are traced)."""
     model, res = runs["point"]
-    loose = jr.grow(model, f64(T1), SAVES, rtol=f64(1e-5), atol=f64(1e-7), max_phase=0,
-                    throw=False)
+    loose = jr.grow(model, f64(T1), SAVES, rtol=f64(1e-5), atol=f64(1e-7), max_phase=0, **RUN)
     print(float(loose.t_contact), float(res.t_contact), loose.stop_reason)
     assert "max_phase = 0" in loose.stop_reason
     assert abs(float(loose.t_contact) - float(res.t_contact)) < 1e-3
@@ -181,35 +184,35 @@ def test_contact_time_converges_in_mesh(runs):
 
 @pytest.mark.slow
 def test_aspect_gradient_through_contact():
-    """d(final D_a / W_a)/dq and d/drho by forward-mode autodiff (`jax.jvp` with
-    `diffrax.ForwardMode()`) through the located first contact (at t = 2.01 with q = 10),
-    the phase hand-over and the implicitly differentiated solves, against central
-    differences (which reuse the compiled forward run). (Reverse mode, `jax.grad`, does not
-    work yet through the contact run: a linear solve of its backward pass gets NaN input.)"""
-    import diffrax
+    """d(final D_a / W_a)/dq and d/drho by reverse mode (`jax.grad`, both at once) through
+    the located first contact (at t = 2.01 with q = 10), the phase hand-over and the
+    implicitly differentiated solves, against central differences (which reuse the compiled
+    forward run of the other tests). Rejected trial steps (a failed solve: NaN) and unreached
+    save times are differentiated at a finite fallback (`_safe_equilibrium`): a zero
+    cotangent through a linear solve at a NaN solution made the gradient NaN."""
+    t1 = f64(2.5)
+    saves = f64([0.5, 1.0, 1.5, 2.0, 2.2, 2.4, 2.5])  # 7 saves: the shared forward program
 
-    t1, saves = f64(2.5), f64([1.0, 2.5])
-
-    def ratio(q, rho, adjoint=diffrax.RecursiveCheckpointAdjoint()):
+    def ratio(q, rho, **kw):
         model = jr.GrowingRod2D(jr.RemodellingFoundation(rho, f64(50.0)),
                                 jr.UniformGrowth(f64(1.0)), num_intervals=N, contact="point",
                                 repulsion=q, gap=f64(0.02))
-        res = jr.grow(model, t1, saves, **TOL, throw=False, adjoint=adjoint, max_phase=1)
+        res = jr.grow(model, t1, saves, **TOL, max_phase=1, **kw)
         return res.measures.depth[-1] / res.measures.width[-1], res
 
-    value, res = ratio(f64(10.0), f64(10.0))
+    value, res = ratio(f64(10.0), f64(10.0), **RUN)
     assert 1.0 < float(res.t_contact) < 2.5 and int(res.contact.phase[-1]) == 1
     assert np.isfinite(float(value))
-    forward = lambda q, rho: ratio(q, rho, diffrax.ForwardMode())[0]  # noqa: E731
-    # one tangent program for both directions (both arguments perturbed): one compilation
-    _, dq = jax.jvp(forward, (f64(10.0), f64(10.0)), (f64(1.0), f64(0.0)))
-    _, drho = jax.jvp(forward, (f64(10.0), f64(10.0)), (f64(0.0), f64(1.0)))
+    dq, drho = jax.grad(lambda q, rho: ratio(q, rho, throw=False)[0], argnums=(0, 1))(
+        f64(10.0), f64(10.0))
     h = 1e-3
-    fd_q = (ratio(f64(10.0 + h), f64(10.0))[0] - ratio(f64(10.0 - h), f64(10.0))[0]) / (2 * h)
-    fd_rho = (ratio(f64(10.0), f64(10.0 + h))[0] - ratio(f64(10.0), f64(10.0 - h))[0]) / (2 * h)
+    fd_q = (ratio(f64(10.0 + h), f64(10.0), **RUN)[0]
+            - ratio(f64(10.0 - h), f64(10.0), **RUN)[0]) / (2 * h)
+    fd_rho = (ratio(f64(10.0), f64(10.0 + h), **RUN)[0]
+              - ratio(f64(10.0), f64(10.0 - h), **RUN)[0]) / (2 * h)
     print(float(dq), float(fd_q), float(drho), float(fd_rho))
     assert abs(float(fd_q)) > 1e-2  # the derivatives are not trivially zero
-    # measured: dq = 0.0946504 (differences: 0.0946503), drho = 0.00475855 (0.00475855)
+    # forward mode (measured before): dq = 0.0946504 (differences: 0.0946503), drho = 0.00475855
     np.testing.assert_allclose(dq, fd_q, rtol=1e-4, atol=1e-8)
     np.testing.assert_allclose(drho, fd_rho, rtol=1e-4, atol=1e-8)
 
@@ -239,14 +242,14 @@ def test_crypt_cli_json(capsys):
     from jaxrod.internal import main
 
     argv = ["crypt", "--t", "2.5", "--growth", "uniform", "--intervals", str(N), "--saves",
-            "5", "--json"]
+            "7", "--grading", "0", "--json"]
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("t", "depth", "width", "aspect", "peak", "phase"):
-        assert len(report[key]) == 5, key
+        assert len(report[key]) == 7, key
     assert report["t_contact"] == pytest.approx(2.0097, abs=2e-3)
     assert report["t_region_contact"] is None
-    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 1.0]
+    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]  # t = 2.5 k / 7
     assert report["final_depth_over_width"] == pytest.approx(
         report["depth"][-1] / report["width"][-1])
     assert report["successful"] and report["stop_reason"] == ""

@@ -18,13 +18,15 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 
 from .._bvp._solver.base import AbstractBVPSolver
 from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
-from .._bvp.discretise import factorise_at, residual
+from .._bvp.discretise import factorise_at, jacobian_operator, residual
+from .._bvp.linear import BlockBanded
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
@@ -236,6 +238,71 @@ def _nan_like(tree, bad):
     return jax.tree_util.tree_map(lambda x: jnp.where(bad, jnp.nan, x), tree)
 
 
+@eqx.filter_custom_jvp
+def _converged(x, model, t, state, ok, *, bvp_solver, mesh, n):
+    """`x` (the converged node values and parameters of `model.mechanics(t, state)`), with the
+    implicit-function-theorem tangent `dx = -J^{-1} dF` where the solve converged (`ok`) and a
+    zero tangent where it did not (inside a `lax.cond`, so that reverse mode never transposes
+    a linear solve at a failed, non-finite solution: a zero cotangent times a NaN Jacobian is
+    NaN, and rejected trial steps and unreached save times are such solves)."""
+    return x
+
+
+@_converged.def_jvp
+def _converged_jvp(primals, tangents, *, bvp_solver, mesh, n):
+    x, model, t, state, ok = primals
+    _, t_model, t_t, t_state, _ = tangents
+
+    def zero_like(primal, tangent):
+        return jax.tree_util.tree_map(
+            lambda p, tt: (jnp.zeros_like(p) if tt is None and eqx.is_inexact_array(p) else tt),
+            primal, tangent, is_leaf=lambda v: v is None,
+        )
+
+    t_model, t_t, t_state = (zero_like(p, tt) for p, tt in
+                             ((model, t_model), (t, t_t), (state, t_state)))
+
+    def implicit():
+        def fn(model, t, state):
+            return residual(bvp_solver, model.mechanics(t, state), None, mesh, x, n)
+
+        _, (dr, drb) = eqx.filter_jvp(fn, (model, t, state), (t_model, t_t, t_state))
+        operator = jax.lax.stop_gradient(
+            jacobian_operator(bvp_solver, model.mechanics(t, state), None, mesh, x, n))
+        return lx.linear_solve(operator, (-dr, -drb), BlockBanded(), throw=False).value
+
+    dx = jax.lax.cond(ok, implicit, lambda: jnp.zeros_like(x))
+    return x, dx
+
+
+def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
+    """The equilibrium of `model.mechanics(t, state)` from `guess`, differentiable in
+    `(model, t, state)` by the implicit function theorem, and safe for reverse mode: where
+    the solve fails (a rejected trial step, a non-finite state) the returned state and
+    solution are the finite `fallback = (state, values, parameters)` (treated as constants),
+    so no derivative is ever taken at a non-finite point; the caller masks the outputs.
+    Returns `(solution, state, ok)`."""
+    nd = _stop((model, t, state))
+    sol = solve_bvp(nd[0].mechanics(nd[1], nd[2]), bvp_solver, guess, throw=False)
+    ok = sol.successful & jnp.all(jnp.isfinite(sol.values)) & jnp.all(
+        jnp.isfinite(sol.parameters))
+    n, nodes = sol.values.shape[1], sol.values.shape[0]
+    q = jnp.broadcast_to(sol.parameters, (nodes,) + sol.parameters.shape)
+    x = jax.lax.stop_gradient(jnp.concatenate([sol.values, q], axis=1))
+    fb_state, fb_values, fb_params = _stop(fallback)
+    fb_q = jnp.broadcast_to(fb_params, (nodes,) + fb_params.shape)
+    x = jnp.where(ok, x, jnp.concatenate([fb_values, fb_q], axis=1))
+    state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), state, fb_state)
+    if bvp_solver.residual_is_transposable:
+        x = _converged(x, model, t, state, ok, bvp_solver=bvp_solver, mesh=sol.mesh, n=n)
+    z, p = x[:, :n], x[0, n:]
+    mech = model.mechanics(t, state)
+    derivs = jax.vmap(lambda u, zz: mech.vector_field(u, zz, p, None))(sol.mesh, z)
+    out = eqx.tree_at(lambda s_: (s_.values, s_.derivatives, s_.parameters), sol,
+                      (z, derivs, p))
+    return out, state, ok
+
+
 def _predictor(model, bvp_solver, t, state, rates, sol):
     """`d(node values, parameters)/dt` of the equilibrium along `rates` (implicit function
     theorem), treated as a constant for differentiation: it only feeds the next warm start."""
@@ -301,7 +368,8 @@ def evolve(
     - `warm_start`: how each BVP solve is started (see below).
     - `adjoint`: diffrax adjoint for reverse-mode gradients (default
       `diffrax.RecursiveCheckpointAdjoint()`; the BVP solves inside are differentiated
-      implicitly).
+      implicitly, and a solve that failed (a rejected trial step, an unreached save time) is
+      differentiated at a finite fallback with a zero tangent, so reverse mode stays finite).
     - `progress`: `None`/`False` (none), `True`/`"auto"` (tqdm if installed, else text),
       `"tqdm"`, `"text"`, `"stderr"` or a diffrax progress meter.
     - `throw`: on failure raise a [`jaxrod.SolverError`][] (default) whose `partial` is the
@@ -401,16 +469,19 @@ def _evolve(
         g = _stop(model.guess(t, state))
         return Guess(mesh, g.values, g.parameters)
 
+    fallback = (state0, sol0.values, sol0.parameters)
+
     def equilibrium(t, y, mdl):
+        """`(solution, state, ok)`: see `_safe_equilibrium` (a failed solve gives the finite
+        fallback, flagged by `ok`)."""
         state, zq = y
-        return solve_bvp(mdl.mechanics(t, state), bvp_solver, current_guess(t, state, zq),
-                         throw=False)
+        return _safe_equilibrium(mdl, bvp_solver, t, state, current_guess(t, state, zq),
+                                 fallback)
 
     def vector_field(t, y, mdl):
-        state = y[0]
-        sol = equilibrium(t, y, mdl)
+        sol, state, ok = equilibrium(t, y, mdl)
         rates = mdl.rates(t, state, sol)
-        bad = ~(sol.successful & mdl.admissible(t, state, sol))
+        bad = ~(ok & mdl.admissible(t, state, sol))
         if predict:
             dz, dq = _predictor(mdl, bvp_solver, t, state, rates, sol)
         else:
@@ -427,9 +498,21 @@ def _evolve(
         stop_fn = lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0])  # noqa: E731
         event = diffrax.Event(stop_fn)
         if located:
+            y_fallback = _stop(y0)
+
+            def finite_y(y):
+                # A rejected trial step may carry NaN: evaluate the event functions at the
+                # (finite, constant) start instead and report "not crossed" (-1), so that
+                # reverse mode never differentiates them at NaN.
+                ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v))
+                                        for v in jax.tree_util.tree_leaves(y)]))
+                return ok, jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), y,
+                                                  y_fallback)
+
             def switch_fn(t, y, args, **kw):
                 # On the carried equilibrium (the integrator's dense output between steps).
-                return args.switch(t, y[0], y[1][0], y[1][1])
+                ok, y = finite_y(y)
+                return jnp.where(ok, args.switch(t, y[0], y[1][0], y[1][1]), -1.0)
 
             def stop_unless_switching(t, y, args, **kw):
                 # A step that crosses the switch may also end past a stop condition (the
@@ -437,7 +520,8 @@ def _evolve(
                 return stop_fn(t, y, args) & ~(switch_fn(t, y, args) > 0)
 
             def release_fn(t, y, args, **kw):
-                return args.located_stop(t, y[0], y[1][0], y[1][1])
+                ok, y = finite_y(y)
+                return jnp.where(ok, args.located_stop(t, y[0], y[1][0], y[1][1]), -1.0)
 
             event = diffrax.Event([stop_unless_switching, switch_fn, release_fn],
                                   optx.Newton(rtol=1e-10, atol=1e-10),
@@ -474,8 +558,22 @@ def _evolve(
     # time (solving inside a `SaveAt(fn=...)` traces the BVP solve several more times, and a
     # vmapped solve compiles slower, which together more than doubled the compile time).
     states = ys[0]
-    mech = jax.lax.map(lambda ty: equilibrium(ty[0], ty[1], model), (ts, ys))
-    admissible = jax.vmap(model.admissible)(ts, states, mech)
+    # Unreached save times hold non-finite states: solved at the fallback instead (finite, so
+    # that reverse mode sees no NaN), then masked with NaN as before.
+    ts_safe = jnp.where(valid, ts, t0)
+
+    def save_solve(ty):
+        sol, _, ok = equilibrium(ty[0], ty[1], model)
+        sol = eqx.tree_at(lambda m: m.result, sol,
+                          RESULTS.where(ok | ~sol.successful, sol.result, RESULTS.nonfinite))
+        return sol, ok
+
+    mech, solved = jax.lax.map(save_solve, (ts_safe, ys))
+    admissible = jax.vmap(model.admissible)(ts_safe, _select_finite(states, valid, state0), mech)
+    mech = eqx.tree_at(
+        lambda m: (m.values, m.derivatives, m.parameters), mech,
+        tuple(_nan_where(x, ~solved) for x in (mech.values, mech.derivatives, mech.parameters)),
+    )
 
     def finite_where_valid(x):
         ok = jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=1)
@@ -508,6 +606,29 @@ def _evolve(
         final_state=final_state,
         final_values=final_values,
         final_parameters=final_parameters,
+    )
+
+
+def _nan_where(x, mask):
+    """NaN in the entries (leading axis) where `mask`."""
+    return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)), jnp.nan, x)
+
+
+def first_valid(tree, valid):
+    """`tree` (leading axis: save times) with the entries where `~valid` replaced by the first
+    valid one (constant): finite inputs for functions of a run's saved states and equilibria
+    that are differentiated (a zero cotangent times a derivative taken at NaN is NaN)."""
+    i = jnp.argmax(valid)
+    return _select_finite(tree, valid, jax.tree_util.tree_map(lambda x: x[i], tree))
+
+
+def _select_finite(tree, valid, fallback):
+    """`tree` (leading axis: saves) with the entries where `~valid` replaced by `fallback`
+    (constant)."""
+    fallback = _stop(fallback)
+    return jax.tree_util.tree_map(
+        lambda x, f: jnp.where(jnp.reshape(valid, valid.shape + (1,) * (x.ndim - 1)), x, f),
+        tree, fallback,
     )
 
 

@@ -11,7 +11,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.solution import Guess
 from .._bvp.solve import solve_bvp
 from .._custom_types import Array, ArrayLike, Float
-from .._evolution.quasistatic import QuasiStaticSolution, evolve
+from .._evolution.quasistatic import QuasiStaticSolution, evolve, first_valid
 from .._misc import as_float as _f, concrete_float as _concrete_float
 from .._results import RESULTS, SolverError, is_traced, message
 from .contact import AREA, CONTACT_PHASES, POINT, REGION, reblock
@@ -248,7 +248,7 @@ def _contact_series(model, evo):
             enclosed_area=jnp.where(contact, sol.values[-1, AREA], nan),
         )
 
-    out = jax.vmap(one)(evo.states, evo.mechanics)
+    out = jax.vmap(one)(*first_valid((evo.states, evo.mechanics), evo.valid))
     return jax.tree_util.tree_map(
         lambda x: jnp.where(jnp.reshape(evo.valid, (-1,) + (1,) * (x.ndim - 1)), x, jnp.nan), out
     )

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from .._bvp.solution import Solution
 from .._custom_types import Array, ArrayLike, Float
-from .._evolution.quasistatic import QuasiStaticSolution
+from .._evolution.quasistatic import QuasiStaticSolution, first_valid
 from .._interpolation import smooth_interp
 from .rod import NX, NY, THETA, GrowingRod2D, MorphoState, X, Y
 
@@ -93,10 +93,12 @@ def morpho_series(model: GrowingRod2D, evolution: QuasiStaticSolution,
                   num: int = 1025) -> MorphoMeasures:
     """[`jaxrod.morpho_measures`][] at every save time of a run (leading axis: time); NaN at
     save times the run did not reach."""
-    out = jax.vmap(lambda st, sol: morpho_measures(model, st, sol, num))(
-        evolution.states, evolution.mechanics
-    )
     valid = evolution.valid
+    # Unreached save times (NaN) as the first reached one, masked below: finite inputs, so
+    # that reverse mode sees no NaN.
+    out = jax.vmap(lambda st, sol: morpho_measures(model, st, sol, num))(
+        *first_valid((evolution.states, evolution.mechanics), valid)
+    )
     return jax.tree_util.tree_map(lambda x: jnp.where(valid, x, jnp.nan), out)
 
 

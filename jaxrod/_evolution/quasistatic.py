@@ -282,6 +282,10 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
     solution are the finite `fallback = (state, values, parameters)` (treated as constants),
     so no derivative is ever taken at a non-finite point; the caller masks the outputs.
     Returns `(solution, state, ok)`."""
+    if not bvp_solver.residual_is_transposable:
+        # (e.g. shooting: its residual runs through a while loop) solve_bvp's own derivative.
+        sol = solve_bvp(model.mechanics(t, state), bvp_solver, guess, throw=False)
+        return sol, state, sol.successful
     nd = _stop((model, t, state))
     sol = solve_bvp(nd[0].mechanics(nd[1], nd[2]), bvp_solver, guess, throw=False)
     ok = sol.successful & jnp.all(jnp.isfinite(sol.values)) & jnp.all(
@@ -293,8 +297,7 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
     fb_q = jnp.broadcast_to(fb_params, (nodes,) + fb_params.shape)
     x = jnp.where(ok, x, jnp.concatenate([fb_values, fb_q], axis=1))
     state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), state, fb_state)
-    if bvp_solver.residual_is_transposable:
-        x = _converged(x, model, t, state, ok, bvp_solver=bvp_solver, mesh=sol.mesh, n=n)
+    x = _converged(x, model, t, state, ok, bvp_solver=bvp_solver, mesh=sol.mesh, n=n)
     z, p = x[:, :n], x[0, n:]
     mech = model.mechanics(t, state)
     derivs = jax.vmap(lambda u, zz: mech.vector_field(u, zz, p, None))(sol.mesh, z)

@@ -266,7 +266,9 @@ def _converged_jvp(primals, tangents, *, bvp_solver, mesh, n):
         def fn(model, t, state):
             return residual(bvp_solver, model.mechanics(t, state), None, mesh, x, n)
 
-        _, (dr, drb) = eqx.filter_jvp(fn, (model, t, state), (t_model, t_t, t_state))
+        (r0, rb0), (dr, drb) = eqx.filter_jvp(fn, (model, t, state), (t_model, t_t, t_state))
+        dr = jnp.zeros_like(r0) if dr is None else dr  # None: a symbolic zero tangent
+        drb = jnp.zeros_like(rb0) if drb is None else drb
         operator = jax.lax.stop_gradient(
             jacobian_operator(bvp_solver, model.mechanics(t, state), None, mesh, x, n))
         return lx.linear_solve(operator, (-dr, -drb), BlockBanded(), throw=False).value

@@ -1,10 +1,15 @@
 """Gradients of an end-of-run morphology measure (the depth D_a at t = 1) of the Chapter 3
 growing rod with respect to the foundation's rho, nu, k and the Wnt width sigma_W, by
 autodiff through diffrax and the implicitly differentiated BVP solves, against
-central finite differences (which reuse the compiled forward simulation)."""
+central finite differences.
+
+The differences reuse the programs the derivative compiled: their values are the primal outputs
+of the same `jax.value_and_grad` (resp. `jax.jvp`) call at the shifted parameters, so each test
+compiles its differentiated simulation once and nothing else (a separate forward-only program
+would be another full compilation of the simulation, for values that are bit-for-bit the same
+function of the parameters)."""
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,11 +27,6 @@ def _depth(model):
     return jr.grow(model, f64(1.0), SAVES, throw=False, **TOL).measures.depth[-1]
 
 
-@eqx.filter_jit
-def _depth_jit(model):
-    return _depth(model)
-
-
 def _fd(depth_of, x, h):
     return (depth_of(x + h) - depth_of(x - h)) / (2 * h)
 
@@ -40,10 +40,11 @@ def test_depth_gradient_remodelling_wnt():
         return jr.GrowingRod2D(jr.RemodellingFoundation(p["rho"], p["k"]),
                                jr.WntSignalGrowth(p["sigma_w"], "eulerian"), num_intervals=N)
 
-    grad = jax.grad(lambda p: _depth(model(p)))(params)
+    value_and_grad = jax.value_and_grad(lambda p: _depth(model(p)))
+    _, grad = value_and_grad(params)
     print({k: float(v) for k, v in grad.items()})
     for name, h in (("rho", 1e-3), ("k", 1e-1), ("sigma_w", 1e-5)):
-        fd = _fd(lambda v, name=name: _depth_jit(model({**params, name: v})), params[name], h)
+        fd = _fd(lambda v, name=name: value_and_grad({**params, name: v})[0], params[name], h)
         np.testing.assert_allclose(grad[name], fd, rtol=2e-5, err_msg=name)
     assert float(grad["rho"]) > 0  # faster remodelling: deeper
     assert float(grad["sigma_w"]) > 0  # wider signal: more growth, deeper
@@ -65,7 +66,7 @@ def test_depth_gradient_viscoelastic_nu():
         return res.measures.depth[-1]
 
     _, grad = jax.jvp(depth_forward, (f64(0.1),), (f64(1.0),))
-    fd = _fd(lambda nu: _depth_jit(model(nu)), f64(0.1), 1e-4)
+    fd = _fd(lambda nu: jax.jvp(depth_forward, (nu,), (f64(1.0),))[0], f64(0.1), 1e-4)
     print(float(grad), float(fd))
     np.testing.assert_allclose(grad, fd, rtol=2e-5)
     assert float(grad) > 0  # faster relaxation: deeper (Fig. 3.8(a))

@@ -279,32 +279,12 @@ def _check_derivatives(solver, model_grads, lam_grads):
     np.testing.assert_allclose(fwd_lam, rev_lam, rtol=1e-12)
 
 
-def test_collocation_gradients_match_finite_differences():
-    """`jax.grad` and `jax.jacfwd` with respect to the model's array field `coef` and to `args`
-    agree with central differences."""
-    objective = _objective(COLLOCATION)
-
-    @jax.jit
-    def derivatives(model, lam):
-        rev = jax.grad(objective, argnums=(0, 1))(model, lam)
-        fwd = jax.jacfwd(objective, argnums=(0, 1))(model, lam)
-        return rev, fwd
-
-    (rev_model, rev_lam), (fwd_model, fwd_lam) = derivatives(CoefBratu(f64(COEF)), f64(LAM))
-    _check_derivatives(COLLOCATION, (rev_model, fwd_model), (rev_lam, fwd_lam))
-
-
-@pytest.mark.slow
-def test_shooting_gradients_match_finite_differences():
-    """As for collocation, for multiple shooting (whose residual runs diffrax's while loops and is
-    differentiated through a materialised parameter Jacobian).
-
-    Compiling a shooting solve's derivatives is expensive (diffrax), so both modes come from one
-    `jax.linearize`: the forward-mode Jacobian is the linearised map on the basis tangents
-    (`jax.jacfwd` is `vmap` of the same JVP) and the gradient is its `jax.linear_transpose`
-    (which is how `jax.grad` computes a VJP).
-    """
-    objective = _objective(SHOOTING)
+def _derivatives(objective):
+    """Reverse- and forward-mode derivatives of `objective(model, lam)` in `model.coef` and `lam`,
+    from one `jax.linearize` (one compiled program with one forward solve): the forward-mode
+    Jacobian is the linearised map on the basis tangents (`jax.jacfwd` is `vmap` of the same
+    JVP) and the gradient is its `jax.linear_transpose` (which is how `jax.grad` computes a
+    VJP). Returns `((rev_model, fwd_model), (rev_lam, fwd_lam))`."""
 
     @jax.jit
     def derivatives(model, lam):
@@ -315,7 +295,25 @@ def test_shooting_gradients_match_finite_differences():
         fwd_lam = jvp(CoefBratu(jnp.zeros_like(model.coef)), jnp.ones(()))
         return (rev_model, CoefBratu(fwd_coef)), (rev_lam, fwd_lam)
 
-    model_grads, lam_grads = derivatives(CoefBratu(f64(COEF)), f64(LAM))
+    return derivatives
+
+
+def test_collocation_gradients_match_finite_differences():
+    """Reverse and forward mode (`_derivatives`) with respect to the model's array field `coef`
+    and to `args` agree with central differences."""
+    model_grads, lam_grads = _derivatives(_objective(COLLOCATION))(CoefBratu(f64(COEF)), f64(LAM))
+    _check_derivatives(COLLOCATION, model_grads, lam_grads)
+
+
+@pytest.mark.slow
+def test_shooting_gradients_match_finite_differences():
+    """As for collocation, for multiple shooting (whose residual runs diffrax's while loops and is
+    differentiated through a materialised parameter Jacobian).
+
+    Compiling a shooting solve's derivatives is expensive (diffrax), so both modes come from one
+    `jax.linearize` (`_derivatives`).
+    """
+    model_grads, lam_grads = _derivatives(_objective(SHOOTING))(CoefBratu(f64(COEF)), f64(LAM))
     _check_derivatives(SHOOTING, model_grads, lam_grads)
 
 

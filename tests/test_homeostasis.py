@@ -167,8 +167,11 @@ def test_gradients_vs_finite_differences():
         sol = solve_homeostasis(x[0], x[1], x[2], x[3], N0, x[4], s=grid)
         return jnp.stack([sol.g[1], slough_rate(sol), sol.y1[0]])
 
-    f = jax.jit(outputs)
-    jac = np.asarray(jax.jit(jax.jacrev(outputs))(jnp.asarray(base)))
+    # One compiled program gives the Jacobian and (as its auxiliary output, from the same forward
+    # pass) the values, so the finite differences compile no separate forward solve.
+    jac_and_value = jax.jit(jax.jacrev(lambda x: (lambda y: (y, y))(outputs(x)), has_aux=True))
+    f = lambda x: jac_and_value(x)[1]  # noqa: E731
+    jac = np.asarray(jac_and_value(jnp.asarray(base))[0])
     for j in range(5):
         h = 1e-5 * max(abs(base[j]), 1.0) if j != 4 else 1e-6
         e = np.zeros(5)

@@ -114,7 +114,10 @@ def critical_growth_of(k0, eps):
 
 @pytest.fixture(scope="module")
 def critical_gradient():
-    return jax.jit(jax.grad(critical_growth_of, argnums=(0, 1)))
+    """`(gamma*, (d gamma*/d k0, d gamma*/d eps))` of `rod_of(k0, eps)`: one compiled program
+    gives the values (the K3 check, the finite differences) and the autodiff gradient, so the
+    values do not compile a separate forward solve."""
+    return jax.jit(jax.value_and_grad(critical_growth_of, argnums=(0, 1)))
 
 
 def test_K3_shift_predicts_critical_growth(forms, critical_gradient):
@@ -125,13 +128,13 @@ def test_K3_shift_predicts_critical_growth(forms, critical_gradient):
     g0 = float(critical.growth)
     errors = []
     for eps in (0.02, 0.04, 0.08):
-        g = float(critical_growth_of(f64(0.15), f64(eps)))
+        g = float(critical_gradient(f64(0.15), f64(eps))[0])
         errors.append(abs(g - (g0 + shift * eps)))
     assert abs(shift) > 1e-3  # a real shift, not a vanishing one
     order = np.log2(np.asarray(errors[1:]) / np.asarray(errors[:-1]))
     assert np.all(np.abs(order - 2) < 0.3), (errors, order)
     # The same derivative by autodiff of the numerical critical growth (IFT); K3 = -shift.
-    ad = float(critical_gradient(f64(0.15), f64(0.0))[1])
+    ad = float(critical_gradient(f64(0.15), f64(0.0))[1][1])
     assert abs(ad - shift) < 1e-6 * (1 + abs(shift))
 
 
@@ -141,14 +144,15 @@ def _amplitude_field(rod):
 
 def test_critical_growth_gradients_match_finite_differences(critical_gradient):
     k0, eps, h = f64(0.15), f64(0.3), 1e-6
-    grads = critical_gradient(k0, eps)
-    fd_k = (critical_growth_of(k0 + h, eps) - critical_growth_of(k0 - h, eps)) / (2 * h)
-    fd_e = (critical_growth_of(k0, eps + h) - critical_growth_of(k0, eps - h)) / (2 * h)
+    _, grads = critical_gradient(k0, eps)
+    value = lambda k, e: critical_gradient(k, e)[0]  # noqa: E731
+    fd_k = (value(k0 + h, eps) - value(k0 - h, eps)) / (2 * h)
+    fd_e = (value(k0, eps + h) - value(k0, eps - h)) / (2 * h)
     np.testing.assert_allclose(grads[0], fd_k, rtol=1e-6)
     np.testing.assert_allclose(grads[1], fd_e, rtol=1e-5, atol=1e-9)
     # The homogeneous value agrees with the closed-form derivative of (2.26).
     analytic = jax.grad(lambda k: jaxrod.critical_growth(k, L0))(f64(0.15))
-    np.testing.assert_allclose(critical_gradient(k0, f64(0.0))[0], analytic, rtol=1e-6)
+    np.testing.assert_allclose(critical_gradient(k0, f64(0.0))[1][0], analytic, rtol=1e-6)
 
 
 def test_K4_imperfection_breaks_the_pitchfork(forms):

@@ -239,11 +239,22 @@ def test_adaptive_mesh_reaches_tolerance(buckled):
 # Differentiation, jit and vmap
 
 
+@jax.jit
+def _reverse_and_forward(args, guess):
+    """The gradient of `_max_y` in all four arguments (reverse mode) and its derivative in `k`
+    (forward mode), both from one `jax.linearize` and so one compiled program: the gradient is
+    the `jax.linear_transpose` of the linearised map (how `jax.grad` computes a VJP), the
+    forward derivative that map on the tangent `(1, 0, 0, 0)` (what `jax.jacfwd` evaluates)."""
+    _, jvp = jax.linearize(lambda *a: _max_y(*a, guess), *args)
+    grads = jax.linear_transpose(jvp, *args)(jnp.ones(()))
+    return grads, jvp(jnp.ones(()), jnp.zeros(()), jnp.zeros(()), jnp.zeros_like(args[3]))
+
+
 def test_gradients_match_finite_differences(buckled):
     rod, sol, _ = buckled
     guess = jaxrod.Guess(sol.mesh, sol.values)
     args = (f64(K), f64(L0), f64(GAMMA), KVALS)
-    grads = jax.grad(_max_y, argnums=(0, 1, 2, 3))(*args, guess)
+    grads, fwd = _reverse_and_forward(args, guess)
     h = 1e-5
     for i in range(3):
         up = list(args)
@@ -259,7 +270,6 @@ def test_gradients_match_finite_differences(buckled):
     ) / (2 * h)
     assert abs(float(jnp.dot(grads[3], direction)) - float(fd)) < 1e-6 * abs(float(fd))
     # Forward mode agrees with reverse mode.
-    fwd = jax.jacfwd(_max_y, argnums=0)(*args, guess)
     assert abs(float(fwd) - float(grads[0])) < 1e-10 * abs(float(fwd))
 
 

@@ -2,11 +2,13 @@
 `_slough1d`, `_cli_grow1d`).
 
 Compilation dominates the run time, so the tests share two compiled simulations: the adaptive
-`Tsit5` one (`_adaptive`: 16 intervals, 2 saves, `throw=False`, as the CLI and the sweep run it)
-and the forward Euler one (`_euler`, `throw=True`). Every built-in growth law, parameter value,
-frame, mesh grading and ODE tolerance reuses them (laws are converted to one pytree shape,
-numbers are passed as arrays); new compilations are only for a new interval count, a new
-integrator, reverse-mode differentiation, the batched sweep and the sloughing model.
+`Tsit5` one (`_adaptive`: 16 intervals, 11 saves, `throw=False`, as the CLI runs it, and as
+notebook 04 runs its reduced-size simulations, so that its kernel finds this program in the
+persistent compilation cache) and the forward Euler one (`_euler`, 2 saves, `throw=True`).
+Every built-in growth law, parameter value, frame, mesh grading and ODE tolerance reuses them
+(laws are converted to one pytree shape, numbers are passed as arrays); new compilations are
+only for a new interval count, a new integrator, reverse-mode differentiation, the batched
+sweep and the sloughing model.
 """
 
 import json
@@ -33,6 +35,7 @@ from jaxrod import (
 from jaxrod.internal import main
 
 N, SAVES = 16, 2
+ADAPTIVE_SAVES = 11  # the save count of notebook 04 (`SAVE`): one compiled program for both
 
 
 def _a(x):
@@ -42,7 +45,7 @@ def _a(x):
 def _adaptive(law, k=1000.0, rho=10.0, sigma_w=0.16, t1=1.0, grading=1.0, frame="eulerian",
               num_intervals=N, **kw):
     return grow1d(law, k=_a(k), rho=_a(rho), sigma_w=_a(sigma_w), t1=_a(t1),
-                  grading=_a(grading), frame=frame, num_saves=SAVES,
+                  grading=_a(grading), frame=frame, num_saves=ADAPTIVE_SAVES,
                   num_intervals=num_intervals, throw=False, **kw)
 
 
@@ -287,13 +290,14 @@ def test_runtime_checks_of_bad_values():
     # The same checks inside the shared compiled simulation (`evolve` as `grow1d` calls it).
     model = GrowingRod1D(law, _a(1000.0), _a(0.0), _a(0.16), num_intervals=N)
     kw = dict(solver=diffrax.Tsit5(), rtol=1e-6, atol=1e-8, throw=False)
+    saves = jnp.linspace(0.0, 1.0, ADAPTIVE_SAVES)  # the shape `_adaptive` saves
     with pytest.raises(Exception, match="rho must be finite and > 0"):
         jax.block_until_ready(evolve(model, model.initial_state(), 0.0, _a(0.1),
-                                        saveat=_a([0.0, 0.1]), **kw).states)
+                                        saveat=0.1 * saves, **kw).states)
     model = GrowingRod1D(law, _a(1000.0), _a(10.0), _a(0.16), num_intervals=N)
     with pytest.raises(Exception, match="saveat must be non-decreasing times"):
         jax.block_until_ready(evolve(model, model.initial_state(), 0.0, _a(0.1),
-                                        saveat=_a([0.0, 0.2]), **kw).states)
+                                        saveat=0.2 * saves, **kw).states)
 
 
 # (f) ---------------------------------------------------------------------------------------
@@ -346,7 +350,8 @@ def _cli(argv):
 
 def test_cli_json_and_out(tmp_path, capsys):
     rc = _cli(["grow1d", "--law", "threshold", "--k", "1000", "--mu", "10", "--t", "1",
-               "--intervals", str(N), "--saves", str(SAVES), "--json", "--out", str(tmp_path)])
+               "--intervals", str(N), "--saves", str(ADAPTIVE_SAVES), "--json", "--out",
+               str(tmp_path)])
     assert rc == 0
     report = json.loads(capsys.readouterr().out)
     # The command reports the classification of the same simulation through the library.

@@ -139,7 +139,10 @@ def test_bosh3_agrees_with_tsit5():
     b = _adaptive(law, k=1000.0, t1=1.0, rtol=rtol, method="bosh3")
     assert bool(ref.successful) and bool(b.successful)
     steps = int(ref.evolution.num_steps) + int(b.evolution.num_steps)
-    diff = float(jnp.max(jnp.abs(b.gamma - ref.gamma) / ref.gamma))
+    # At the start and the end of the run (the two saves of a 2-save run): the saves in between
+    # are values of each method's dense interpolant, whose error the step control does not bound.
+    ends = jnp.array([0, -1])
+    diff = float(jnp.max(jnp.abs(b.gamma[ends] - ref.gamma[ends]) / ref.gamma[ends]))
     assert diff < steps * rtol, (diff, steps)
 
 

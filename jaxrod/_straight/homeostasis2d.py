@@ -821,8 +821,9 @@ def homeostasis2d_map(
     atol: float = 1e-11,
 ) -> Homeostasis2DMap:
     """Solve the bent crypt on the grid `k_values x rho_values` (one compiled program that
-    runs [`jaxrod.solve_homeostasis_2d`][] over the grid in tiles, see `map_batches`; each point continued from the straight state in
-    `homotopy_steps` steps of `kappa`) and classify the growth profiles as in Fig. 4.13."""
+    runs [`jaxrod.solve_homeostasis_2d`][] over the grid in tiles, see `map_batches`; each
+    point continued from the straight state in `homotopy_steps` steps of `kappa`) and classify
+    the growth profiles as in Fig. 4.13."""
     ks, rs = _f(k_values), _f(rho_values)
     if ks.ndim != 1 or rs.ndim != 1 or ks.size == 0 or rs.size == 0:
         raise ValueError("homeostasis2d_map: k_values and rho_values must be non-empty 1D arrays")

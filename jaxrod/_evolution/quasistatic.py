@@ -616,7 +616,7 @@ def _evolve(
 
 def _nan_where(x, mask):
     """NaN in the entries (leading axis) where `mask`."""
-    return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)), jnp.nan, x)
+    return jnp.where(_broadcast_leading(mask, x), jnp.nan, x)
 
 
 def first_valid(tree, valid):
@@ -630,10 +630,8 @@ def first_valid(tree, valid):
 def _select_finite(tree, valid, fallback):
     """`tree` (leading axis: saves) with the entries where `~valid` replaced by `fallback`
     (constant)."""
-    fallback = _stop(fallback)
     return jax.tree_util.tree_map(
-        lambda x, f: jnp.where(jnp.reshape(valid, valid.shape + (1,) * (x.ndim - 1)), x, f),
-        tree, fallback,
+        jnp.where, _broadcast_leading(valid, tree), tree, _stop(fallback)
     )
 
 

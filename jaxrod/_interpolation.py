@@ -49,7 +49,11 @@ def hermite_evaluate(mesh, values, derivatives, u):
     Outside the mesh the end cells' cubics are extended."""
     u = jnp.asarray(u, mesh.dtype)
     flat = jnp.ravel(u)
-    idx = jnp.clip(jnp.searchsorted(mesh, flat, side="right") - 1, 0, mesh.shape[0] - 2)
+    # A comparison against every node compiles to a few fused elementwise ops, where the default
+    # binary search is a while loop per call site (dozens of them in a simulation's program).
+    method = "compare_all" if mesh.shape[0] * flat.shape[0] <= 2**16 else "scan"
+    idx = jnp.searchsorted(mesh, flat, side="right", method=method)
+    idx = jnp.clip(idx - 1, 0, mesh.shape[0] - 2)
     u0, u1 = mesh[idx], mesh[idx + 1]
     h = u1 - u0
     safe_h = jnp.where(h > 0, h, 1.0)

@@ -483,6 +483,7 @@ def _evolve(
         return _safe_equilibrium(mdl, bvp_solver, t, state, current_guess(t, state, zq),
                                  fallback)
 
+    @eqx.filter_jit
     def vector_field(t, y, mdl):
         sol, state, ok = equilibrium(t, y, mdl)
         rates = mdl.rates(t, state, sol)

@@ -23,6 +23,11 @@ def _matmul(a, b):
     return out
 
 
+def _field(model, args, u, z, q):
+    """The vector field at the points `(u[i], z[i], q[i])`."""
+    return jax.vmap(lambda uu, zz, qq: model.vector_field(uu, zz, qq, args))(u, z, q)
+
+
 def _field_and_jacobians(model, args, u, z, q):
     """The vector field and its Jacobians in `z` and `q` at the points `(u[i], z[i], q[i])`."""
 
@@ -64,6 +69,29 @@ class LobattoIIIA(AbstractBVPSolver):
         zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
         fm = model.vector_field(u0 + 0.5 * h, zm, q, args)
         return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
+
+    def interval_residuals(self, model, args, mesh, z, q):
+        """`interval_residual` on every interval, with the field evaluated once per node (or, with
+        parameters, once per interval end) and once per midpoint: two batched evaluations, so
+        the compiled program holds two copies of the vector field instead of three, and a
+        residual costs `2N + 1` field evaluations instead of `3N`."""
+        h = (mesh[1:] - mesh[:-1])[:, None]
+        f0, f1 = self._end_fields(model, args, mesh, z, q)
+        zm = 0.5 * (z[:-1] + z[1:]) + h * (f0 - f1) / 8
+        fm = _field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
+        return z[1:] - z[:-1] - h * (f0 + 4 * fm + f1) / 6
+
+    def _end_fields(self, model, args, mesh, z, q):
+        """The vector field at both ends of every interval, with the interval's parameters
+        `q[i]`; once per node without parameters (see `_ends`)."""
+        num = mesh.shape[0] - 1
+        if q.shape[1] == 0:
+            f = _field(model, args, mesh, z, q)
+            return f[:-1], f[1:]
+        u = jnp.concatenate([mesh[:-1], mesh[1:]])
+        f = _field(model, args, u, jnp.concatenate([z[:-1], z[1:]]),
+                   jnp.concatenate([q[:-1], q[:-1]]))
+        return f[:num], f[num:]
 
     def _ends(self, model, args, mesh, z, q):
         """The vector field and its Jacobians in `z` and `q` at both ends of every interval,

@@ -463,9 +463,11 @@ def _evolve(
     model, state0, t0, t1, saveat, *, solver, controller, dt0, max_steps, bvp_solver,
     warm_start, adjoint, meter,
 ):
-    guess0 = model.guess(t0, state0)
+    guess0 = _stop(model.guess(t0, state0))
     mesh = guess0.mesh
-    sol0 = solve_bvp(model.mechanics(t0, state0), bvp_solver, _stop(guess0), throw=False)
+    # No separate initial solve: the carried warm start starts from the guess, and the
+    # equilibrium at t0 is solved with those at the save times below (one copy of the BVP
+    # solve in the compiled program instead of two).
     predict = warm_start == "predict"
 
     def current_guess(t, state, zq):
@@ -474,7 +476,7 @@ def _evolve(
         g = _stop(model.guess(t, state))
         return Guess(mesh, g.values, g.parameters)
 
-    fallback = (state0, sol0.values, sol0.parameters)
+    fallback = (state0, guess0.values, guess0.parameters)
 
     def equilibrium(t, y, mdl):
         """`(solution, state, ok)`: see `_safe_equilibrium` (a failed solve gives the finite
@@ -494,10 +496,10 @@ def _evolve(
             dz, dq = jnp.zeros_like(y[1][0]), jnp.zeros_like(y[1][1])
         return _nan_like((rates, (dz, dq)), bad)
 
-    y0 = (state0, (sol0.values, sol0.parameters))
+    y0 = (state0, (guess0.values, guess0.parameters))
     event = None
-    located = model.switch(t0, state0, sol0.values, sol0.parameters) is not None
-    if located and model.located_stop(t0, state0, sol0.values, sol0.parameters) is None:
+    located = model.switch(t0, state0, guess0.values, guess0.parameters) is not None
+    if located and model.located_stop(t0, state0, guess0.values, guess0.parameters) is None:
         raise ValueError("a model with `switch` must define `located_stop` too (it may "
                          "return a negative constant)")
     if predict:
@@ -574,7 +576,11 @@ def _evolve(
                           RESULTS.where(ok | ~sol.successful, sol.result, RESULTS.nonfinite))
         return sol, ok
 
-    mech, solved = jax.lax.map(save_solve, (ts_safe, ys))
+    ts_all = jnp.concatenate([t0[None], ts_safe])
+    ys_all = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), y0, ys)
+    mech, solved = jax.lax.map(save_solve, (ts_all, ys_all))
+    sol0_ok = solved[0] & mech.successful[0]
+    mech, solved = jax.tree_util.tree_map(lambda x: x[1:], (mech, solved))
     admissible = jax.vmap(model.admissible)(ts_safe, _select_finite(states, valid, state0), mech)
     mech = eqx.tree_at(
         lambda m: (m.values, m.derivatives, m.parameters), mech,
@@ -590,7 +596,7 @@ def _evolve(
     )
     stopped = out.result == diffrax.RESULTS.event_occurred
     ode_ok = (out.result == diffrax.RESULTS.successful) | stopped
-    bvp_ok = jnp.all((mech.successful & admissible) | ~valid) & sol0.successful & finite
+    bvp_ok = jnp.all((mech.successful & admissible) | ~valid) & sol0_ok & finite
     result = RESULTS.where(ode_ok, RESULTS.successful, RESULTS.ode_failed)
     result = RESULTS.where(stopped, RESULTS.stopped, result)
     result = RESULTS.where(ode_ok & ~bvp_ok, RESULTS.bvp_failed, result)

@@ -134,15 +134,21 @@ def test_derivatives_match_finite_differences():
     but compiles the same programs as `jax.grad` (a `jax.jvp` beside it would compile the
     Jacobian a second time: JAX's partial evaluation re-lowers a jitted call under `grad`)."""
 
-    def outputs(x):
+    def outputs_and_det(x):
         k, kappa, n0 = x
         sol = solve(k=k, kappa=kappa, n0=n0)
-        return jnp.stack([sol.slough_rate, sol.depth, sol.g[6], sol.m0])
+        return jnp.stack([sol.slough_rate, sol.depth, sol.g[6], sol.m0]), sol.jacobian_det
+
+    def outputs(x):
+        return outputs_and_det(x)[0]
 
     x = jnp.array([200.0, 0.5, -0.55])
     direction = jnp.array([10.0, 0.3, 0.004])
-    _, tangent = jax.linearize(outputs, x)
-    jvp = tangent(direction)
+    _, tangent = jax.linearize(outputs_and_det, x)
+    jvp, det_tangent = tangent(direction)
+    # The singular-point monitor is not differentiated (that would be a second derivative
+    # through the integrator): NaN, never a silent zero; the other derivatives are unaffected.
+    assert np.isnan(float(det_tangent))
     h = 1e-4
     fd = (outputs(x + h * direction) - outputs(x - h * direction)) / (2 * h)
     np.testing.assert_allclose(jvp, fd, rtol=2e-5, atol=1e-8)
@@ -258,3 +264,4 @@ def test_straight_failure_reports_the_1d_reason():
 def test_grid_derivatives_are_refused():
     with pytest.raises(ValueError, match="grid"):
         jax.jvp(lambda s0: solve(s0=s0).depth, (5e-4,), (1.0,))
+

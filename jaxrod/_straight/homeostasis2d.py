@@ -207,7 +207,8 @@ class Homeostasis2DSolution(eqx.Module):
     the parameters, the base moment `m0`, the preferred-curvature amplitude `kappa` (solved for
     when a depth was prescribed), `g0 = g(0)`, `base_curvature = theta'(0)`, `depth =
     y(1) - y(0)`, `slough_rate = -v(1) / (1 + n3(1))`, `jacobian_det` (of the shooting residual
-    in its unknowns: near zero means the clamped problem is close to singular), `s_end`, and
+    in its unknowns: near zero means the clamped problem is close to singular; not
+    differentiable, its derivatives are NaN), `s_end`, and
     `result` (a [`jaxrod.RESULTS`][] item: `successful`, `stagnation_point`, `loss_of_stretch`
     (of `1 + n3`), `integration_failed`, or `max_steps_reached` when the shooting for the base
     moment did not converge) with `successful = (result == RESULTS.successful)`.
@@ -376,6 +377,27 @@ def _newton(params, depth, u0, depth_mode, opts, newton):
     return root.value, root.result == optx.RESULTS.successful
 
 
+def _shooting_determinant(u, args):
+    """`det dR/du` of the shooting residual at the solution `u` (the singular-point monitor
+    `jacobian_det`). It is not differentiable: its tangent is NaN, never a silent zero (a
+    derivative would be a second derivative through the integrator, which would make every
+    differentiated solve compile several times longer)."""
+    params, depth, depth_mode, opts = args
+    static = {key: value for key, value in opts.items() if key != "s0"}
+
+    @jax.custom_jvp
+    def determinant(u, params, depth, s0):
+        jac = jax.jacfwd(_residual)(u, (params, depth, depth_mode, dict(static, s0=s0)))
+        return jnp.linalg.det(jac) if depth_mode else jac[0, 0]
+
+    @determinant.defjvp
+    def _(primals, tangents):
+        det = determinant(*primals)
+        return det, jnp.full_like(det, jnp.nan)
+
+    return determinant(u, params, depth, opts["s0"])
+
+
 @functools.partial(
     jax.jit,
     static_argnames=(
@@ -408,9 +430,7 @@ def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_step
     # early) is reported from its starting point, so the result says why the integration
     # stopped (e.g. a stagnation point: no homeostatic state) rather than "non-finite state".
     u = jnp.where(jnp.all(jnp.isfinite(u)), u, u0)
-    args = (params, depth, depth_mode, opts)
-    jac = jax.jacfwd(_residual)(u, args)
-    det = jnp.linalg.det(jac) if depth_mode else jac[0, 0]
+    det = _shooting_determinant(u, (params, depth, depth_mode, opts))
     m0, params = _split_unknowns(u, params, depth_mode)
     ts_full = jnp.concatenate([ts, jnp.ones(1, dtype=ts.dtype)])
     status, s_end, ys_full, crossings = _integrate(params, m0, ts_full, **opts)

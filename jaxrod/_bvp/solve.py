@@ -237,9 +237,9 @@ def _solve_bvp_core(model, solver, guess, args, *, adjoint):
     result = _as_result(code)
     z, q = x[:, :n], x[0, n:]
     derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
-    r, rb = residual(solver, model, args, mesh, jax.lax.stop_gradient(x), n)
-    res_norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
-    defect = solver.defect(model, args, mesh, z, derivs, q)
+    # Diagnostics (not differentiated): the field is evaluated once more, for both.
+    res_norm, defect = solver.residual_norm_and_defect(
+        model, args, mesh, *jax.lax.stop_gradient((z, derivs, q)))
     result = RESULTS.where(
         (result == RESULTS.successful) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
     )

@@ -70,6 +70,25 @@ class AbstractBVPSolver(eqx.Module):
             mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1]
         )
 
+    def residual_norm_and_defect(
+        self,
+        model: AbstractBVP,
+        args: Args,
+        mesh: Mesh,
+        values: NodeValues,
+        derivatives: NodeValues,
+        q: ParameterVector,
+    ):
+        """`(max |residual|, defect)` at a discrete solution: the largest interval or boundary
+        residual and the per-interval error estimate, given the node `derivatives` (the vector
+        field at the nodes). A discretisation may override this to evaluate the vector field
+        for both in one batch (one copy of it in the compiled program)."""
+        qn = jnp.broadcast_to(q, (values.shape[0],) + q.shape)
+        r = self.interval_residuals(model, args, mesh, values, qn)
+        rb = model.boundary_residual(values[0], values[-1], q, args)
+        norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
+        return norm, self.defect(model, args, mesh, values, derivatives, q)
+
     def defect(
         self,
         model: AbstractBVP,

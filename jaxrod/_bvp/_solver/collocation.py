@@ -130,21 +130,48 @@ class LobattoIIIA(AbstractBVPSolver):
         return jz0, jz1, jq
 
     def defect(self, model, args, mesh, values, derivatives, q):
-        h = mesh[1:] - mesh[:-1]
-        safe_h = jnp.where(h > 0, h, 1.0)
-        z0, z1 = values[:-1], values[1:]
-        f0, f1 = derivatives[:-1], derivatives[1:]
-        # Both Lobatto points of every interval in one batch (one copy of the vector field in
-        # the compiled program); the interpolant and its derivative there in closed form.
-        us, ss, dss = [], [], []
-        for t in _DEFECT_POINTS:
-            h00, h10, h01, h11 = hermite_basis(t)
-            dh00, dh10, dh01, dh11 = hermite_derivative_basis(t)
-            us.append(mesh[:-1] + t * h)
-            ss.append(h00 * z0 + h01 * z1 + h[:, None] * (h10 * f0 + h11 * f1))
-            dss.append((dh00 * z0 + dh01 * z1) / safe_h[:, None] + dh10 * f0 + dh11 * f1)
-        u, s, ds = (jnp.concatenate(v) for v in (us, ss, dss))
-        f = jax.vmap(lambda uu, zz: model.vector_field(uu, zz, q, args))(u, s)
-        rel = jnp.max(jnp.abs(ds - f) / (1 + jnp.abs(f)), axis=1)
-        num = h.shape[0]
-        return jnp.where(h > 0, jnp.maximum(rel[:num], rel[num:]), 0.0)
+        u, s, ds = _defect_points(mesh, values, derivatives)
+        f = _field(model, args, u, s, jnp.broadcast_to(q, (u.shape[0],) + q.shape))
+        return _defect(mesh, ds, f)
+
+    def residual_norm_and_defect(self, model, args, mesh, values, derivatives, q):
+        """The residual's midpoints and the defect's Lobatto points in one batched evaluation of
+        the vector field (the node values of the field are `derivatives`)."""
+        num = mesh.shape[0] - 1
+        h = (mesh[1:] - mesh[:-1])[:, None]
+        z0, z1, f0, f1 = values[:-1], values[1:], derivatives[:-1], derivatives[1:]
+        zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
+        u_d, s_d, ds_d = _defect_points(mesh, values, derivatives)
+        u = jnp.concatenate([mesh[:-1] + 0.5 * h[:, 0], u_d])
+        f = _field(model, args, u, jnp.concatenate([zm, s_d]),
+                   jnp.broadcast_to(q, (u.shape[0],) + q.shape))
+        r = z1 - z0 - h * (f0 + 4 * f[:num] + f1) / 6
+        rb = model.boundary_residual(values[0], values[-1], q, args)
+        norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
+        return norm, _defect(mesh, ds_d, f[num:])
+
+
+def _defect_points(mesh, values, derivatives):
+    """Both interior Lobatto points of every interval (`2N` points): their `u`, and the Hermite
+    interpolant of the solution and its derivative there in closed form."""
+    h = mesh[1:] - mesh[:-1]
+    safe_h = jnp.where(h > 0, h, 1.0)
+    z0, z1 = values[:-1], values[1:]
+    f0, f1 = derivatives[:-1], derivatives[1:]
+    us, ss, dss = [], [], []
+    for t in _DEFECT_POINTS:
+        h00, h10, h01, h11 = hermite_basis(t)
+        dh00, dh10, dh01, dh11 = hermite_derivative_basis(t)
+        us.append(mesh[:-1] + t * h)
+        ss.append(h00 * z0 + h01 * z1 + h[:, None] * (h10 * f0 + h11 * f1))
+        dss.append((dh00 * z0 + dh01 * z1) / safe_h[:, None] + dh10 * f0 + dh11 * f1)
+    return tuple(jnp.concatenate(v) for v in (us, ss, dss))
+
+
+def _defect(mesh, ds, f):
+    """The relative residual `|S' - f| / (1 + |f|)` of the interpolant, the larger of the two
+    Lobatto points of each interval."""
+    h = mesh[1:] - mesh[:-1]
+    rel = jnp.max(jnp.abs(ds - f) / (1 + jnp.abs(f)), axis=1)
+    num = h.shape[0]
+    return jnp.where(h > 0, jnp.maximum(rel[:num], rel[num:]), 0.0)

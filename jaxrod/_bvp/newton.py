@@ -54,7 +54,8 @@ def _refactorise_where(factorise, need, x, state, dynamic):
     return pick(need, x, state, dynamic)
 
 
-def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded()):
+def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(), *,
+                  return_factorisation=False):
     """Solve the discrete BVP by damped Newton, reusing factorisations in chord steps.
 
     This is written here rather than taken from optimistix because the Jacobian must stay in its
@@ -80,7 +81,11 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
 
     Returns `(x, num_steps, result, num_factorisations)`, `result` a [`jaxrod.RESULTS`][]:
     `successful`, `singular`, `nonfinite` or `max_steps_reached`; `num_steps` counts Newton and
-    chord steps alike.
+    chord steps alike. With `return_factorisation`, a converged iteration ends with one more
+    pass through the loop that only factorises the Jacobian at the solution, returned last
+    (for drivers that solve with `J` at the solution, e.g. a warm-start prediction: the
+    Jacobian is evaluated at the loop's one call site rather than at a second one in the
+    caller's program).
     """
     rtol, atol, max_steps = solver.rtol, solver.atol, solver.max_steps
     # Everything the Jacobian depends on travels explicitly into the batching rule below.
@@ -98,14 +103,27 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in xs]))
 
     def cond(carry):
-        step, stop = carry[3], carry[4]
-        return (~stop) & (step < max_steps)
+        step, stop, finishing = carry[3], carry[4], carry[10]
+        return (~stop) & ((step < max_steps) | finishing)
 
     def body(carry):
-        x, state, dx_next, step, _, chord, result, nfact, r, rb = carry
-        need = ~chord
-        state = _refactorise_where(factorise, need, x, state, dynamic)
-        nfact = nfact + need.astype(nfact.dtype)
+        x, state, dx_next, step, _, chord, result, nfact, r, rb, finishing = carry
+        if not return_factorisation:
+            return iterate(x, state, dx_next, step, chord, nfact, r, rb)
+        state = _refactorise_where(factorise, ~chord | finishing, x, state, dynamic)
+        nfact = nfact + (~chord | finishing).astype(nfact.dtype)
+        return lax.cond(
+            finishing,
+            lambda: (x, state, dx_next, step, jnp.asarray(True), chord, result, nfact, r, rb,
+                     jnp.asarray(False)),
+            lambda: iterate(x, state, dx_next, step, chord, nfact, r, rb, factorised=True),
+        )
+
+    def iterate(x, state, dx_next, step, chord, nfact, r, rb, factorised=False):
+        if not factorised:
+            need = ~chord
+            state = _refactorise_where(factorise, need, x, state, dynamic)
+            nfact = nfact + need.astype(nfact.dtype)
 
         # The residual at x is carried from the line search that found x (or the start).
         def newton_direction():
@@ -152,7 +170,10 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         new_chord = full & ~done & contracting
         result = RESULTS.where(singular & ~chord, RESULTS.singular, RESULTS.successful)
         result = RESULTS.where(~finite_x & ~chord, RESULTS.nonfinite, result)
-        return x_new, state, dxt, step + 1, stop, new_chord, result, nfact, r_new, rb_new
+        # With `return_factorisation`, a converged iteration factorises at x_new once more.
+        finish = jnp.asarray(return_factorisation) & (small | done)
+        return (x_new, state, dxt, step + 1, stop & ~finish, new_chord, result, nfact, r_new,
+                rb_new, finish)
 
     state0 = jax.eval_shape(lambda: factorise(x0, dynamic))
     state0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), state0)
@@ -166,7 +187,10 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         RESULTS.successful,
         jnp.asarray(0),
         *residual(solver, model, args, mesh, x0, n),
+        jnp.asarray(False),
     )
-    x, _, _, steps, stop, _, result, nfact, _, _ = lax.while_loop(cond, body, carry)
+    x, state, _, steps, stop, _, result, nfact, _, _, _ = lax.while_loop(cond, body, carry)
     result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
+    if return_factorisation:
+        return jax.lax.stop_gradient(x), steps, result, nfact, jax.lax.stop_gradient(state)
     return jax.lax.stop_gradient(x), steps, result, nfact

@@ -222,9 +222,21 @@ def _solve_bvp(model, solver, guess, args, *, adjoint):
     return sol, _bad_mesh(guess.mesh), traced_check_flags(model.check, args)
 
 
+def solve_bvp_factorised(model: AbstractBVP, solver: AbstractBVPSolver, guess: Guess, args=None):
+    """[`jaxrod.solve_bvp`][] for drivers that also solve with the Jacobian at the solution
+    (e.g. a warm-start prediction `-J^{-1} dF/dt`): returns `(solution, factorisation)`, the
+    factorisation (a `BlockBanded` state) made by Newton's loop after convergence, at its one
+    Jacobian call site (no second copy of the Jacobian in the caller's program). No checks, no
+    `throw`, not differentiable: call it on stopped-gradient inputs (the caller differentiates
+    the solution by the implicit function theorem itself)."""
+    return _solve_bvp_core(model, solver, guess, args, adjoint=ImplicitAdjoint(),
+                           factorisation=True)
+
+
 @eqx.filter_jit
-def _solve_bvp_core(model, solver, guess, args, *, adjoint):
-    """The compiled core of [`jaxrod.solve_bvp`][]: no parameter checks, no callbacks."""
+def _solve_bvp_core(model, solver, guess, args, *, adjoint, factorisation=False):
+    """The compiled core of [`jaxrod.solve_bvp`][]: no parameter checks, no callbacks. With
+    `factorisation`, see `solve_bvp_factorised`."""
     _check_guess(model, guess, args)
     mesh = jax.lax.stop_gradient(guess.mesh)
     values = jax.lax.stop_gradient(guess.values)
@@ -233,8 +245,16 @@ def _solve_bvp_core(model, solver, guess, args, *, adjoint):
     mesh = jnp.where(_bad_mesh(mesh), jnp.nan, mesh)
     n, p = values.shape[1], params.shape[0]
     x0 = jnp.concatenate([values, jnp.broadcast_to(params, (values.shape[0], p))], axis=1)
-    x, steps, code = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n, adjoint=adjoint)
-    result = _as_result(code)
+    if factorisation:
+        model, args = jax.tree_util.tree_map(
+            lambda v: jax.lax.stop_gradient(v) if eqx.is_inexact_array(v) else v, (model, args))
+        x, steps, result, _, fact = damped_newton(
+            solver, model, args, mesh, x0, n, adjoint.newton_solver(), return_factorisation=True
+        )
+    else:
+        x, steps, code = _root(model, args, solver=solver, mesh=mesh, x0=x0, n=n,
+                               adjoint=adjoint)
+        result = _as_result(code)
     z, q = x[:, :n], x[0, n:]
     derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
     # Diagnostics (not differentiated): the field is evaluated once more, for both.
@@ -243,7 +263,7 @@ def _solve_bvp_core(model, solver, guess, args, *, adjoint):
     result = RESULTS.where(
         (result == RESULTS.successful) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
     )
-    return Solution(
+    sol = Solution(
         mesh=mesh,
         values=z,
         derivatives=derivs,
@@ -253,3 +273,4 @@ def _solve_bvp_core(model, solver, guess, args, *, adjoint):
         residual_norm=res_norm,
         defect=defect,
     )
+    return (sol, fact) if factorisation else sol

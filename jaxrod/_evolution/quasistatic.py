@@ -29,7 +29,7 @@ from .._bvp.discretise import factorise_at, jacobian_operator, residual
 from .._bvp.linear import BlockBanded
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
-from .._bvp.solve import solve_bvp
+from .._bvp.solve import solve_bvp, solve_bvp_factorised
 from .._custom_types import Array, ArrayLike, Bool, Float, Int, PyTree, Scalar
 from .._results import RESULTS, check_inputs, checks_as_nan, is_traced, raise_if_failed
 
@@ -283,13 +283,14 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
     the solve fails (a rejected trial step, a non-finite state) the returned state and
     solution are the finite `fallback = (state, values, parameters)` (treated as constants),
     so no derivative is ever taken at a non-finite point; the caller masks the outputs.
-    Returns `(solution, state, ok)`."""
+    Returns `(solution, state, ok, factorisation)`: the Jacobian factorised at the solution
+    by Newton's loop (`None` for a solver whose residual is not transposable)."""
     if not bvp_solver.residual_is_transposable:
         # (e.g. shooting: its residual runs through a while loop) solve_bvp's own derivative.
         sol = solve_bvp(model.mechanics(t, state), bvp_solver, guess, throw=False)
-        return sol, state, sol.successful
+        return sol, state, sol.successful, None
     nd = _stop((model, t, state))
-    sol = solve_bvp(nd[0].mechanics(nd[1], nd[2]), bvp_solver, guess, throw=False)
+    sol, fact = solve_bvp_factorised(nd[0].mechanics(nd[1], nd[2]), bvp_solver, guess)
     ok = sol.successful & jnp.all(jnp.isfinite(sol.values)) & jnp.all(
         jnp.isfinite(sol.parameters))
     n, nodes = sol.values.shape[1], sol.values.shape[0]
@@ -305,13 +306,14 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
     derivs = jax.vmap(lambda u, zz: mech.vector_field(u, zz, p, None))(sol.mesh, z)
     out = eqx.tree_at(lambda s_: (s_.values, s_.derivatives, s_.parameters), sol,
                       (z, derivs, p))
-    return out, state, ok
+    return out, state, ok, fact
 
 
-def _predictor(model, bvp_solver, t, state, rates, sol):
+def _predictor(model, bvp_solver, t, state, rates, sol, fact):
     """`d(node values, parameters)/dt` of the equilibrium along `rates` (implicit function
-    theorem), treated as a constant for differentiation: it only feeds the next warm start."""
-    model, t, state, rates, sol = _stop((model, t, state, rates, sol))
+    theorem), treated as a constant for differentiation: it only feeds the next warm start.
+    `fact`: the Jacobian factorised at the solution, or `None` to factorise it here."""
+    model, t, state, rates, sol, fact = _stop((model, t, state, rates, sol, fact))
     n = sol.values.shape[1]
     nodes = sol.values.shape[0]
     q = jnp.broadcast_to(sol.parameters, (nodes,) + sol.parameters.shape)
@@ -324,7 +326,8 @@ def _predictor(model, bvp_solver, t, state, rates, sol):
     (r0, rb0), (dr, drb) = eqx.filter_jvp(res, (t, state), (jnp.ones_like(t), rates))
     dr = jnp.zeros_like(r0) if dr is None else dr  # None: a symbolic zero tangent
     drb = jnp.zeros_like(rb0) if drb is None else drb
-    fact = factorise_at(bvp_solver, bvp, None, sol.mesh, x, n)
+    if fact is None:
+        fact = factorise_at(bvp_solver, bvp, None, sol.mesh, x, n)
     dx = solve(fact, -dr, -drb)
     return dx[:, :n], dx[0, n:]
 
@@ -479,19 +482,19 @@ def _evolve(
     fallback = (state0, guess0.values, guess0.parameters)
 
     def equilibrium(t, y, mdl):
-        """`(solution, state, ok)`: see `_safe_equilibrium` (a failed solve gives the finite
-        fallback, flagged by `ok`)."""
+        """`(solution, state, ok, factorisation)`: see `_safe_equilibrium` (a failed solve
+        gives the finite fallback, flagged by `ok`)."""
         state, zq = y
         return _safe_equilibrium(mdl, bvp_solver, t, state, current_guess(t, state, zq),
                                  fallback)
 
     @eqx.filter_jit
     def vector_field(t, y, mdl):
-        sol, state, ok = equilibrium(t, y, mdl)
+        sol, state, ok, fact = equilibrium(t, y, mdl)
         rates = mdl.rates(t, state, sol)
         bad = ~(ok & mdl.admissible(t, state, sol))
         if predict:
-            dz, dq = _predictor(mdl, bvp_solver, t, state, rates, sol)
+            dz, dq = _predictor(mdl, bvp_solver, t, state, rates, sol, fact)
         else:
             dz, dq = jnp.zeros_like(y[1][0]), jnp.zeros_like(y[1][1])
         return _nan_like((rates, (dz, dq)), bad)
@@ -571,7 +574,7 @@ def _evolve(
     ts_safe = jnp.where(valid, ts, t0)
 
     def save_solve(ty):
-        sol, _, ok = equilibrium(ty[0], ty[1], model)
+        sol, _, ok, _ = equilibrium(ty[0], ty[1], model)
         sol = eqx.tree_at(lambda m: m.result, sol,
                           RESULTS.where(ok | ~sol.successful, sol.result, RESULTS.nonfinite))
         return sol, ok

@@ -38,7 +38,12 @@ from .._evolution.quasistatic import (
     AbstractQuasiStaticModel,
 )
 from .._geometry import near_contact
-from .._interpolation import cumulative_integral, hermite_scalar as _hermite, smooth_interp
+from .._interpolation import (
+    cumulative_integral,
+    hermite_evaluate,
+    hermite_scalar as _hermite,
+    smooth_interp,
+)
 from .._misc import as_float as _f, concrete_float as _concrete_float
 from .contact import HalfRodMechanics, half_guess_from_full
 from .foundations import AbstractFoundation, ElasticFoundation
@@ -366,11 +371,16 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         g = full._auto_guess(t, state)  # on the same state grid
         state = jax.tree_util.tree_map(jax.lax.stop_gradient, state)
         mdl = jax.tree_util.tree_map(jax.lax.stop_gradient, self)
-        sol = solve_bvp(full.mechanics(t, state), LobattoIIIA(), g, throw=False)
+        # The continuation's last solve is at the full growth, so `g` is already the
+        # whole-domain equilibrium: only the slopes of its interpolant are needed (no solve).
+        full_mech = full.mechanics(t, state)
+        slopes = jax.vmap(lambda u, z: full_mech.vector_field(u, z, g.parameters, None))(
+            g.mesh, g.values)
         lower, upper = self.domain(state)
         mech = mdl.mechanics(t, state)
         guess = half_guess_from_full(
-            mech, lambda s0: sol.evaluate((s0 - lower) / (upper - lower)), self.mesh
+            mech, lambda s0: hermite_evaluate(g.mesh, g.values, slopes,
+                                              (s0 - lower) / (upper - lower)), self.mesh
         )
 
         def step(z, lam):

@@ -53,7 +53,7 @@ BACKENDS = ("auto", "native", "jax")
 
 def _data_size(num: int, m: int) -> int:
     # As `data_size` / `ints_size` in block_banded.cc: room for either elimination.
-    return max((num - 1) * (5 * m * m + m) + 4 * m * m, num * 4 * m * m + m * m)
+    return max((num - 1) * (5 * m * m + m) + 4 * m * m, num * 6 * m * m + m * m)
 
 
 def _ints_size(num: int, m: int) -> int:

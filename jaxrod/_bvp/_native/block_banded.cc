@@ -16,7 +16,8 @@
 // operand are batch dimensions, broadcast against each other (size 1 = shared), which is what
 // `jax.ffi.ffi_call(..., vmap_method="expand_dims")` produces under `vmap`.
 //
-// Storage per problem, with S = N - 1 elimination steps:
+// Storage per problem (the orthogonal elimination; the separated one below has its own layout,
+// `AbdLayout`, in the same flat buffers), with S = N - 1 elimination steps:
 //   refl (S, m, 2m)  Householder vectors     beta (S, m)  their 2 / v.v
 //   rmat (S, m, m)   R of each step (upper)  gp, fp (S, m, m)  X_0 and X_{k+1} coefficients
 //   flu (2m, 2m)     LU of the final block   piv (2m) int32  its row interchanges
@@ -394,7 +395,10 @@ void solve_t_one(int64_t num, int64_t m_dyn, const FactorIn& f, const double* c,
 // (de Boor & Weiss, SOLVEBLOK, used by COLSYS/COLNEW) needs no fill: step k eliminates X_k from
 // the (k_a + m) x 2m panel [E_k, 0; A_k, B_k], where E_k are the k_a rows left over on X_k, and
 // leaves k_a rows on X_{k+1}. The last m x m block [E_N; D_b] is factorised by pivoted LU.
-// This is about six times cheaper than the orthogonal elimination above.
+// This is about six times cheaper than the orthogonal elimination above. The solve's back
+// substitution is stored multiplied out (`explicit_panel`): at N = 200, m = 6 the factorisation
+// costs ~60 us instead of ~40 us and each solve ~14 us instead of ~24 us (a Newton solve
+// factorises 2-3 times and solves 10-12 times).
 // ---------------------------------------------------------------------------------------------
 
 bool separated(int64_t m, const double* ca, const double* cb, int32_t* order, int64_t& ka) {
@@ -476,13 +480,62 @@ void panel_backward_t(int64_t m, int64_t rows, int64_t ld, const double* w, cons
     if (piv[j] != j) std::swap(v[j], v[piv[j]]);
 }
 
-// Flat storage: data = [panels (N, 2m, 2m) | final (m, m)], ints = [mode, k_a, order (m),
-// panel pivots (N, m), final pivots (m)].
+// Flat storage: data = [panels (N, 2m, 2m) | final (m, m) | uinv (N, m, m) | hmat (N, m, m)],
+// ints = [mode, k_a, order (m), panel pivots (N, m), final pivots (m)]. `uinv` and `hmat` are
+// the panel's back substitution multiplied out (see `explicit_panel`).
 struct AbdLayout {
-  int64_t panels, final_, order, ppiv, fpiv;
+  int64_t panels, final_, uinv, hmat, order, ppiv, fpiv;
 };
 AbdLayout abd_layout(int64_t num, int64_t m) {
-  return AbdLayout{0, num * 4 * m * m, 2, 2 + m, 2 + m + num * m};
+  const int64_t mm = m * m;
+  return AbdLayout{0, num * 4 * mm, num * 4 * mm + mm, num * 5 * mm + mm, 2, 2 + m, 2 + m + num * m};
+}
+
+// With P [E; A_k | 0; B_k] = L [U F; 0 E'], the back substitution X_k = U^{-1} (y_k - F X_{k+1})
+// is stored multiplied out, W = U^{-1} and H = U^{-1} F, so that the solve does two small
+// matrix-vector products per node (independent multiply-adds, no divisions) instead of a
+// sequential substitution.
+template <int M>
+void explicit_panel(int64_t m_dyn, const double* w, double* uinv, double* h) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t ld = 2 * m;
+  double inv_d[M > 0 ? M : 64];
+  std::vector<double> dyn;
+  double* id = inv_d;
+  if (M == 0 && m > 64) {
+    dyn.resize(static_cast<size_t>(m));
+    id = dyn.data();
+  }
+  for (int64_t i = 0; i < m; ++i) id[i] = 1.0 / w[i * ld + i];
+  for (int64_t i = 0; i < m * m; ++i) uinv[i] = 0.0;
+  for (int64_t i = m; i-- > 0;) {
+    uinv[i * m + i] = id[i];
+    for (int64_t c = i + 1; c < m; ++c) {
+      double s = 0.0;
+      for (int64_t l = i + 1; l <= c; ++l) s += w[i * ld + l] * uinv[l * m + c];
+      uinv[i * m + c] = -s * id[i];
+    }
+  }
+  for (int64_t i = 0; i < m; ++i)
+    for (int64_t c = 0; c < m; ++c) {
+      double s = 0.0;
+      for (int64_t l = i; l < m; ++l) s += uinv[i * m + l] * w[l * ld + m + c];
+      h[i * m + c] = s;
+    }
+}
+
+// `panel_forward` with the block size known at compile time.
+template <int M>
+void panel_forward_m(int64_t m_dyn, int64_t rows, const double* w, const int32_t* piv,
+                     double* v) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t ld = 2 * m;
+  for (int64_t j = 0; j < m; ++j)
+    if (piv[j] != j) std::swap(v[j], v[piv[j]]);
+  for (int64_t j = 0; j < m; ++j) {
+    const double vj = v[j];
+    for (int64_t i = j + 1; i < rows; ++i) v[i] -= w[i * ld + j] * vj;
+  }
 }
 
 template <int M>
@@ -521,6 +574,7 @@ void abd_factor(int64_t num, int64_t m_dyn, const double* a, const double* b, co
     panel_lu<M>(m, rows, 2 * m, ld, w, ints + L.ppiv + k * m, logdet, sign);
     for (int64_t i = 0; i < ka; ++i)
       for (int64_t c = 0; c < m; ++c) e[i * m + c] = w[(m + i) * ld + m + c];
+    explicit_panel<M>(m, w, data + L.uinv + k * mm, data + L.hmat + k * mm);
   }
   double* f = data + L.final_;
   for (int64_t i = 0; i < ka; ++i)
@@ -534,16 +588,17 @@ template <int M>
 void abd_solve(int64_t num, int64_t m_dyn, const double* data, const int32_t* ints,
                const double* r, const double* rbc, double* x, std::vector<double>& work) {
   const int64_t m = M > 0 ? M : m_dyn;
-  const int64_t ld = 2 * m, ka = ints[1], rows = ka + m;
+  const int64_t ld = 2 * m, mm = m * m, ka = ints[1], rows = ka + m;
   const AbdLayout L = abd_layout(num, m);
   const int32_t* order = ints + L.order;
   work.resize(static_cast<size_t>(2 * m));
   double* v = work.data();
   for (int64_t i = 0; i < ka; ++i) v[i] = rbc[order[i]];
+  // Forward: y_k (the pivot part of L^{-1} P [e; r_k]) into x_k; the rest is the next e.
   for (int64_t k = 0; k < num; ++k) {
     const double* w = data + L.panels + k * ld * ld;
     for (int64_t i = 0; i < m; ++i) v[ka + i] = r[k * m + i];
-    panel_forward(m, rows, ld, w, ints + L.ppiv + k * m, v);
+    panel_forward_m<M>(m, rows, w, ints + L.ppiv + k * m, v);
     std::memcpy(x + k * m, v, sizeof(double) * m);
     for (int64_t i = 0; i < ka; ++i) v[i] = v[m + i];
   }
@@ -551,15 +606,26 @@ void abd_solve(int64_t num, int64_t m_dyn, const double* data, const int32_t* in
   for (int64_t i = 0; i < ka; ++i) xn[i] = v[i];
   for (int64_t i = ka; i < m; ++i) xn[i] = rbc[order[i]];
   lu_solve(m, data + L.final_, ints + L.fpiv, xn);
+  // Backward: X_k = W_k y_k - H_k X_{k+1}.
   for (int64_t k = num - 1; k >= 0; --k) {
-    const double* w = data + L.panels + k * ld * ld;
+    const double* wk = data + L.uinv + k * mm;
+    const double* h = data + L.hmat + k * mm;
     double* xk = x + k * m;
     const double* xnext = x + (k + 1) * m;
-    for (int64_t i = m; i-- > 0;) {
-      double s = xk[i];
-      for (int64_t c = 0; c < m; ++c) s -= w[i * ld + m + c] * xnext[c];
-      for (int64_t c = i + 1; c < m; ++c) s -= w[i * ld + c] * xk[c];
-      xk[i] = s / w[i * ld + i];
+    double y[M > 0 ? M : 1];
+    std::vector<double> ydyn;
+    double* yy = y;
+    if (M == 0) {
+      ydyn.assign(xk, xk + m);
+      yy = ydyn.data();
+    } else {
+      for (int64_t i = 0; i < m; ++i) y[i] = xk[i];
+    }
+    for (int64_t i = 0; i < m; ++i) {
+      double s = 0.0;
+      for (int64_t c = i; c < m; ++c) s += wk[i * m + c] * yy[c];
+      for (int64_t c = 0; c < m; ++c) s -= h[i * m + c] * xnext[c];
+      xk[i] = s;
     }
   }
 }
@@ -619,7 +685,7 @@ void abd_solve_t(int64_t num, int64_t m_dyn, const double* data, const int32_t* 
 // ---------------------------------------------------------------------------------------------
 
 int64_t qr_data_size(int64_t num, int64_t m) { return (num - 1) * (5 * m * m + m) + 4 * m * m; }
-int64_t abd_data_size(int64_t num, int64_t m) { return num * 4 * m * m + m * m; }
+int64_t abd_data_size(int64_t num, int64_t m) { return num * 6 * m * m + m * m; }
 int64_t data_size(int64_t num, int64_t m) {
   return std::max(qr_data_size(num, m), abd_data_size(num, m));
 }

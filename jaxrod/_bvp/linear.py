@@ -159,6 +159,20 @@ def native_solve_transposed(
     return yr, ybc
 
 
+def native_newton_solve(fact: NativeFactorisation, r, r_bc, xa, xb, rtol, atol):
+    """`(dx, info)`: the Newton correction `dx = -J^{-1} (r, r_bc)` and
+    `info = [max |dx| / (atol + rtol |xa|), the same with xb, all(isfinite(dx))]` in one launch."""
+    num, m = r.shape
+    shapes = (
+        jax.ShapeDtypeStruct((num + 1, m), jnp.float64),
+        jax.ShapeDtypeStruct((3,), jnp.float64),
+    )
+    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+    return jax.ffi.ffi_call("jaxrod_bb_newton_solve", shapes, vmap_method="expand_dims")(
+        *_factor_args(fact), f64(r), f64(r_bc), f64(xa), f64(xb), f64(rtol), f64(atol)
+    )
+
+
 def _jax_solve_transposed(fact: BlockFactorisation, c):
     num, m = fact.num_intervals, c.shape[1]
     structs = (jax.ShapeDtypeStruct((num, m), c.dtype), jax.ShapeDtypeStruct((m,), c.dtype))
@@ -384,6 +398,22 @@ class BlockBanded(lx.AbstractLinearSolver):
             else:
                 solution = _jax_solve(fact, r, r_bc)
         return solution, lx.RESULTS.successful, {}
+
+    def newton_correction(self, state: BlockBandedState, r, r_bc, xa, xb, rtol, atol):
+        """The Newton correction `dx = -J^{-1} (r, r_bc)` with the factorised state, and its
+        scaled sizes `max |dx| / (atol + rtol |xa|)`, the same with `xb`, and whether `dx` is
+        finite: `(dx, norm_a, norm_b, finite)`. The native backend computes all of it in one
+        kernel launch (what each Newton, chord and line-search step of
+        [`jaxrod.solve_bvp`][] needs)."""
+        if state.backend == "native" and not state.transposed:
+            dx, info = native_newton_solve(state.factorisation, r, r_bc, xa, xb, rtol, atol)
+            return dx, info[0], info[1], info[2] > 0
+        dx = self.compute(state, (-r, -r_bc), {})[0]
+
+        def scaled(x):
+            return jnp.max(jnp.abs(dx) / (atol + rtol * jnp.abs(x)))
+
+        return dx, scaled(xa), scaled(xb), jnp.all(jnp.isfinite(dx))
 
     def transpose(self, state: BlockBandedState, options):
         flipped = BlockBandedState(state.factorisation, not state.transposed, state.backend)

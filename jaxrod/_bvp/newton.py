@@ -14,10 +14,6 @@ _MAX_HALVINGS = 10
 CHORD_CONTRACTION = 0.25
 
 
-def _scaled_norm(dx, x, rtol, atol):
-    return jnp.max(jnp.abs(dx) / (atol + rtol * jnp.abs(x)))
-
-
 def _refactorise_where(factorise, need, x, state, dynamic):
     """`factorise(x, dynamic)` where `need`, else `state`. Under `vmap` the Jacobian and its
     factorisation are skipped for the whole batch when no lane needs them (a `vmap`ped
@@ -91,30 +87,35 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         operator = jacobian_operator(solver_, model_, args_, mesh_, x, n)
         return linear_solver.init(operator, {})
 
-    def lin_solve(state, r, rb):
-        return linear_solver.compute(state, (r, rb), {})[0]
+    def correction(state, r, rb, xa, xb):
+        # dx = -J^{-1} (r, rb), its scaled sizes against xa and xb, and whether it is finite:
+        # one kernel launch with the native backend.
+        return linear_solver.newton_correction(state, r, rb, xa, xb, rtol, atol)
 
     def finite(*xs):
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in xs]))
 
     def cond(carry):
-        step, stop = carry[3], carry[4]
+        step, stop = carry[5], carry[6]
         return (~stop) & (step < max_steps)
 
     def body(carry):
-        x, state, dx_next, step, _, chord, result, nfact, r, rb = carry
+        x, state, dx_next, norm_next, finite_next, step, _, chord, result, nfact, r, rb = carry
         need = ~chord
         state = _refactorise_where(factorise, need, x, state, dynamic)
         nfact = nfact + need.astype(nfact.dtype)
 
         # The residual at x is carried from the line search that found x (or the start).
         def newton_direction():
-            return lin_solve(state, -r, -rb), finite(x, r, rb)
+            dx, norm, _, finite_dx = correction(state, r, rb, x, x)
+            return dx, norm, finite_dx, finite(x, r, rb)
 
-        # A chord step is the simplified correction already computed at this iterate.
-        dx, finite_x = lax.cond(chord, lambda: (dx_next, jnp.asarray(True)), newton_direction)
-        norm_dx = _scaled_norm(dx, x, rtol, atol)
-        singular = ~finite(dx)
+        # A chord step is the simplified correction already computed at this iterate (with its
+        # size, scaled by this iterate).
+        dx, norm_dx, finite_dx, finite_x = lax.cond(
+            chord, lambda: (dx_next, norm_next, finite_next, jnp.asarray(True)), newton_direction
+        )
+        singular = ~finite_dx
         # A step already below tolerance is taken in full without a line search.
         small = norm_dx <= 1.0
         skip = small | singular | ~finite_x
@@ -127,17 +128,19 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
             lam = ls[0]
             xt = x + lam * dx
             rt, rbt = residual(solver, model, args, mesh, xt, n)
-            dxt = lin_solve(state, -rt, -rbt)
-            norm_t = _scaled_norm(dxt, x, rtol, atol)
-            ok = finite(dxt) & (norm_t <= (1 - 0.5 * lam) * norm_dx + 1.0)
+            dxt, norm_t, norm_xt, finite_t = correction(state, rt, rbt, x, xt)
+            ok = finite_t & (norm_t <= (1 - 0.5 * lam) * norm_dx + 1.0)
             # A chord step is tried once, in full; whether it is kept is decided below.
-            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt, rt, rbt
+            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt, rt, rbt, norm_xt, finite_t
 
-        ls0 = (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx), r, rb)
-        lam, accepted, xt, dxt, rt, rbt = lax.while_loop(ls_cond, ls_body, ls0)
-        norm_next = _scaled_norm(dxt, xt, rtol, atol)
+        zero = jnp.zeros((), x.dtype)
+        ls0 = (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx), r, rb, zero,
+               jnp.asarray(True))
+        lam, accepted, xt, dxt, rt, rbt, norm_next, finite_t = lax.while_loop(
+            ls_cond, ls_body, ls0
+        )
         full = (~skip) & accepted & (lam == 1.0)
-        contracting = finite(dxt) & (norm_next <= CHORD_CONTRACTION * norm_dx)
+        contracting = finite_t & (norm_next <= CHORD_CONTRACTION * norm_dx)
         # A chord step that does not contract is discarded: refactorise at x next time.
         discard = chord & ~skip & ~contracting
         # Deuflhard's termination: after a full step, a simplified correction below tolerance
@@ -152,7 +155,8 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         new_chord = full & ~done & contracting
         result = RESULTS.where(singular & ~chord, RESULTS.singular, RESULTS.successful)
         result = RESULTS.where(~finite_x & ~chord, RESULTS.nonfinite, result)
-        return x_new, state, dxt, step + 1, stop, new_chord, result, nfact, r_new, rb_new
+        return (x_new, state, dxt, norm_next, finite_t, step + 1, stop, new_chord, result, nfact,
+                r_new, rb_new)
 
     state0 = jax.eval_shape(lambda: factorise(x0, dynamic))
     state0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), state0)
@@ -160,6 +164,8 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         x0,
         state0,
         jnp.zeros_like(x0),
+        jnp.zeros((), x0.dtype),
+        jnp.asarray(True),
         jnp.asarray(0),
         jnp.asarray(False),
         jnp.asarray(False),
@@ -167,6 +173,6 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
         jnp.asarray(0),
         *residual(solver, model, args, mesh, x0, n),
     )
-    x, _, _, steps, stop, _, result, nfact, _, _ = lax.while_loop(cond, body, carry)
+    x, _, _, _, _, steps, stop, _, result, nfact, _, _ = lax.while_loop(cond, body, carry)
     result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
     return jax.lax.stop_gradient(x), steps, result, nfact

@@ -24,6 +24,7 @@ TARGETS = {
     "jaxrod_bb_slogdet": "JaxrodBlockBandedSlogdet",
     "jaxrod_bb_solve": "JaxrodBlockBandedSolve",
     "jaxrod_bb_solve_t": "JaxrodBlockBandedSolveTransposed",
+    "jaxrod_bb_newton_solve": "JaxrodBlockBandedNewtonSolve",
 }
 _OFF = ("0", "off", "false", "no", "none")
 

@@ -852,6 +852,60 @@ ffi::Error SolveImpl(F64 data, I32 ints, F64 r, F64 rbc, RF64 x) {
   return ffi::Error::Success();
 }
 
+// A Newton correction with its step-size measures in one launch: x = -J^{-1} (r, r_bc), and
+// info = [max_i |x_i| / (atol + rtol |xa_i|), the same scaled by xb, 1 if every x_i is finite
+// else 0]. A NaN anywhere in x makes both maxima NaN (as a NaN-propagating max would).
+ffi::Error NewtonSolveImpl(F64 data, I32 ints, F64 r, F64 rbc, F64 xa, F64 xb, F64 rtol,
+                           F64 atol, RF64 x, RF64 info) {
+  auto dr = r.dimensions();
+  if (dr.size() < 2) return bad("r must have shape (..., N, m)");
+  const int64_t num = dr[dr.size() - 2], m = dr[dr.size() - 1];
+  std::vector<int64_t> batch = batch_of(info->dimensions(), 1);
+  Operand od, oi, orr, obc, oxa, oxb, ort, oat;
+  if (!make_operand(data.dimensions(), 1, batch, od) ||
+      !make_operand(ints.dimensions(), 1, batch, oi) || !make_operand(dr, 2, batch, orr) ||
+      !make_operand(rbc.dimensions(), 1, batch, obc) ||
+      !make_operand(xa.dimensions(), 2, batch, oxa) ||
+      !make_operand(xb.dimensions(), 2, batch, oxb) ||
+      !make_operand(rtol.dimensions(), 0, batch, ort) ||
+      !make_operand(atol.dimensions(), 0, batch, oat))
+    return bad("operand batch shapes do not broadcast");
+  const int64_t size = (num + 1) * m;
+  if (num < 1 || od.core != data_size(num, m) || oi.core != ints_size(num, m) ||
+      oxa.core != size || oxb.core != size)
+    return bad("factorisation, right-hand side and iterate sizes differ");
+  const SolveFn solve = pick_solve(m);
+  std::vector<double> work;
+  const int64_t total = count(batch);
+  for (int64_t p = 0; p < total; ++p) {
+    double* xp = x->typed_data() + p * size;
+    solve(num, m, data.typed_data() + offset(od, batch, p),
+          ints.typed_data() + offset(oi, batch, p), r.typed_data() + offset(orr, batch, p),
+          rbc.typed_data() + offset(obc, batch, p), xp, work);
+    const double* sa = xa.typed_data() + offset(oxa, batch, p);
+    const double* sb = xb.typed_data() + offset(oxb, batch, p);
+    const double rt = rtol.typed_data()[offset(ort, batch, p)];
+    const double at = atol.typed_data()[offset(oat, batch, p)];
+    double na = 0.0, nb = 0.0;
+    bool nan_a = false, nan_b = false, finite = true;
+    for (int64_t i = 0; i < size; ++i) {
+      const double v = -xp[i];
+      xp[i] = v;
+      const double av = std::fabs(v);
+      finite = finite && std::isfinite(v);
+      const double qa = av / (at + rt * std::fabs(sa[i]));
+      const double qb = av / (at + rt * std::fabs(sb[i]));
+      if (std::isnan(qa)) nan_a = true; else if (qa > na) na = qa;
+      if (std::isnan(qb)) nan_b = true; else if (qb > nb) nb = qb;
+    }
+    double* out = info->typed_data() + p * 3;
+    out[0] = nan_a ? std::numeric_limits<double>::quiet_NaN() : na;
+    out[1] = nan_b ? std::numeric_limits<double>::quiet_NaN() : nb;
+    out[2] = finite ? 1.0 : 0.0;
+  }
+  return ffi::Error::Success();
+}
+
 ffi::Error SolveTImpl(F64 data, I32 ints, F64 c, RF64 yr, RF64 ybc) {
   auto dc = c.dimensions();
   if (dc.size() < 2) return bad("c must have shape (..., N + 1, m)");
@@ -907,6 +961,19 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedSolveTransposed, SolveTImpl,
                               ffi::Ffi::Bind()
                                   .Arg<F64>()
                                   .Arg<I32>()
+                                  .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<F64>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedNewtonSolve, NewtonSolveImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<F64>()
+                                  .Arg<I32>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
                                   .Arg<F64>()
                                   .Ret<F64>()
                                   .Ret<F64>());

@@ -95,3 +95,44 @@ def test_implicit_adjoint_linear_solver_is_used():
     np.testing.assert_allclose(float(grads[0]), float(fd), rtol=1e-6)
     forward = jax.jvp(lambda lam: peak(lam, BlockBanded()), (lam,), (jnp.asarray(1.0),))[1]
     np.testing.assert_allclose(float(forward), float(grads[0]), rtol=1e-10)
+
+
+def test_kernel_forms_the_collocation_blocks():
+    """The native kernel forms the Lobatto IIIA Jacobian blocks itself from the field's
+    Jacobians (`factorise_jacobian`): the same factorisation as the blocks formed in JAX, without
+    unknown parameters (Bratu, one problem) and with one (batched, two lanes); and the Newton
+    correction in one launch (`newton_correction`) agrees with the pure-JAX composition."""
+    from jaxrod._bvp.discretise import factorise_jacobian, jacobian_operator, residual
+
+    # y'' = -q exp(y) + u, y(0) = y(1) = 0, y'(0) = 1 with q unknown (p = 1).
+    with_q = jaxrod.BVP(
+        lambda u, z, q, _: jnp.stack([z[1], -q[0] * jnp.exp(z[0]) + u]),
+        lambda za, zb, q, _: jnp.stack([za[0], zb[0], za[1] - 1.0]),
+    )
+    u = MESH[:, None]
+    native, pure = BlockBanded("native"), BlockBanded("jax")
+
+    def both(model, args, x):
+        kernel = factorise_jacobian(SOLVER, model, args, MESH, x, 2, native)
+        operator = jacobian_operator(SOLVER, model, args, MESH, x, 2)
+        formed, jstate = native.init(operator, {}), pure.init(operator, {})
+        r, rb = residual(SOLVER, model, args, MESH, x, 2)
+        corrections = [
+            s.newton_correction(st, r, rb, x, 2 * x, 1e-6, 1e-8)
+            for s, st in ((native, kernel), (native, formed), (pure, jstate))
+        ]
+        return corrections, kernel, formed
+
+    x_bratu = jnp.concatenate([jnp.sin(3 * u), jnp.cos(2 * u)], axis=1)
+    x_q = jnp.concatenate([u * (1 - u), 1 - 2 * u, 0.7 + 0 * u], axis=1)
+    lanes = [jax.jit(lambda x: both(BRATU, jnp.asarray(2.0), x))(x_bratu)]
+    batched = jax.jit(jax.vmap(lambda x: both(with_q, None, x)))(jnp.stack([x_q, 1.1 * x_q]))
+    lanes += [jax.tree_util.tree_map(lambda v: v[i], batched) for i in (0, 1)]
+    for corrections, kernel, formed in lanes:
+        (dx, na, nb, ok), (dx_formed, *_), (dx_jax, na_jax, nb_jax, ok_jax) = corrections
+        assert bool(ok) and bool(ok_jax) and np.all(np.isfinite(dx_formed))
+        np.testing.assert_allclose(dx, dx_formed, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(dx, dx_jax, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose([na, nb], [na_jax, nb_jax], rtol=1e-10)
+        np.testing.assert_allclose(kernel.log_abs_det, formed.log_abs_det, rtol=1e-13)
+        assert float(kernel.sign_det) == float(formed.sign_det)

@@ -8,7 +8,7 @@ Jacobian block-bidiagonal with square `m x m` blocks whatever the boundary condi
 import jax
 import jax.numpy as jnp
 
-from .linear import BlockBanded, BlockBandedOperator, Determinant
+from .linear import BlockBanded, BlockBandedOperator, Determinant, resolve_backend
 
 
 def split(x, n):
@@ -40,15 +40,38 @@ def jacobian_blocks(solver, model, args, mesh, x, n):
         [jnp.concatenate([jz1, zeros_np], axis=2), jnp.concatenate([zeros_pn, eye_p], axis=2)],
         axis=1,
     )
+    return (a, b, *boundary_blocks(model, args, x, n))
+
+
+def boundary_blocks(model, args, x, n):
+    """The blocks `(C_a, C_b)` of the Jacobian of the boundary residual."""
+    z, q = x[:, :n], x[:, n:]
     dza, dzb, dq = jax.jacfwd(model.boundary_residual, argnums=(0, 1, 2))(z[0], z[-1], q[0], args)
     ca = jnp.concatenate([dza, dq], axis=1)
     cb = jnp.concatenate([dzb, jnp.zeros_like(dq)], axis=1)
-    return a, b, ca, cb
+    return ca, cb
 
 
 def jacobian_operator(solver, model, args, mesh, x, n) -> BlockBandedOperator:
     """The Jacobian of `residual` at `x` as a [`jaxrod.BlockBandedOperator`][]."""
     return BlockBandedOperator(*jacobian_blocks(solver, model, args, mesh, x, n))
+
+
+def factorise_jacobian(solver, model, args, mesh, x, n, linear_solver):
+    """The `linear_solver` state of the Jacobian of `residual` at `x`. For collocation solvers
+    that expose their parts (`hermite_simpson_parts`) and the native kernel, the kernel forms
+    the blocks itself (one launch, no block products in XLA); otherwise the blocks are formed
+    (`jacobian_operator`) and factorised."""
+    parts = getattr(solver, "hermite_simpson_parts", None)
+    native = isinstance(linear_solver, BlockBanded) and (
+        resolve_backend(linear_solver.backend) == "native"
+    )
+    if parts is not None and native:
+        ca, cb = boundary_blocks(model, args, x, n)
+        return linear_solver.factorise_hermite_simpson(
+            *parts(model, args, mesh, x[:, :n], x[:, n:]), ca, cb
+        )
+    return linear_solver.init(jacobian_operator(solver, model, args, mesh, x, n), {})
 
 
 def factorise_at(

@@ -118,6 +118,28 @@ def native_factorise(
     return NativeFactorisation(*out)
 
 
+def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> NativeFactorisation:
+    """Factorise the Jacobian of Hermite-Simpson (Lobatto IIIA) collocation with the native
+    kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the vector
+    field's Jacobians at the left ends, right ends and midpoints, `J = df/dz` `(N, n, n)` and
+    `K = df/dq` `(N, n, p)` (the formulas of `LobattoIIIA.interval_jacobians`), with the
+    boundary blocks `ca`, `cb` `(n + p, n + p)`. One launch; batches under `vmap`."""
+    _require_native()
+    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+    num, n, p = j0.shape[0], j0.shape[1], k0.shape[2]
+    m = n + p
+    shapes = (
+        jax.ShapeDtypeStruct((_data_size(num, m),), jnp.float64),
+        jax.ShapeDtypeStruct((_ints_size(num, m),), jnp.int32),
+        jax.ShapeDtypeStruct((), jnp.float64),
+        jax.ShapeDtypeStruct((), jnp.float64),
+    )
+    out = jax.ffi.ffi_call("jaxrod_hs_factorise", shapes, vmap_method="expand_dims")(
+        *(f64(v) for v in (h, j0, j1, jm, k0, k1, km, ca, cb))
+    )
+    return NativeFactorisation(*out)
+
+
 def native_slogdet(a, b, ca, cb) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """`(sign, log|det|)` of the block system by the native kernel, storing no factorisation."""
     _require_native()
@@ -373,6 +395,15 @@ class BlockBanded(lx.AbstractLinearSolver):
     def factorise(self, a, b, ca, cb) -> BlockBandedState:
         """The state for the operator with blocks `(a, b, ca, cb)` (shorthand for `init`)."""
         return self.init(BlockBandedOperator(a, b, ca, cb), {})
+
+    def factorise_hermite_simpson(self, h, j0, j1, jm, k0, k1, km, ca, cb) -> BlockBandedState:
+        """The state for the Jacobian of Hermite-Simpson collocation given by its parts (see
+        `native_factorise_hermite_simpson`; native backend only: otherwise form the blocks and
+        use `factorise`)."""
+        if resolve_backend(self.backend) != "native":
+            raise ValueError("factorise_hermite_simpson needs the native backend")
+        fact = native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb)
+        return BlockBandedState(fact, False, "native")
 
     def slogdet(self, operator: BlockBandedOperator):
         """`(sign, log|det|)` of the operator without storing its factorisation."""

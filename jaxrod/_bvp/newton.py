@@ -6,7 +6,7 @@ import jax.lax as lax
 import jax.numpy as jnp
 
 from .._results import RESULTS
-from .discretise import jacobian_operator, residual
+from .discretise import factorise_jacobian, residual
 from .linear import BlockBanded
 
 _MAX_HALVINGS = 10
@@ -84,8 +84,7 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
 
     def factorise(x, dynamic):
         solver_, model_, args_, mesh_ = eqx.combine(dynamic, static)
-        operator = jacobian_operator(solver_, model_, args_, mesh_, x, n)
-        return linear_solver.init(operator, {})
+        return factorise_jacobian(solver_, model_, args_, mesh_, x, n, linear_solver)
 
     def correction(state, r, rb, xa, xb):
         # dx = -J^{-1} (r, rb), its scaled sizes against xa and xb, and whether it is finite:

@@ -25,6 +25,7 @@ TARGETS = {
     "jaxrod_bb_solve": "JaxrodBlockBandedSolve",
     "jaxrod_bb_solve_t": "JaxrodBlockBandedSolveTransposed",
     "jaxrod_bb_newton_solve": "JaxrodBlockBandedNewtonSolve",
+    "jaxrod_hs_factorise": "JaxrodHermiteSimpsonFactorise",
 }
 _OFF = ("0", "off", "false", "no", "none")
 

@@ -824,6 +824,117 @@ ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 data, RI32 ints, RF6
                          logdet->typed_data(), sign->typed_data(), batch, true);
 }
 
+// The Jacobian blocks of Hermite-Simpson (Lobatto IIIA) collocation formed here from the vector
+// field's Jacobians at the interval ends and midpoints, then factorised as `FactoriseImpl` does.
+// With J = df/dz (n x n), K = df/dq (n x p) and m = n + p, on an interval of length h:
+//   dzm/dz0 = I/2 + h J0/8,  dzm/dz1 = I/2 - h J1/8,  dzm/dq = h (K0 - K1)/8,
+//   A = [-I - h (J0 + 4 Jm dzm/dz0)/6,  -h (K0 + 4 (Km + Jm dzm/dq) + K1)/6;  0, -I_p],
+//   B = [ I - h (J1 + 4 Jm dzm/dz1)/6,  0;                                    0,  I_p].
+template <int NN>
+void hermite_simpson_blocks(int64_t num, int64_t n_dyn, int64_t p, const double* h,
+                            const double* j0, const double* j1, const double* jm,
+                            const double* k0, const double* k1, const double* km, double* a,
+                            double* b) {
+  const int64_t n = NN > 0 ? NN : n_dyn;
+  const int64_t m = n + p, nn = n * n, np = n * p, mm = m * m;
+  for (int64_t k = 0; k < num; ++k) {
+    const double hk = h[k], c6 = hk / 6.0, c8 = hk / 8.0;
+    const double* J0 = j0 + k * nn;
+    const double* J1 = j1 + k * nn;
+    const double* Jm = jm + k * nn;
+    double* ak = a + k * mm;
+    double* bk = b + k * mm;
+    for (int64_t i = 0; i < mm; ++i) ak[i] = bk[i] = 0.0;
+    for (int64_t i = 0; i < n; ++i) {
+      // Row i of (Jm J0) and (Jm J1), accumulated over l so that the c loop vectorises.
+      double s0[NN > 0 ? NN : 64], s1[NN > 0 ? NN : 64];
+      for (int64_t c = 0; c < n; ++c) s0[c] = s1[c] = 0.0;
+      for (int64_t l = 0; l < n; ++l) {
+        const double jil = Jm[i * n + l];
+        for (int64_t c = 0; c < n; ++c) {
+          s0[c] += jil * J0[l * n + c];
+          s1[c] += jil * J1[l * n + c];
+        }
+      }
+      // (Jm dzm/dz0)[i, c] = Jm[i, c] / 2 + h/8 (Jm J0)[i, c]; likewise with J1.
+      for (int64_t c = 0; c < n; ++c) {
+        const double eye = (i == c) ? 1.0 : 0.0;
+        const double jmic = Jm[i * n + c];
+        ak[i * m + c] = -eye - c6 * (J0[i * n + c] + 4.0 * (0.5 * jmic + c8 * s0[c]));
+        bk[i * m + c] = eye - c6 * (J1[i * n + c] + 4.0 * (0.5 * jmic - c8 * s1[c]));
+      }
+    }
+    if (p > 0) {
+      const double* K0 = k0 + k * np;
+      const double* K1 = k1 + k * np;
+      const double* Km = km + k * np;
+      for (int64_t i = 0; i < n; ++i)
+        for (int64_t c = 0; c < p; ++c) {
+          double s = 0.0;
+          for (int64_t l = 0; l < n; ++l) s += Jm[i * n + l] * (K0[l * p + c] - K1[l * p + c]);
+          ak[i * m + n + c] =
+              -c6 * (K0[i * p + c] + 4.0 * (Km[i * p + c] + c8 * s) + K1[i * p + c]);
+        }
+      for (int64_t i = 0; i < p; ++i) {
+        ak[(n + i) * m + n + i] = -1.0;
+        bk[(n + i) * m + n + i] = 1.0;
+      }
+    }
+  }
+}
+
+using HsBlocksFn = decltype(&hermite_simpson_blocks<0>);
+#define JAXROD_CASE_hermite_simpson_blocks(K) \
+  case K:                                     \
+    return &hermite_simpson_blocks<K>;
+JAXROD_PICK(pick_hs_blocks, HsBlocksFn, hermite_simpson_blocks)
+
+ffi::Error HsFactoriseImpl(F64 h, F64 j0, F64 j1, F64 jm, F64 k0, F64 k1, F64 km, F64 ca,
+                           F64 cb, RF64 data, RI32 ints, RF64 logdet, RF64 sign) {
+  std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
+  auto dj = j0.dimensions(), dk = k0.dimensions(), dc = ca.dimensions();
+  if (dj.size() < 3 || dk.size() < 3 || dc.size() < 2 || h.dimensions().size() < 1)
+    return bad("Hermite-Simpson parts must have shapes h (N,), J (N, n, n), K (N, n, p)");
+  const int64_t num = dj[dj.size() - 3], n = dj[dj.size() - 1], p = dk[dk.size() - 1];
+  const int64_t m = dc[dc.size() - 1];
+  if (num < 1 || n < 1 || m != n + p || dk[dk.size() - 3] != num || dk[dk.size() - 2] != n)
+    return bad("Hermite-Simpson parts and boundary blocks do not match");
+  auto dd = data->dimensions();
+  auto di = ints->dimensions();
+  if (dd[dd.size() - 1] != data_size(num, m) || di[di.size() - 1] != ints_size(num, m))
+    return bad("factorisation buffers have the wrong size");
+  Operand oh, oj0, oj1, ojm, ok0, ok1, okm, oca, ocb;
+  if (!make_operand(h.dimensions(), 1, batch, oh) || !make_operand(dj, 3, batch, oj0) ||
+      !make_operand(j1.dimensions(), 3, batch, oj1) ||
+      !make_operand(jm.dimensions(), 3, batch, ojm) || !make_operand(dk, 3, batch, ok0) ||
+      !make_operand(k1.dimensions(), 3, batch, ok1) ||
+      !make_operand(km.dimensions(), 3, batch, okm) || !make_operand(dc, 2, batch, oca) ||
+      !make_operand(cb.dimensions(), 2, batch, ocb))
+    return bad("operand batch shapes do not broadcast");
+  const FactorFn factor = pick_factor(m);
+  const HsBlocksFn blocks = pick_hs_blocks(n);
+  const int64_t dsize = data_size(num, m), isize = ints_size(num, m);
+  // Scratch kept between calls (a Newton solve factorises several times).
+  thread_local std::vector<double> a, b, work;
+  thread_local std::vector<int32_t> iwork;
+  a.resize(static_cast<size_t>(num * m * m));
+  b.resize(a.size());
+  const int64_t total = count(batch);
+  for (int64_t q = 0; q < total; ++q) {
+    const double* kz = p > 0 ? k0.typed_data() + offset(ok0, batch, q) : nullptr;
+    const double* k1z = p > 0 ? k1.typed_data() + offset(ok1, batch, q) : nullptr;
+    const double* kmz = p > 0 ? km.typed_data() + offset(okm, batch, q) : nullptr;
+    blocks(num, n, p, h.typed_data() + offset(oh, batch, q),
+           j0.typed_data() + offset(oj0, batch, q), j1.typed_data() + offset(oj1, batch, q),
+           jm.typed_data() + offset(ojm, batch, q), kz, k1z, kmz, a.data(), b.data());
+    factor(num, m, a.data(), b.data(), ca.typed_data() + offset(oca, batch, q),
+           cb.typed_data() + offset(ocb, batch, q), data->typed_data() + q * dsize,
+           ints->typed_data() + q * isize, logdet->typed_data() + q, sign->typed_data() + q,
+           true, work, iwork);
+  }
+  return ffi::Error::Success();
+}
+
 ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {
   std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
   return factorise_batch(a, b, ca, cb, nullptr, nullptr, logdet->typed_data(),
@@ -975,5 +1086,21 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedNewtonSolve, NewtonSolveImpl,
                                   .Arg<F64>()
                                   .Arg<F64>()
                                   .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<F64>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodHermiteSimpsonFactorise, HsFactoriseImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<I32>()
                                   .Ret<F64>()
                                   .Ret<F64>());

@@ -24,12 +24,19 @@ error is not worse than jaxrod's (1% slack for round-off), in two set-ups:
 scipy gets the analytic Jacobians `fun_jac` and `bc_jac` (vectorised numpy), its fastest
 configuration; the same-mesh time with finite-difference Jacobians is reported as well.
 
+Newton tolerance. The timed jaxrod solves use `LobattoIIIA(rtol=1e-9, atol=1e-9)` (`NEWTON_TOL`)
+instead of the default `1e-10`: the discretisation error on 201 nodes is 2.5e-9 in max|y|, and
+the tighter default only moves that error in its third digit (2.54e-9 at 1e-10, 2.56e-9 at 1e-9)
+while costing one more chord step (9 steps instead of 8). Both solvers are compared at the error
+jaxrod actually reaches with this tolerance (scipy's `tol` is calibrated against it, see above);
+the reference solve keeps the default tolerance.
+
 Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.block_until_ready`,
 median over repeats; scipy median over repeats, interleaved with jaxrod's repeats (the machine
 may be shared: interleaving exposes both to the same load). Batched throughput: a batch of
 foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the batched function), all from
-the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches`: tiles of 16
-lanes, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
+the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches` with its
+default tile, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
 (`vmap_solves_per_s`); solves/s = batch / median warm time. The same batch is also run in a
 fresh process with one XLA CPU device per core (`--xla_force_host_platform_device_count`),
 by tile size (`batched_solves_per_s_all_cpu_devices_by_tile`).
@@ -59,6 +66,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import inspect  # noqa: E402
 import json  # noqa: E402
 import re  # noqa: E402
 import statistics  # noqa: E402
@@ -95,7 +103,9 @@ TARGET_THROUGHPUT = 1500.0
 TARGET_COMPILE_S = 5.0
 TARGET_BUCKLE_S = 5.0
 TARGET_BRANCH_S = 15.0
-TILE = 16
+NEWTON_TOL = 1e-9
+# The library default of `map_batches` (what jaxrod's batched drivers use).
+TILE = inspect.signature(map_batches).parameters["batch_size"].default
 # "Not worse than jaxrod" allows this relative slack (round-off in the error of either solver).
 SLACK = 1.01
 BATCH_BUDGET_S = 30.0
@@ -198,7 +208,7 @@ values = jnp.asarray(np.load(sys.argv[2]))
 rod = jaxrod.ExtensibleRod(length={length}, foundation_stiffness={k}, growth={growth})
 guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, values.shape[0]), values)
 t0 = time.perf_counter()
-sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(), guess, throw=False)
+sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(rtol={tol}, atol={tol}), guess, throw=False)
 jax.block_until_ready(sol.values)
 print(json.dumps({{"first_call_s": time.perf_counter() - t0}}))
 """
@@ -213,7 +223,7 @@ enable_compilation_cache(sys.argv[1])
 values = jnp.asarray(np.load(sys.argv[2]))
 batch, repeats = int(sys.argv[3]), int(sys.argv[4])
 mesh = jnp.linspace(0.0, 1.0, values.shape[0])
-solver = jaxrod.LobattoIIIA()
+solver = jaxrod.LobattoIIIA(rtol={tol}, atol={tol})
 
 def one(k):
     rod = jaxrod.ExtensibleRod(length={length}, foundation_stiffness=k, growth={growth})
@@ -238,7 +248,7 @@ print(json.dumps(out))
 def devices_throughput(cache_dir, values_path, batch, repeats, devices):
     """solves/s by tile size in a fresh process with `devices` CPU devices (XLA's
     `--xla_force_host_platform_device_count`; `map_batches` gives each device a share)."""
-    code = _DEVICES_BATCH.format(length=LENGTH, growth=GROWTH)
+    code = _DEVICES_BATCH.format(length=LENGTH, growth=GROWTH, tol=NEWTON_TOL)
     flags = os.environ.get("XLA_FLAGS", "")
     env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={devices}")
     out = subprocess.run(
@@ -250,7 +260,7 @@ def devices_throughput(cache_dir, values_path, batch, repeats, devices):
 
 def first_solve_seconds(cache_dir, values_path):
     """Wall time of the first solve_bvp call in a fresh process using `cache_dir`."""
-    code = _FIRST_SOLVE.format(length=LENGTH, k=STIFFNESS, growth=GROWTH)
+    code = _FIRST_SOLVE.format(length=LENGTH, k=STIFFNESS, growth=GROWTH, tol=NEWTON_TOL)
     out = subprocess.run(
         [sys.executable, "-c", code, cache_dir, values_path],
         capture_output=True, text=True, check=True,
@@ -388,9 +398,11 @@ def main():
         "incl. compilation"
     )
 
-    # 3. jaxrod, warm single solve.
+    # 3. jaxrod, warm single solve (Newton tolerance NEWTON_TOL: see the module docstring).
+    timed_solver = jaxrod.LobattoIIIA(rtol=NEWTON_TOL, atol=NEWTON_TOL)
+
     def jax_solve(model, g):
-        return jaxrod.solve_bvp(model, solver, g, throw=False)
+        return jaxrod.solve_bvp(model, timed_solver, g, throw=False)
 
     sol = jax_solve(rod, guess)
     if not bool(sol.successful):
@@ -467,7 +479,7 @@ def main():
     # run), and a plain vmap for comparison.
     def one(k, values):
         model = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
-        return jaxrod.solve_bvp(model, solver, jaxrod.Guess(mesh, values), throw=False)
+        return jaxrod.solve_bvp(model, timed_solver, jaxrod.Guess(mesh, values), throw=False)
 
     tiled = jax.jit(lambda ks, values: map_batches(lambda k: one(k, values), ks, batch_size=TILE))
     vmapped = jax.jit(lambda ks, values: jax.vmap(lambda k: one(k, values))(ks))
@@ -495,7 +507,7 @@ def main():
         raise RuntimeError("tiled and vmapped batches disagree")
     # The tile size: the library default (TILE) and its neighbours.
     tile_throughput = {TILE: batch / batch_t}
-    for tile in (1, 4, 64):
+    for tile in (t for t in (1, 4, 16, 64) if t != TILE):
         fn = jax.jit(lambda ks, values, tile=tile: map_batches(lambda k: one(k, values), ks,
                                                                batch_size=tile))
         _, _, times = throughput_of(fn)

@@ -98,6 +98,13 @@ def map_batches(fn, *xs, batch_size: int = 16):
         leaves = [jnp.concatenate([x, jnp.repeat(x[-1:], total - size, axis=0)]) for x in leaves]
 
     def run(*local_leaves):
+        if tile == 1:
+            # One lane at a time: no `vmap` at all, so the solvers' while loops and conditionals
+            # stay real control flow (batched, a `cond` computes both branches and a while loop
+            # runs to its slowest lane).
+            return jax.lax.map(
+                lambda ls: fn(*jax.tree_util.tree_unflatten(treedef, ls)), list(local_leaves)
+            )
         shaped = [x.reshape((tiles, tile) + x.shape[1:]) for x in local_leaves]
 
         def one_tile(tile_leaves):

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from .._results import RESULTS
 from .discretise import factorise_jacobian, residual
-from .linear import BlockBanded
+from .linear import BlockBanded, resolve_backend
 
 _MAX_HALVINGS = 10
 # A chord step (reusing the last factorisation) is kept while it contracts at least this fast.
@@ -68,8 +68,14 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
     `theta = |dx_next| / |dx| <= 1/4`, the next step reuses the factorisation (a chord step, as
     in COLNEW) and is taken in full while it keeps contracting that fast; a chord step that does
     not is discarded and the iteration refactorises at the same iterate and takes a Newton step.
-    Every lane of a `vmap` makes these decisions for itself; the Jacobian is evaluated only when
-    some lane of the batch needs it.
+    Every lane of a `vmap` makes these decisions for itself. With the native kernel (CPU) a
+    `vmap` runs the lanes one after the other (`jax.custom_batching.sequential_vmap`): each lane
+    is then exactly the single solve, its loops stop when it converges and its conditionals
+    take one branch, where a batched iteration runs every lane until the slowest converges and
+    computes both branches of every conditional (measured on the Chapter 2 rod: 2.5x the
+    throughput of tiles of 16 vmapped lanes). With the pure-JAX solver (the default on GPU/TPU,
+    where batching pays) the lanes are batched, and the Jacobian is evaluated only when some
+    lane of the batch needs it.
 
     The iteration stops when a step is below the tolerance `max |dx| / (atol + rtol |x|) <= 1`,
     or when the simplified correction after a full step is (it is applied before stopping).
@@ -78,6 +84,20 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded())
     `successful`, `singular`, `nonfinite` or `max_steps_reached`; `num_steps` counts Newton and
     chord steps alike.
     """
+    if resolve_backend(linear_solver.backend) != "native":
+        return _damped_newton(solver, model, args, mesh, x0, n, linear_solver)
+    dynamic, static = eqx.partition((solver, model, args, mesh, x0), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+
+    @jax.custom_batching.sequential_vmap
+    def one_lane(*leaves):
+        parts = eqx.combine(jax.tree_util.tree_unflatten(treedef, list(leaves)), static)
+        return _damped_newton(*parts, n, linear_solver)
+
+    return one_lane(*leaves)
+
+
+def _damped_newton(solver, model, args, mesh, x0, n, linear_solver):
     rtol, atol, max_steps = solver.rtol, solver.atol, solver.max_steps
     # Everything the Jacobian depends on travels explicitly into the batching rule below.
     dynamic, static = eqx.partition((solver, model, args, mesh), eqx.is_array)

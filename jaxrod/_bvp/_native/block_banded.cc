@@ -499,28 +499,33 @@ template <int M>
 void explicit_panel(int64_t m_dyn, const double* w, double* uinv, double* h) {
   const int64_t m = M > 0 ? M : m_dyn;
   const int64_t ld = 2 * m;
-  double inv_d[M > 0 ? M : 64];
+  // Back substitution U [W | H] = [I | F] row by row, bottom up; each row operation runs over
+  // the 2m columns at once (vectorised).
+  double fixed[M > 0 ? 2 * M * M : 1];
   std::vector<double> dyn;
-  double* id = inv_d;
-  if (M == 0 && m > 64) {
-    dyn.resize(static_cast<size_t>(m));
-    id = dyn.data();
+  double* wh = fixed;  // m x 2m, row i = [W_i | H_i]
+  if (M == 0) {
+    dyn.resize(static_cast<size_t>(2 * m * m));
+    wh = dyn.data();
   }
-  for (int64_t i = 0; i < m; ++i) id[i] = 1.0 / w[i * ld + i];
-  for (int64_t i = 0; i < m * m; ++i) uinv[i] = 0.0;
   for (int64_t i = m; i-- > 0;) {
-    uinv[i * m + i] = id[i];
-    for (int64_t c = i + 1; c < m; ++c) {
-      double s = 0.0;
-      for (int64_t l = i + 1; l <= c; ++l) s += w[i * ld + l] * uinv[l * m + c];
-      uinv[i * m + c] = -s * id[i];
+    double* row = wh + i * ld;
+    for (int64_t c = 0; c < m; ++c) {
+      row[c] = (c == i) ? 1.0 : 0.0;
+      row[m + c] = w[i * ld + m + c];
     }
+    for (int64_t l = i + 1; l < m; ++l) {
+      const double u = w[i * ld + l];
+      const double* other = wh + l * ld;
+      for (int64_t c = 0; c < ld; ++c) row[c] -= u * other[c];
+    }
+    const double inv = 1.0 / w[i * ld + i];
+    for (int64_t c = 0; c < ld; ++c) row[c] *= inv;
   }
   for (int64_t i = 0; i < m; ++i)
     for (int64_t c = 0; c < m; ++c) {
-      double s = 0.0;
-      for (int64_t l = i; l < m; ++l) s += uinv[i * m + l] * w[l * ld + m + c];
-      h[i * m + c] = s;
+      uinv[i * m + c] = wh[i * ld + c];
+      h[i * m + c] = wh[i * ld + m + c];
     }
 }
 

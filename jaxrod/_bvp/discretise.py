@@ -80,8 +80,8 @@ def factorise_at(
     """Factorised Jacobian at `x` (a [`jaxrod.BlockBanded`][] state: pass it to
     `block_banded.solve` or `linear.solve_state`; it has `log_abs_det` and `sign_det`). With
     `determinant_only`, only the determinant (a `linear.Determinant`)."""
-    operator = jacobian_operator(solver, model, args, mesh, x, n)
     if determinant_only:
+        operator = jacobian_operator(solver, model, args, mesh, x, n)
         sign, logdet = linear_solver.slogdet(operator)
         return Determinant(log_abs_det=logdet, sign_det=sign)
-    return linear_solver.init(operator, {})
+    return factorise_jacobian(solver, model, args, mesh, x, n, linear_solver)

@@ -33,7 +33,9 @@ the reference solve keeps the default tolerance.
 
 Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.block_until_ready`,
 median over repeats; scipy median over repeats, interleaved with jaxrod's repeats (the machine
-may be shared: interleaving exposes both to the same load). Batched throughput: a batch of
+may be shared: interleaving exposes both to the same load). The two jaxrod variants (called
+from Python, and inside a caller's `jit`) alternate which of them runs right after scipy (that
+one finds its working set out of the caches). Batched throughput: a batch of
 foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the batched function), all from
 the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches` with its
 default tile, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
@@ -456,13 +458,14 @@ def main():
     jax.block_until_ready(jitted(rod, guess))
     jax_times, jit_times, scipy_times = [], [], []
     tol_same = chosen["same mesh"]["tol"]
-    for _ in range(max(jax_repeats, scipy_repeats)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(jax_solve(rod, guess))
-        jax_times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        jax.block_until_ready(jitted(rod, guess))
-        jit_times.append(time.perf_counter() - t0)
+    # The two jaxrod variants swap places every repeat: whichever runs right after scipy finds
+    # its working set evicted from the caches, so a fixed order would charge that to one of them.
+    variants = [(lambda: jax_solve(rod, guess), jax_times), (lambda: jitted(rod, guess), jit_times)]
+    for i in range(2 * max(jax_repeats, scipy_repeats)):
+        for call, times in variants[:: 1 if i % 2 == 0 else -1]:
+            t0 = time.perf_counter()
+            jax.block_until_ready(call())
+            times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         run_scipy(tol_same, INTERVALS + 1)
         scipy_times.append(time.perf_counter() - t0)

@@ -19,8 +19,12 @@ Two backends compute the same factorisation-based solve:
   the nodes are eliminated one after the other by Householder QR of the two blocks touching
   each node, carrying the `X_0` columns, and the last `2m x 2m` system (with the boundary rows)
   is solved by pivoted LU. Orthogonal eliminations keep it backward stable for coupled boundary
-  rows too. One kernel launch factorises a whole batch; solves and transposed solves are one
-  launch each. This is the default on CPU.
+  rows too (separated boundary rows take the cheaper row-pivoted COLSYS/COLNEW elimination).
+  One kernel launch factorises a whole batch; solves and transposed solves are one launch each.
+  For Lobatto IIIA collocation the kernel also forms the Jacobian blocks itself from the field's
+  Jacobians at the interval ends and midpoints (`BlockBanded.factorise_hermite_simpson`), and a
+  Newton correction with its scaled step sizes is one launch (`BlockBanded.newton_correction`).
+  This is the default on CPU.
 - `"jax"`: the pure-JAX structured orthogonal cyclic reduction of [`jaxrod.factorise`][]
   (S. J. Wright 1992), the default on GPU/TPU, where batching amortises its many small launches,
   and the fallback when the kernel cannot be built (no C++ compiler).

@@ -90,7 +90,6 @@ from jaxrod.internal import (  # noqa: E402
     collocation_factorise,
     collocation_jacobian_blocks,
     collocation_residual,
-    factorise as block_factorise,
     map_batches,
     solve as block_solve,
 )
@@ -305,7 +304,10 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
         wrap = (lambda f: jax.jit(jax.vmap(f))) if vm else jax.jit
         karg = jnp.linspace(0.14, 0.16, batch) if vm else jnp.asarray(STIFFNESS)
         residual_f, blocks_f, step_f = wrap(residual), wrap(blocks), wrap(step)
-        fact_f = wrap(lambda a, b, ca, cb: block_factorise(a, b, ca, cb))
+        # The library's default solver (the native kernel on CPU) on the formed blocks, and
+        # the kernel forming the Lobatto IIIA blocks itself (what the Newton iteration runs).
+        fact_f = wrap(lambda a, b, ca, cb: jaxrod.BlockBanded().factorise(a, b, ca, cb))
+        fact_hs_f = wrap(lambda k: collocation_factorise(solver, mk(k), None, mesh, x, n))
         solve_f = wrap(block_solve)
         blk = blocks_f(karg)
         fact = fact_f(*blk)
@@ -316,6 +318,7 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
             ("residual", residual_f, (karg,)),
             ("jacobian_blocks", blocks_f, (karg,)),
             ("factorise", fact_f, blk),
+            ("jacobian_and_factorise", fact_hs_f, (karg,)),
             ("solve", solve_f, (fact, r, rb)),
             ("newton_step", step_f, (karg,)),
         ):
@@ -329,10 +332,11 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
     out["serial"]["solve_bvp"] = 1e3 * t
     out["serial"]["newton_steps"] = int(sol.num_steps)
     print(f"\njaxrod profile at N = {INTERVALS}, m = 6 (ms per problem; vmapped = total / batch):")
-    names = ("residual", "jacobian_blocks", "factorise", "solve", "newton_step")
-    print(f"  {'':14s}" + "".join(f"{nm:>17s}" for nm in names))
+    names = ("residual", "jacobian_blocks", "factorise", "jacobian_and_factorise", "solve",
+             "newton_step")
+    print(f"  {'':14s}" + "".join(f"{nm:>23s}" for nm in names))
     for label, entry in rows:
-        print(f"  {label:14s}" + "".join(f"{entry[nm]:17.3f}" for nm in names))
+        print(f"  {label:14s}" + "".join(f"{entry[nm]:23.3f}" for nm in names))
     print(
         f"  serial solve_bvp: {out['serial']['solve_bvp']:.2f} ms in "
         f"{out['serial']['newton_steps']} Newton steps (each step also runs >= 1 line-search "

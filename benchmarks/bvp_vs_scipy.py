@@ -24,12 +24,21 @@ error is not worse than jaxrod's (1% slack for round-off), in two set-ups:
 scipy gets the analytic Jacobians `fun_jac` and `bc_jac` (vectorised numpy), its fastest
 configuration; the same-mesh time with finite-difference Jacobians is reported as well.
 
+Newton tolerance. The timed jaxrod solves use `LobattoIIIA(rtol=1e-9, atol=1e-9)` (`NEWTON_TOL`)
+instead of the default `1e-10`: the discretisation error on 201 nodes is 2.5e-9 in max|y|, and
+the tighter default only moves that error in its third digit (2.54e-9 at 1e-10, 2.56e-9 at 1e-9)
+while costing one more chord step (9 steps instead of 8). Both solvers are compared at the error
+jaxrod actually reaches with this tolerance (scipy's `tol` is calibrated against it, see above);
+the reference solve keeps the default tolerance.
+
 Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.block_until_ready`,
 median over repeats; scipy median over repeats, interleaved with jaxrod's repeats (the machine
-may be shared: interleaving exposes both to the same load). Batched throughput: a batch of
+may be shared: interleaving exposes both to the same load). The two jaxrod variants (called
+from Python, and inside a caller's `jit`) alternate which of them runs right after scipy (that
+one finds its working set out of the caches). Batched throughput: a batch of
 foundation stiffnesses k in [0.14, 0.16] (the rod is built inside the batched function), all from
-the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches`: tiles of 16
-lanes, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
+the same guess, run as jaxrod runs its batched drivers (`jaxrod.internal.map_batches` with its
+default tile, one share per device; `batched_solves_per_s`) and as a plain `jax.jit(jax.vmap(...))`
 (`vmap_solves_per_s`); solves/s = batch / median warm time. The same batch is also run in a
 fresh process with one XLA CPU device per core (`--xla_force_host_platform_device_count`),
 by tile size (`batched_solves_per_s_all_cpu_devices_by_tile`).
@@ -59,6 +68,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import inspect  # noqa: E402
 import json  # noqa: E402
 import re  # noqa: E402
 import statistics  # noqa: E402
@@ -80,7 +90,6 @@ from jaxrod.internal import (  # noqa: E402
     collocation_factorise,
     collocation_jacobian_blocks,
     collocation_residual,
-    factorise as block_factorise,
     map_batches,
     solve as block_solve,
 )
@@ -95,7 +104,9 @@ TARGET_THROUGHPUT = 1500.0
 TARGET_COMPILE_S = 5.0
 TARGET_BUCKLE_S = 5.0
 TARGET_BRANCH_S = 15.0
-TILE = 16
+NEWTON_TOL = 1e-9
+# The library default of `map_batches` (what jaxrod's batched drivers use).
+TILE = inspect.signature(map_batches).parameters["batch_size"].default
 # "Not worse than jaxrod" allows this relative slack (round-off in the error of either solver).
 SLACK = 1.01
 BATCH_BUDGET_S = 30.0
@@ -198,7 +209,7 @@ values = jnp.asarray(np.load(sys.argv[2]))
 rod = jaxrod.ExtensibleRod(length={length}, foundation_stiffness={k}, growth={growth})
 guess = jaxrod.Guess(jnp.linspace(0.0, 1.0, values.shape[0]), values)
 t0 = time.perf_counter()
-sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(), guess, throw=False)
+sol = jaxrod.solve_bvp(rod, jaxrod.LobattoIIIA(rtol={tol}, atol={tol}), guess, throw=False)
 jax.block_until_ready(sol.values)
 print(json.dumps({{"first_call_s": time.perf_counter() - t0}}))
 """
@@ -213,7 +224,7 @@ enable_compilation_cache(sys.argv[1])
 values = jnp.asarray(np.load(sys.argv[2]))
 batch, repeats = int(sys.argv[3]), int(sys.argv[4])
 mesh = jnp.linspace(0.0, 1.0, values.shape[0])
-solver = jaxrod.LobattoIIIA()
+solver = jaxrod.LobattoIIIA(rtol={tol}, atol={tol})
 
 def one(k):
     rod = jaxrod.ExtensibleRod(length={length}, foundation_stiffness=k, growth={growth})
@@ -238,7 +249,7 @@ print(json.dumps(out))
 def devices_throughput(cache_dir, values_path, batch, repeats, devices):
     """solves/s by tile size in a fresh process with `devices` CPU devices (XLA's
     `--xla_force_host_platform_device_count`; `map_batches` gives each device a share)."""
-    code = _DEVICES_BATCH.format(length=LENGTH, growth=GROWTH)
+    code = _DEVICES_BATCH.format(length=LENGTH, growth=GROWTH, tol=NEWTON_TOL)
     flags = os.environ.get("XLA_FLAGS", "")
     env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={devices}")
     out = subprocess.run(
@@ -250,7 +261,7 @@ def devices_throughput(cache_dir, values_path, batch, repeats, devices):
 
 def first_solve_seconds(cache_dir, values_path):
     """Wall time of the first solve_bvp call in a fresh process using `cache_dir`."""
-    code = _FIRST_SOLVE.format(length=LENGTH, k=STIFFNESS, growth=GROWTH)
+    code = _FIRST_SOLVE.format(length=LENGTH, k=STIFFNESS, growth=GROWTH, tol=NEWTON_TOL)
     out = subprocess.run(
         [sys.executable, "-c", code, cache_dir, values_path],
         capture_output=True, text=True, check=True,
@@ -293,7 +304,10 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
         wrap = (lambda f: jax.jit(jax.vmap(f))) if vm else jax.jit
         karg = jnp.linspace(0.14, 0.16, batch) if vm else jnp.asarray(STIFFNESS)
         residual_f, blocks_f, step_f = wrap(residual), wrap(blocks), wrap(step)
-        fact_f = wrap(lambda a, b, ca, cb: block_factorise(a, b, ca, cb))
+        # The library's default solver (the native kernel on CPU) on the formed blocks, and
+        # the kernel forming the Lobatto IIIA blocks itself (what the Newton iteration runs).
+        fact_f = wrap(lambda a, b, ca, cb: jaxrod.BlockBanded().factorise(a, b, ca, cb))
+        fact_hs_f = wrap(lambda k: collocation_factorise(solver, mk(k), None, mesh, x, n))
         solve_f = wrap(block_solve)
         blk = blocks_f(karg)
         fact = fact_f(*blk)
@@ -304,6 +318,7 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
             ("residual", residual_f, (karg,)),
             ("jacobian_blocks", blocks_f, (karg,)),
             ("factorise", fact_f, blk),
+            ("jacobian_and_factorise", fact_hs_f, (karg,)),
             ("solve", solve_f, (fact, r, rb)),
             ("newton_step", step_f, (karg,)),
         ):
@@ -317,10 +332,11 @@ def profile_jaxrod(rod, solver, guess, batch, repeats):
     out["serial"]["solve_bvp"] = 1e3 * t
     out["serial"]["newton_steps"] = int(sol.num_steps)
     print(f"\njaxrod profile at N = {INTERVALS}, m = 6 (ms per problem; vmapped = total / batch):")
-    names = ("residual", "jacobian_blocks", "factorise", "solve", "newton_step")
-    print(f"  {'':14s}" + "".join(f"{nm:>17s}" for nm in names))
+    names = ("residual", "jacobian_blocks", "factorise", "jacobian_and_factorise", "solve",
+             "newton_step")
+    print(f"  {'':14s}" + "".join(f"{nm:>23s}" for nm in names))
     for label, entry in rows:
-        print(f"  {label:14s}" + "".join(f"{entry[nm]:17.3f}" for nm in names))
+        print(f"  {label:14s}" + "".join(f"{entry[nm]:23.3f}" for nm in names))
     print(
         f"  serial solve_bvp: {out['serial']['solve_bvp']:.2f} ms in "
         f"{out['serial']['newton_steps']} Newton steps (each step also runs >= 1 line-search "
@@ -388,9 +404,11 @@ def main():
         "incl. compilation"
     )
 
-    # 3. jaxrod, warm single solve.
+    # 3. jaxrod, warm single solve (Newton tolerance NEWTON_TOL: see the module docstring).
+    timed_solver = jaxrod.LobattoIIIA(rtol=NEWTON_TOL, atol=NEWTON_TOL)
+
     def jax_solve(model, g):
-        return jaxrod.solve_bvp(model, solver, g, throw=False)
+        return jaxrod.solve_bvp(model, timed_solver, g, throw=False)
 
     sol = jax_solve(rod, guess)
     if not bool(sol.successful):
@@ -444,13 +462,14 @@ def main():
     jax.block_until_ready(jitted(rod, guess))
     jax_times, jit_times, scipy_times = [], [], []
     tol_same = chosen["same mesh"]["tol"]
-    for _ in range(max(jax_repeats, scipy_repeats)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(jax_solve(rod, guess))
-        jax_times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        jax.block_until_ready(jitted(rod, guess))
-        jit_times.append(time.perf_counter() - t0)
+    # The two jaxrod variants swap places every repeat: whichever runs right after scipy finds
+    # its working set evicted from the caches, so a fixed order would charge that to one of them.
+    variants = [(lambda: jax_solve(rod, guess), jax_times), (lambda: jitted(rod, guess), jit_times)]
+    for i in range(2 * max(jax_repeats, scipy_repeats)):
+        for call, times in variants[:: 1 if i % 2 == 0 else -1]:
+            t0 = time.perf_counter()
+            jax.block_until_ready(call())
+            times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         run_scipy(tol_same, INTERVALS + 1)
         scipy_times.append(time.perf_counter() - t0)
@@ -467,7 +486,7 @@ def main():
     # run), and a plain vmap for comparison.
     def one(k, values):
         model = jaxrod.ExtensibleRod(length=LENGTH, foundation_stiffness=k, growth=GROWTH)
-        return jaxrod.solve_bvp(model, solver, jaxrod.Guess(mesh, values), throw=False)
+        return jaxrod.solve_bvp(model, timed_solver, jaxrod.Guess(mesh, values), throw=False)
 
     tiled = jax.jit(lambda ks, values: map_batches(lambda k: one(k, values), ks, batch_size=TILE))
     vmapped = jax.jit(lambda ks, values: jax.vmap(lambda k: one(k, values))(ks))
@@ -495,7 +514,7 @@ def main():
         raise RuntimeError("tiled and vmapped batches disagree")
     # The tile size: the library default (TILE) and its neighbours.
     tile_throughput = {TILE: batch / batch_t}
-    for tile in (1, 4, 64):
+    for tile in (t for t in (1, 4, 16, 64) if t != TILE):
         fn = jax.jit(lambda ks, values, tile=tile: map_batches(lambda k: one(k, values), ks,
                                                                batch_size=tile))
         _, _, times = throughput_of(fn)

@@ -19,8 +19,12 @@ Two backends compute the same factorisation-based solve:
   the nodes are eliminated one after the other by Householder QR of the two blocks touching
   each node, carrying the `X_0` columns, and the last `2m x 2m` system (with the boundary rows)
   is solved by pivoted LU. Orthogonal eliminations keep it backward stable for coupled boundary
-  rows too. One kernel launch factorises a whole batch; solves and transposed solves are one
-  launch each. This is the default on CPU.
+  rows too (separated boundary rows take the cheaper row-pivoted COLSYS/COLNEW elimination).
+  One kernel launch factorises a whole batch; solves and transposed solves are one launch each.
+  For Lobatto IIIA collocation the kernel also forms the Jacobian blocks itself from the field's
+  Jacobians at the interval ends and midpoints (`BlockBanded.factorise_hermite_simpson`), and a
+  Newton correction with its scaled step sizes is one launch (`BlockBanded.newton_correction`).
+  This is the default on CPU.
 - `"jax"`: the pure-JAX structured orthogonal cyclic reduction of [`jaxrod.factorise`][]
   (S. J. Wright 1992), the default on GPU/TPU, where batching amortises its many small launches,
   and the fallback when the kernel cannot be built (no C++ compiler).
@@ -53,7 +57,7 @@ BACKENDS = ("auto", "native", "jax")
 
 def _data_size(num: int, m: int) -> int:
     # As `data_size` / `ints_size` in block_banded.cc: room for either elimination.
-    return max((num - 1) * (5 * m * m + m) + 4 * m * m, num * 4 * m * m + m * m)
+    return max((num - 1) * (5 * m * m + m) + 4 * m * m, num * 6 * m * m + m * m)
 
 
 def _ints_size(num: int, m: int) -> int:
@@ -118,6 +122,28 @@ def native_factorise(
     return NativeFactorisation(*out)
 
 
+def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> NativeFactorisation:
+    """Factorise the Jacobian of Hermite-Simpson (Lobatto IIIA) collocation with the native
+    kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the vector
+    field's Jacobians at the left ends, right ends and midpoints, `J = df/dz` `(N, n, n)` and
+    `K = df/dq` `(N, n, p)` (the formulas of `LobattoIIIA.interval_jacobians`), with the
+    boundary blocks `ca`, `cb` `(n + p, n + p)`. One launch; batches under `vmap`."""
+    _require_native()
+    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+    num, n, p = j0.shape[0], j0.shape[1], k0.shape[2]
+    m = n + p
+    shapes = (
+        jax.ShapeDtypeStruct((_data_size(num, m),), jnp.float64),
+        jax.ShapeDtypeStruct((_ints_size(num, m),), jnp.int32),
+        jax.ShapeDtypeStruct((), jnp.float64),
+        jax.ShapeDtypeStruct((), jnp.float64),
+    )
+    out = jax.ffi.ffi_call("jaxrod_hs_factorise", shapes, vmap_method="expand_dims")(
+        *(f64(v) for v in (h, j0, j1, jm, k0, k1, km, ca, cb))
+    )
+    return NativeFactorisation(*out)
+
+
 def native_slogdet(a, b, ca, cb) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """`(sign, log|det|)` of the block system by the native kernel, storing no factorisation."""
     _require_native()
@@ -157,6 +183,20 @@ def native_solve_transposed(
         *_factor_args(fact), c.astype(jnp.float64)
     )
     return yr, ybc
+
+
+def native_newton_solve(fact: NativeFactorisation, r, r_bc, xa, xb, rtol, atol):
+    """`(dx, info)`: the Newton correction `dx = -J^{-1} (r, r_bc)` and
+    `info = [max |dx| / (atol + rtol |xa|), the same with xb, all(isfinite(dx))]` in one launch."""
+    num, m = r.shape
+    shapes = (
+        jax.ShapeDtypeStruct((num + 1, m), jnp.float64),
+        jax.ShapeDtypeStruct((3,), jnp.float64),
+    )
+    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+    return jax.ffi.ffi_call("jaxrod_bb_newton_solve", shapes, vmap_method="expand_dims")(
+        *_factor_args(fact), f64(r), f64(r_bc), f64(xa), f64(xb), f64(rtol), f64(atol)
+    )
 
 
 def _jax_solve_transposed(fact: BlockFactorisation, c):
@@ -360,6 +400,15 @@ class BlockBanded(lx.AbstractLinearSolver):
         """The state for the operator with blocks `(a, b, ca, cb)` (shorthand for `init`)."""
         return self.init(BlockBandedOperator(a, b, ca, cb), {})
 
+    def factorise_hermite_simpson(self, h, j0, j1, jm, k0, k1, km, ca, cb) -> BlockBandedState:
+        """The state for the Jacobian of Hermite-Simpson collocation given by its parts (see
+        `native_factorise_hermite_simpson`; native backend only: otherwise form the blocks and
+        use `factorise`)."""
+        if resolve_backend(self.backend) != "native":
+            raise ValueError("factorise_hermite_simpson needs the native backend")
+        fact = native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb)
+        return BlockBandedState(fact, False, "native")
+
     def slogdet(self, operator: BlockBandedOperator):
         """`(sign, log|det|)` of the operator without storing its factorisation."""
         blocks = (operator.a, operator.b, operator.ca, operator.cb)
@@ -384,6 +433,22 @@ class BlockBanded(lx.AbstractLinearSolver):
             else:
                 solution = _jax_solve(fact, r, r_bc)
         return solution, lx.RESULTS.successful, {}
+
+    def newton_correction(self, state: BlockBandedState, r, r_bc, xa, xb, rtol, atol):
+        """The Newton correction `dx = -J^{-1} (r, r_bc)` with the factorised state, and its
+        scaled sizes `max |dx| / (atol + rtol |xa|)`, the same with `xb`, and whether `dx` is
+        finite: `(dx, norm_a, norm_b, finite)`. The native backend computes all of it in one
+        kernel launch (what each Newton, chord and line-search step of
+        [`jaxrod.solve_bvp`][] needs)."""
+        if state.backend == "native" and not state.transposed:
+            dx, info = native_newton_solve(state.factorisation, r, r_bc, xa, xb, rtol, atol)
+            return dx, info[0], info[1], info[2] > 0
+        dx = self.compute(state, (-r, -r_bc), {})[0]
+
+        def scaled(x):
+            return jnp.max(jnp.abs(dx) / (atol + rtol * jnp.abs(x)))
+
+        return dx, scaled(xa), scaled(xb), jnp.all(jnp.isfinite(dx))
 
     def transpose(self, state: BlockBandedState, options):
         flipped = BlockBandedState(state.factorisation, not state.transposed, state.backend)

@@ -6,16 +6,12 @@ import jax.lax as lax
 import jax.numpy as jnp
 
 from .._results import RESULTS
-from .discretise import jacobian_operator, residual
-from .linear import BlockBanded
+from .discretise import factorise_jacobian, residual
+from .linear import BlockBanded, resolve_backend
 
 _MAX_HALVINGS = 10
 # A chord step (reusing the last factorisation) is kept while it contracts at least this fast.
 CHORD_CONTRACTION = 0.25
-
-
-def _scaled_norm(dx, x, rtol, atol):
-    return jnp.max(jnp.abs(dx) / (atol + rtol * jnp.abs(x)))
 
 
 def _refactorise_where(factorise, need, x, state, dynamic):
@@ -73,8 +69,14 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
     `theta = |dx_next| / |dx| <= 1/4`, the next step reuses the factorisation (a chord step, as
     in COLNEW) and is taken in full while it keeps contracting that fast; a chord step that does
     not is discarded and the iteration refactorises at the same iterate and takes a Newton step.
-    Every lane of a `vmap` makes these decisions for itself; the Jacobian is evaluated only when
-    some lane of the batch needs it.
+    Every lane of a `vmap` makes these decisions for itself. With the native kernel (CPU) a
+    `vmap` runs the lanes one after the other (`jax.custom_batching.sequential_vmap`): each lane
+    is then exactly the single solve, its loops stop when it converges and its conditionals
+    take one branch, where a batched iteration runs every lane until the slowest converges and
+    computes both branches of every conditional (measured on the Chapter 2 rod: 2.5x the
+    throughput of tiles of 16 vmapped lanes). With the pure-JAX solver (the default on GPU/TPU,
+    where batching pays) the lanes are batched, and the Jacobian is evaluated only when some
+    lane of the batch needs it.
 
     The iteration stops when a step is below the tolerance `max |dx| / (atol + rtol |x|) <= 1`,
     or when the simplified correction after a full step is (it is applied before stopping).
@@ -87,39 +89,58 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
     Jacobian is evaluated at the loop's one call site rather than at a second one in the
     caller's program).
     """
+    if resolve_backend(linear_solver.backend) != "native":
+        return _damped_newton(solver, model, args, mesh, x0, n, linear_solver,
+                              return_factorisation)
+    dynamic, static = eqx.partition((solver, model, args, mesh, x0), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+
+    @jax.custom_batching.sequential_vmap
+    def one_lane(*leaves):
+        parts = eqx.combine(jax.tree_util.tree_unflatten(treedef, list(leaves)), static)
+        return _damped_newton(*parts, n, linear_solver, return_factorisation)
+
+    return one_lane(*leaves)
+
+
+def _damped_newton(solver, model, args, mesh, x0, n, linear_solver, return_factorisation):
     rtol, atol, max_steps = solver.rtol, solver.atol, solver.max_steps
     # Everything the Jacobian depends on travels explicitly into the batching rule below.
     dynamic, static = eqx.partition((solver, model, args, mesh), eqx.is_array)
 
     def factorise(x, dynamic):
         solver_, model_, args_, mesh_ = eqx.combine(dynamic, static)
-        operator = jacobian_operator(solver_, model_, args_, mesh_, x, n)
-        return linear_solver.init(operator, {})
+        return factorise_jacobian(solver_, model_, args_, mesh_, x, n, linear_solver)
 
-    def lin_solve(state, r, rb):
-        return linear_solver.compute(state, (r, rb), {})[0]
+    def correction(state, r, rb, xa, xb):
+        # dx = -J^{-1} (r, rb), its scaled sizes against xa and xb, and whether it is finite:
+        # one kernel launch with the native backend.
+        return linear_solver.newton_correction(state, r, rb, xa, xb, rtol, atol)
 
     def finite(*xs):
         return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in xs]))
 
     def cond(carry):
-        step, stop, finishing = carry[3], carry[4], carry[10]
+        step, stop, finishing = carry[5], carry[6], carry[12]
         return (~stop) & ((step < max_steps) | finishing)
 
     def body(carry):
-        x, state, dx_next, step, _, chord, result, nfact, r, rb, finishing = carry
+        (x, state, dx_next, norm_next, finite_next, step, _, chord, result, nfact, r, rb,
+         finishing) = carry
         if not return_factorisation:
-            return iterate(x, state, dx_next, step, chord, nfact, r, rb)
+            return iterate(x, state, dx_next, norm_next, finite_next, step, chord, nfact, r, rb)
         state = _refactorise_where(factorise, ~chord | finishing, x, state, dynamic)
         nfact = nfact + (~chord | finishing).astype(nfact.dtype)
         return lax.cond(
             finishing,
-            lambda: (x, state, dx_next, step, jnp.asarray(True), chord, result, nfact, r, rb,
-                     jnp.asarray(False)),
-            lambda: iterate(x, state, dx_next, step, chord, nfact, r, rb, factorised=True),
+            lambda: (x, state, dx_next, norm_next, finite_next, step, jnp.asarray(True), chord,
+                     result, nfact, r, rb, jnp.asarray(False)),
+            lambda: iterate(x, state, dx_next, norm_next, finite_next, step, chord, nfact, r, rb,
+                            factorised=True),
         )
 
-    def iterate(x, state, dx_next, step, chord, nfact, r, rb, factorised=False):
+    def iterate(x, state, dx_next, norm_next, finite_next, step, chord, nfact, r, rb,
+                factorised=False):
         if not factorised:
             need = ~chord
             state = _refactorise_where(factorise, need, x, state, dynamic)
@@ -127,12 +148,15 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
 
         # The residual at x is carried from the line search that found x (or the start).
         def newton_direction():
-            return lin_solve(state, -r, -rb), finite(x, r, rb)
+            dx, norm, _, finite_dx = correction(state, r, rb, x, x)
+            return dx, norm, finite_dx, finite(x, r, rb)
 
-        # A chord step is the simplified correction already computed at this iterate.
-        dx, finite_x = lax.cond(chord, lambda: (dx_next, jnp.asarray(True)), newton_direction)
-        norm_dx = _scaled_norm(dx, x, rtol, atol)
-        singular = ~finite(dx)
+        # A chord step is the simplified correction already computed at this iterate (with its
+        # size, scaled by this iterate).
+        dx, norm_dx, finite_dx, finite_x = lax.cond(
+            chord, lambda: (dx_next, norm_next, finite_next, jnp.asarray(True)), newton_direction
+        )
+        singular = ~finite_dx
         # A step already below tolerance is taken in full without a line search.
         small = norm_dx <= 1.0
         skip = small | singular | ~finite_x
@@ -145,17 +169,19 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
             lam = ls[0]
             xt = x + lam * dx
             rt, rbt = residual(solver, model, args, mesh, xt, n)
-            dxt = lin_solve(state, -rt, -rbt)
-            norm_t = _scaled_norm(dxt, x, rtol, atol)
-            ok = finite(dxt) & (norm_t <= (1 - 0.5 * lam) * norm_dx + 1.0)
+            dxt, norm_t, norm_xt, finite_t = correction(state, rt, rbt, x, xt)
+            ok = finite_t & (norm_t <= (1 - 0.5 * lam) * norm_dx + 1.0)
             # A chord step is tried once, in full; whether it is kept is decided below.
-            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt, rt, rbt
+            return jnp.where(ok, lam, 0.5 * lam), ok | chord, xt, dxt, rt, rbt, norm_xt, finite_t
 
-        ls0 = (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx), r, rb)
-        lam, accepted, xt, dxt, rt, rbt = lax.while_loop(ls_cond, ls_body, ls0)
-        norm_next = _scaled_norm(dxt, xt, rtol, atol)
+        zero = jnp.zeros((), x.dtype)
+        ls0 = (jnp.asarray(1.0, x.dtype), skip, x + dx, jnp.zeros_like(dx), r, rb, zero,
+               jnp.asarray(True))
+        lam, accepted, xt, dxt, rt, rbt, norm_next, finite_t = lax.while_loop(
+            ls_cond, ls_body, ls0
+        )
         full = (~skip) & accepted & (lam == 1.0)
-        contracting = finite(dxt) & (norm_next <= CHORD_CONTRACTION * norm_dx)
+        contracting = finite_t & (norm_next <= CHORD_CONTRACTION * norm_dx)
         # A chord step that does not contract is discarded: refactorise at x next time.
         discard = chord & ~skip & ~contracting
         # Deuflhard's termination: after a full step, a simplified correction below tolerance
@@ -172,8 +198,8 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
         result = RESULTS.where(~finite_x & ~chord, RESULTS.nonfinite, result)
         # With `return_factorisation`, a converged iteration factorises at x_new once more.
         finish = jnp.asarray(return_factorisation) & (small | done)
-        return (x_new, state, dxt, step + 1, stop & ~finish, new_chord, result, nfact, r_new,
-                rb_new, finish)
+        return (x_new, state, dxt, norm_next, finite_t, step + 1, stop & ~finish, new_chord,
+                result, nfact, r_new, rb_new, finish)
 
     state0 = jax.eval_shape(lambda: factorise(x0, dynamic))
     state0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), state0)
@@ -181,6 +207,8 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
         x0,
         state0,
         jnp.zeros_like(x0),
+        jnp.zeros((), x0.dtype),
+        jnp.asarray(True),
         jnp.asarray(0),
         jnp.asarray(False),
         jnp.asarray(False),
@@ -189,7 +217,7 @@ def damped_newton(solver, model, args, mesh, x0, n, linear_solver=BlockBanded(),
         *residual(solver, model, args, mesh, x0, n),
         jnp.asarray(False),
     )
-    x, state, _, steps, stop, _, result, nfact, _, _, _ = lax.while_loop(cond, body, carry)
+    x, state, _, _, _, steps, stop, _, result, nfact, _, _, _ = lax.while_loop(cond, body, carry)
     result = RESULTS.where(stop, result, RESULTS.max_steps_reached)
     if return_factorisation:
         return jax.lax.stop_gradient(x), steps, result, nfact, jax.lax.stop_gradient(state)

@@ -16,7 +16,8 @@
 // operand are batch dimensions, broadcast against each other (size 1 = shared), which is what
 // `jax.ffi.ffi_call(..., vmap_method="expand_dims")` produces under `vmap`.
 //
-// Storage per problem, with S = N - 1 elimination steps:
+// Storage per problem (the orthogonal elimination; the separated one below has its own layout,
+// `AbdLayout`, in the same flat buffers), with S = N - 1 elimination steps:
 //   refl (S, m, 2m)  Householder vectors     beta (S, m)  their 2 / v.v
 //   rmat (S, m, m)   R of each step (upper)  gp, fp (S, m, m)  X_0 and X_{k+1} coefficients
 //   flu (2m, 2m)     LU of the final block   piv (2m) int32  its row interchanges
@@ -394,7 +395,10 @@ void solve_t_one(int64_t num, int64_t m_dyn, const FactorIn& f, const double* c,
 // (de Boor & Weiss, SOLVEBLOK, used by COLSYS/COLNEW) needs no fill: step k eliminates X_k from
 // the (k_a + m) x 2m panel [E_k, 0; A_k, B_k], where E_k are the k_a rows left over on X_k, and
 // leaves k_a rows on X_{k+1}. The last m x m block [E_N; D_b] is factorised by pivoted LU.
-// This is about six times cheaper than the orthogonal elimination above.
+// This is about six times cheaper than the orthogonal elimination above. The solve's back
+// substitution is stored multiplied out (`explicit_panel`): at N = 200, m = 6 the factorisation
+// costs ~60 us instead of ~40 us and each solve ~14 us instead of ~24 us (a Newton solve
+// factorises 2-3 times and solves 10-12 times).
 // ---------------------------------------------------------------------------------------------
 
 bool separated(int64_t m, const double* ca, const double* cb, int32_t* order, int64_t& ka) {
@@ -476,13 +480,67 @@ void panel_backward_t(int64_t m, int64_t rows, int64_t ld, const double* w, cons
     if (piv[j] != j) std::swap(v[j], v[piv[j]]);
 }
 
-// Flat storage: data = [panels (N, 2m, 2m) | final (m, m)], ints = [mode, k_a, order (m),
-// panel pivots (N, m), final pivots (m)].
+// Flat storage: data = [panels (N, 2m, 2m) | final (m, m) | uinv (N, m, m) | hmat (N, m, m)],
+// ints = [mode, k_a, order (m), panel pivots (N, m), final pivots (m)]. `uinv` and `hmat` are
+// the panel's back substitution multiplied out (see `explicit_panel`).
 struct AbdLayout {
-  int64_t panels, final_, order, ppiv, fpiv;
+  int64_t panels, final_, uinv, hmat, order, ppiv, fpiv;
 };
 AbdLayout abd_layout(int64_t num, int64_t m) {
-  return AbdLayout{0, num * 4 * m * m, 2, 2 + m, 2 + m + num * m};
+  const int64_t mm = m * m;
+  return AbdLayout{0, num * 4 * mm, num * 4 * mm + mm, num * 5 * mm + mm, 2, 2 + m, 2 + m + num * m};
+}
+
+// With P [E; A_k | 0; B_k] = L [U F; 0 E'], the back substitution X_k = U^{-1} (y_k - F X_{k+1})
+// is stored multiplied out, W = U^{-1} and H = U^{-1} F, so that the solve does two small
+// matrix-vector products per node (independent multiply-adds, no divisions) instead of a
+// sequential substitution.
+template <int M>
+void explicit_panel(int64_t m_dyn, const double* w, double* uinv, double* h) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t ld = 2 * m;
+  // Back substitution U [W | H] = [I | F] row by row, bottom up; each row operation runs over
+  // the 2m columns at once (vectorised).
+  double fixed[M > 0 ? 2 * M * M : 1];
+  std::vector<double> dyn;
+  double* wh = fixed;  // m x 2m, row i = [W_i | H_i]
+  if (M == 0) {
+    dyn.resize(static_cast<size_t>(2 * m * m));
+    wh = dyn.data();
+  }
+  for (int64_t i = m; i-- > 0;) {
+    double* row = wh + i * ld;
+    for (int64_t c = 0; c < m; ++c) {
+      row[c] = (c == i) ? 1.0 : 0.0;
+      row[m + c] = w[i * ld + m + c];
+    }
+    for (int64_t l = i + 1; l < m; ++l) {
+      const double u = w[i * ld + l];
+      const double* other = wh + l * ld;
+      for (int64_t c = 0; c < ld; ++c) row[c] -= u * other[c];
+    }
+    const double inv = 1.0 / w[i * ld + i];
+    for (int64_t c = 0; c < ld; ++c) row[c] *= inv;
+  }
+  for (int64_t i = 0; i < m; ++i)
+    for (int64_t c = 0; c < m; ++c) {
+      uinv[i * m + c] = wh[i * ld + c];
+      h[i * m + c] = wh[i * ld + m + c];
+    }
+}
+
+// `panel_forward` with the block size known at compile time.
+template <int M>
+void panel_forward_m(int64_t m_dyn, int64_t rows, const double* w, const int32_t* piv,
+                     double* v) {
+  const int64_t m = M > 0 ? M : m_dyn;
+  const int64_t ld = 2 * m;
+  for (int64_t j = 0; j < m; ++j)
+    if (piv[j] != j) std::swap(v[j], v[piv[j]]);
+  for (int64_t j = 0; j < m; ++j) {
+    const double vj = v[j];
+    for (int64_t i = j + 1; i < rows; ++i) v[i] -= w[i * ld + j] * vj;
+  }
 }
 
 template <int M>
@@ -521,6 +579,7 @@ void abd_factor(int64_t num, int64_t m_dyn, const double* a, const double* b, co
     panel_lu<M>(m, rows, 2 * m, ld, w, ints + L.ppiv + k * m, logdet, sign);
     for (int64_t i = 0; i < ka; ++i)
       for (int64_t c = 0; c < m; ++c) e[i * m + c] = w[(m + i) * ld + m + c];
+    explicit_panel<M>(m, w, data + L.uinv + k * mm, data + L.hmat + k * mm);
   }
   double* f = data + L.final_;
   for (int64_t i = 0; i < ka; ++i)
@@ -534,16 +593,17 @@ template <int M>
 void abd_solve(int64_t num, int64_t m_dyn, const double* data, const int32_t* ints,
                const double* r, const double* rbc, double* x, std::vector<double>& work) {
   const int64_t m = M > 0 ? M : m_dyn;
-  const int64_t ld = 2 * m, ka = ints[1], rows = ka + m;
+  const int64_t ld = 2 * m, mm = m * m, ka = ints[1], rows = ka + m;
   const AbdLayout L = abd_layout(num, m);
   const int32_t* order = ints + L.order;
   work.resize(static_cast<size_t>(2 * m));
   double* v = work.data();
   for (int64_t i = 0; i < ka; ++i) v[i] = rbc[order[i]];
+  // Forward: y_k (the pivot part of L^{-1} P [e; r_k]) into x_k; the rest is the next e.
   for (int64_t k = 0; k < num; ++k) {
     const double* w = data + L.panels + k * ld * ld;
     for (int64_t i = 0; i < m; ++i) v[ka + i] = r[k * m + i];
-    panel_forward(m, rows, ld, w, ints + L.ppiv + k * m, v);
+    panel_forward_m<M>(m, rows, w, ints + L.ppiv + k * m, v);
     std::memcpy(x + k * m, v, sizeof(double) * m);
     for (int64_t i = 0; i < ka; ++i) v[i] = v[m + i];
   }
@@ -551,15 +611,26 @@ void abd_solve(int64_t num, int64_t m_dyn, const double* data, const int32_t* in
   for (int64_t i = 0; i < ka; ++i) xn[i] = v[i];
   for (int64_t i = ka; i < m; ++i) xn[i] = rbc[order[i]];
   lu_solve(m, data + L.final_, ints + L.fpiv, xn);
+  // Backward: X_k = W_k y_k - H_k X_{k+1}.
   for (int64_t k = num - 1; k >= 0; --k) {
-    const double* w = data + L.panels + k * ld * ld;
+    const double* wk = data + L.uinv + k * mm;
+    const double* h = data + L.hmat + k * mm;
     double* xk = x + k * m;
     const double* xnext = x + (k + 1) * m;
-    for (int64_t i = m; i-- > 0;) {
-      double s = xk[i];
-      for (int64_t c = 0; c < m; ++c) s -= w[i * ld + m + c] * xnext[c];
-      for (int64_t c = i + 1; c < m; ++c) s -= w[i * ld + c] * xk[c];
-      xk[i] = s / w[i * ld + i];
+    double y[M > 0 ? M : 1];
+    std::vector<double> ydyn;
+    double* yy = y;
+    if (M == 0) {
+      ydyn.assign(xk, xk + m);
+      yy = ydyn.data();
+    } else {
+      for (int64_t i = 0; i < m; ++i) y[i] = xk[i];
+    }
+    for (int64_t i = 0; i < m; ++i) {
+      double s = 0.0;
+      for (int64_t c = i; c < m; ++c) s += wk[i * m + c] * yy[c];
+      for (int64_t c = 0; c < m; ++c) s -= h[i * m + c] * xnext[c];
+      xk[i] = s;
     }
   }
 }
@@ -619,7 +690,7 @@ void abd_solve_t(int64_t num, int64_t m_dyn, const double* data, const int32_t* 
 // ---------------------------------------------------------------------------------------------
 
 int64_t qr_data_size(int64_t num, int64_t m) { return (num - 1) * (5 * m * m + m) + 4 * m * m; }
-int64_t abd_data_size(int64_t num, int64_t m) { return num * 4 * m * m + m * m; }
+int64_t abd_data_size(int64_t num, int64_t m) { return num * 6 * m * m + m * m; }
 int64_t data_size(int64_t num, int64_t m) {
   return std::max(qr_data_size(num, m), abd_data_size(num, m));
 }
@@ -758,6 +829,117 @@ ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 data, RI32 ints, RF6
                          logdet->typed_data(), sign->typed_data(), batch, true);
 }
 
+// The Jacobian blocks of Hermite-Simpson (Lobatto IIIA) collocation formed here from the vector
+// field's Jacobians at the interval ends and midpoints, then factorised as `FactoriseImpl` does.
+// With J = df/dz (n x n), K = df/dq (n x p) and m = n + p, on an interval of length h:
+//   dzm/dz0 = I/2 + h J0/8,  dzm/dz1 = I/2 - h J1/8,  dzm/dq = h (K0 - K1)/8,
+//   A = [-I - h (J0 + 4 Jm dzm/dz0)/6,  -h (K0 + 4 (Km + Jm dzm/dq) + K1)/6;  0, -I_p],
+//   B = [ I - h (J1 + 4 Jm dzm/dz1)/6,  0;                                    0,  I_p].
+template <int NN>
+void hermite_simpson_blocks(int64_t num, int64_t n_dyn, int64_t p, const double* h,
+                            const double* j0, const double* j1, const double* jm,
+                            const double* k0, const double* k1, const double* km, double* a,
+                            double* b) {
+  const int64_t n = NN > 0 ? NN : n_dyn;
+  const int64_t m = n + p, nn = n * n, np = n * p, mm = m * m;
+  for (int64_t k = 0; k < num; ++k) {
+    const double hk = h[k], c6 = hk / 6.0, c8 = hk / 8.0;
+    const double* J0 = j0 + k * nn;
+    const double* J1 = j1 + k * nn;
+    const double* Jm = jm + k * nn;
+    double* ak = a + k * mm;
+    double* bk = b + k * mm;
+    for (int64_t i = 0; i < mm; ++i) ak[i] = bk[i] = 0.0;
+    for (int64_t i = 0; i < n; ++i) {
+      // Row i of (Jm J0) and (Jm J1), accumulated over l so that the c loop vectorises.
+      double s0[NN > 0 ? NN : 64], s1[NN > 0 ? NN : 64];
+      for (int64_t c = 0; c < n; ++c) s0[c] = s1[c] = 0.0;
+      for (int64_t l = 0; l < n; ++l) {
+        const double jil = Jm[i * n + l];
+        for (int64_t c = 0; c < n; ++c) {
+          s0[c] += jil * J0[l * n + c];
+          s1[c] += jil * J1[l * n + c];
+        }
+      }
+      // (Jm dzm/dz0)[i, c] = Jm[i, c] / 2 + h/8 (Jm J0)[i, c]; likewise with J1.
+      for (int64_t c = 0; c < n; ++c) {
+        const double eye = (i == c) ? 1.0 : 0.0;
+        const double jmic = Jm[i * n + c];
+        ak[i * m + c] = -eye - c6 * (J0[i * n + c] + 4.0 * (0.5 * jmic + c8 * s0[c]));
+        bk[i * m + c] = eye - c6 * (J1[i * n + c] + 4.0 * (0.5 * jmic - c8 * s1[c]));
+      }
+    }
+    if (p > 0) {
+      const double* K0 = k0 + k * np;
+      const double* K1 = k1 + k * np;
+      const double* Km = km + k * np;
+      for (int64_t i = 0; i < n; ++i)
+        for (int64_t c = 0; c < p; ++c) {
+          double s = 0.0;
+          for (int64_t l = 0; l < n; ++l) s += Jm[i * n + l] * (K0[l * p + c] - K1[l * p + c]);
+          ak[i * m + n + c] =
+              -c6 * (K0[i * p + c] + 4.0 * (Km[i * p + c] + c8 * s) + K1[i * p + c]);
+        }
+      for (int64_t i = 0; i < p; ++i) {
+        ak[(n + i) * m + n + i] = -1.0;
+        bk[(n + i) * m + n + i] = 1.0;
+      }
+    }
+  }
+}
+
+using HsBlocksFn = decltype(&hermite_simpson_blocks<0>);
+#define JAXROD_CASE_hermite_simpson_blocks(K) \
+  case K:                                     \
+    return &hermite_simpson_blocks<K>;
+JAXROD_PICK(pick_hs_blocks, HsBlocksFn, hermite_simpson_blocks)
+
+ffi::Error HsFactoriseImpl(F64 h, F64 j0, F64 j1, F64 jm, F64 k0, F64 k1, F64 km, F64 ca,
+                           F64 cb, RF64 data, RI32 ints, RF64 logdet, RF64 sign) {
+  std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
+  auto dj = j0.dimensions(), dk = k0.dimensions(), dc = ca.dimensions();
+  if (dj.size() < 3 || dk.size() < 3 || dc.size() < 2 || h.dimensions().size() < 1)
+    return bad("Hermite-Simpson parts must have shapes h (N,), J (N, n, n), K (N, n, p)");
+  const int64_t num = dj[dj.size() - 3], n = dj[dj.size() - 1], p = dk[dk.size() - 1];
+  const int64_t m = dc[dc.size() - 1];
+  if (num < 1 || n < 1 || m != n + p || dk[dk.size() - 3] != num || dk[dk.size() - 2] != n)
+    return bad("Hermite-Simpson parts and boundary blocks do not match");
+  auto dd = data->dimensions();
+  auto di = ints->dimensions();
+  if (dd[dd.size() - 1] != data_size(num, m) || di[di.size() - 1] != ints_size(num, m))
+    return bad("factorisation buffers have the wrong size");
+  Operand oh, oj0, oj1, ojm, ok0, ok1, okm, oca, ocb;
+  if (!make_operand(h.dimensions(), 1, batch, oh) || !make_operand(dj, 3, batch, oj0) ||
+      !make_operand(j1.dimensions(), 3, batch, oj1) ||
+      !make_operand(jm.dimensions(), 3, batch, ojm) || !make_operand(dk, 3, batch, ok0) ||
+      !make_operand(k1.dimensions(), 3, batch, ok1) ||
+      !make_operand(km.dimensions(), 3, batch, okm) || !make_operand(dc, 2, batch, oca) ||
+      !make_operand(cb.dimensions(), 2, batch, ocb))
+    return bad("operand batch shapes do not broadcast");
+  const FactorFn factor = pick_factor(m);
+  const HsBlocksFn blocks = pick_hs_blocks(n);
+  const int64_t dsize = data_size(num, m), isize = ints_size(num, m);
+  // Scratch kept between calls (a Newton solve factorises several times).
+  thread_local std::vector<double> a, b, work;
+  thread_local std::vector<int32_t> iwork;
+  a.resize(static_cast<size_t>(num * m * m));
+  b.resize(a.size());
+  const int64_t total = count(batch);
+  for (int64_t q = 0; q < total; ++q) {
+    const double* kz = p > 0 ? k0.typed_data() + offset(ok0, batch, q) : nullptr;
+    const double* k1z = p > 0 ? k1.typed_data() + offset(ok1, batch, q) : nullptr;
+    const double* kmz = p > 0 ? km.typed_data() + offset(okm, batch, q) : nullptr;
+    blocks(num, n, p, h.typed_data() + offset(oh, batch, q),
+           j0.typed_data() + offset(oj0, batch, q), j1.typed_data() + offset(oj1, batch, q),
+           jm.typed_data() + offset(ojm, batch, q), kz, k1z, kmz, a.data(), b.data());
+    factor(num, m, a.data(), b.data(), ca.typed_data() + offset(oca, batch, q),
+           cb.typed_data() + offset(ocb, batch, q), data->typed_data() + q * dsize,
+           ints->typed_data() + q * isize, logdet->typed_data() + q, sign->typed_data() + q,
+           true, work, iwork);
+  }
+  return ffi::Error::Success();
+}
+
 ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {
   std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
   return factorise_batch(a, b, ca, cb, nullptr, nullptr, logdet->typed_data(),
@@ -783,6 +965,60 @@ ffi::Error SolveImpl(F64 data, I32 ints, F64 r, F64 rbc, RF64 x) {
     solve(num, m, data.typed_data() + offset(od, batch, p),
           ints.typed_data() + offset(oi, batch, p), r.typed_data() + offset(orr, batch, p),
           rbc.typed_data() + offset(obc, batch, p), x->typed_data() + p * (num + 1) * m, work);
+  return ffi::Error::Success();
+}
+
+// A Newton correction with its step-size measures in one launch: x = -J^{-1} (r, r_bc), and
+// info = [max_i |x_i| / (atol + rtol |xa_i|), the same scaled by xb, 1 if every x_i is finite
+// else 0]. A NaN anywhere in x makes both maxima NaN (as a NaN-propagating max would).
+ffi::Error NewtonSolveImpl(F64 data, I32 ints, F64 r, F64 rbc, F64 xa, F64 xb, F64 rtol,
+                           F64 atol, RF64 x, RF64 info) {
+  auto dr = r.dimensions();
+  if (dr.size() < 2) return bad("r must have shape (..., N, m)");
+  const int64_t num = dr[dr.size() - 2], m = dr[dr.size() - 1];
+  std::vector<int64_t> batch = batch_of(info->dimensions(), 1);
+  Operand od, oi, orr, obc, oxa, oxb, ort, oat;
+  if (!make_operand(data.dimensions(), 1, batch, od) ||
+      !make_operand(ints.dimensions(), 1, batch, oi) || !make_operand(dr, 2, batch, orr) ||
+      !make_operand(rbc.dimensions(), 1, batch, obc) ||
+      !make_operand(xa.dimensions(), 2, batch, oxa) ||
+      !make_operand(xb.dimensions(), 2, batch, oxb) ||
+      !make_operand(rtol.dimensions(), 0, batch, ort) ||
+      !make_operand(atol.dimensions(), 0, batch, oat))
+    return bad("operand batch shapes do not broadcast");
+  const int64_t size = (num + 1) * m;
+  if (num < 1 || od.core != data_size(num, m) || oi.core != ints_size(num, m) ||
+      oxa.core != size || oxb.core != size)
+    return bad("factorisation, right-hand side and iterate sizes differ");
+  const SolveFn solve = pick_solve(m);
+  std::vector<double> work;
+  const int64_t total = count(batch);
+  for (int64_t p = 0; p < total; ++p) {
+    double* xp = x->typed_data() + p * size;
+    solve(num, m, data.typed_data() + offset(od, batch, p),
+          ints.typed_data() + offset(oi, batch, p), r.typed_data() + offset(orr, batch, p),
+          rbc.typed_data() + offset(obc, batch, p), xp, work);
+    const double* sa = xa.typed_data() + offset(oxa, batch, p);
+    const double* sb = xb.typed_data() + offset(oxb, batch, p);
+    const double rt = rtol.typed_data()[offset(ort, batch, p)];
+    const double at = atol.typed_data()[offset(oat, batch, p)];
+    double na = 0.0, nb = 0.0;
+    bool nan_a = false, nan_b = false, finite = true;
+    for (int64_t i = 0; i < size; ++i) {
+      const double v = -xp[i];
+      xp[i] = v;
+      const double av = std::fabs(v);
+      finite = finite && std::isfinite(v);
+      const double qa = av / (at + rt * std::fabs(sa[i]));
+      const double qb = av / (at + rt * std::fabs(sb[i]));
+      if (std::isnan(qa)) nan_a = true; else if (qa > na) na = qa;
+      if (std::isnan(qb)) nan_b = true; else if (qb > nb) nb = qb;
+    }
+    double* out = info->typed_data() + p * 3;
+    out[0] = nan_a ? std::numeric_limits<double>::quiet_NaN() : na;
+    out[1] = nan_b ? std::numeric_limits<double>::quiet_NaN() : nb;
+    out[2] = finite ? 1.0 : 0.0;
+  }
   return ffi::Error::Success();
 }
 
@@ -842,5 +1078,34 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedSolveTransposed, SolveTImpl,
                                   .Arg<F64>()
                                   .Arg<I32>()
                                   .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<F64>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedNewtonSolve, NewtonSolveImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<F64>()
+                                  .Arg<I32>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<F64>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodHermiteSimpsonFactorise, HsFactoriseImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<I32>()
                                   .Ret<F64>()
                                   .Ret<F64>());

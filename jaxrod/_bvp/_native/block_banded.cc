@@ -842,6 +842,17 @@ void hermite_simpson_blocks(int64_t num, int64_t n_dyn, int64_t p, const double*
                             double* b) {
   const int64_t n = NN > 0 ? NN : n_dyn;
   const int64_t m = n + p, nn = n * n, np = n * p, mm = m * m;
+  // Rows of (Jm J0) and (Jm J1): on the stack for block sizes known at compile time.
+  double fixed0[NN > 0 ? NN : 1], fixed1[NN > 0 ? NN : 1];
+  std::vector<double> dyn0, dyn1;
+  double* s0 = fixed0;
+  double* s1 = fixed1;
+  if (NN == 0) {
+    dyn0.resize(static_cast<size_t>(n));
+    dyn1.resize(static_cast<size_t>(n));
+    s0 = dyn0.data();
+    s1 = dyn1.data();
+  }
   for (int64_t k = 0; k < num; ++k) {
     const double hk = h[k], c6 = hk / 6.0, c8 = hk / 8.0;
     const double* J0 = j0 + k * nn;
@@ -852,7 +863,6 @@ void hermite_simpson_blocks(int64_t num, int64_t n_dyn, int64_t p, const double*
     for (int64_t i = 0; i < mm; ++i) ak[i] = bk[i] = 0.0;
     for (int64_t i = 0; i < n; ++i) {
       // Row i of (Jm J0) and (Jm J1), accumulated over l so that the c loop vectorises.
-      double s0[NN > 0 ? NN : 64], s1[NN > 0 ? NN : 64];
       for (int64_t c = 0; c < n; ++c) s0[c] = s1[c] = 0.0;
       for (int64_t l = 0; l < n; ++l) {
         const double jil = Jm[i * n + l];

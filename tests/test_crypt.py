@@ -10,6 +10,7 @@ cache), plus the CLI's run (with its progress meter), one whole-domain run for t
 with today's `grow`, a finer mesh for convergence and the reverse-mode gradient.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -290,3 +291,68 @@ def test_graded_grid_helpers():
     assert float(m[0]) == 0.0 and float(m[-1]) == 1.0 and float(np.diff(m)[-1]) < 0.1 / 8
     with pytest.raises(ValueError, match="grading"):
         jr.GrowingRod2D(grading=-1.0)
+
+
+@pytest.mark.parametrize("per", ["reference", "current"])
+def test_repulsion_singularity_integrated_exactly(per):
+    """The repulsion (3.32) with its clamp singularity integrated exactly
+    (`HalfRodMechanics`, module docstring): on a stretch with a slope at the clamp (so that
+    the `log x` part of the reference reading acts), the physical `n_x` of the solved
+    equilibrium satisfies the untransformed balance `n_x' = gamma T_x - f_x` (reference length)
+    or `gamma (T_x - f_x)` (current length) between points near the clamp and near the axis,
+    by Gauss-Legendre quadrature on the collocation solution; and the transformed right-hand
+    side is continuous at the clamp (its limit there, `x = 0`, is the value)."""
+    from jaxrod._interpolation import smooth_interp
+
+    q = 10.0
+    model = rod("point", q, repulsion_per=per)
+    state = model.initial_state(f64(0.0))
+    state = eqx.tree_at(lambda s: s.gamma, state, 1.3 + 0.6 * jnp.sin(jnp.pi * model.grid))
+    mech = model.mechanics(f64(0.0), state)
+    sol = jr.solve_bvp(mech, jr.LobattoIIIA(), model.guess(f64(0.0), state))
+    assert bool(sol.successful)
+    full = mech.full_solution(sol)
+    mech0 = eqx.tree_at(lambda m: m.repulsion, mech, f64(0.0))
+    nodes, weights = np.polynomial.legendre.leggauss(200)
+
+    def rates(s0):
+        z = full.evaluate(s0)  # u = S0 on the whole domain (lower = 0)
+        r0 = jax.vmap(lambda s, zz: mech0.rod_rate(s, zz, 0.0))(s0, z[:, :BLOCK])
+        gamma = smooth_interp(s0, mech.grid, mech.gamma)
+        fx = q * (z[:, X] ** -2 - (1.0 - z[:, X]) ** -2)
+        return z, r0[:, 3], gamma, fx
+
+    scale = 0.0
+    for a, b in ((0.01, 0.2), (0.003, 0.45), (0.2, 0.45)):
+        s0 = f64(0.5 * (b - a) * nodes + 0.5 * (a + b))
+        w = 0.5 * (b - a) * weights
+        z, gtx, gamma, fx = rates(s0)
+        body = fx if per == "reference" else gamma * fx
+        integral = float(jnp.sum(w * (gtx - body)))
+        ends = full.evaluate(f64([a, b]))
+        jump = float(mech.physical_nx(ends[1]) - mech.physical_nx(ends[0]))
+        scale = max(scale, float(jnp.sum(w * body)))
+        print(per, a, b, jump, integral)
+        assert jump == pytest.approx(integral, rel=2e-4, abs=2e-4 * scale)
+    assert scale > 100.0  # the repulsion dominates near the clamp
+    # The transformed right-hand side is continuous at the clamp (its value at x = 0 is the
+    # limit): on a synthetic state near the clamp with x = int gamma cos theta exactly
+    # (theta = c sigma, the moment from theta' = gamma (m / E_b)), the rates approach the
+    # clamp's to first order (the collocation cubic's x is only O(h^2) accurate in x'', to
+    # which the cancelling 1/x parts are sensitive, so it is not used here).
+    c = 1.7
+
+    def synthetic(sigma):
+        r = 0.5 * sigma * (nodes + 1.0)
+        gq = smooth_interp(f64(r), mech.grid, mech.gamma)
+        x = 0.5 * sigma * jnp.sum(weights * gq * jnp.cos(c * r))
+        g = smooth_interp(f64(sigma), mech.grid, mech.gamma)
+        return jnp.stack([x, -0.01, c * sigma, 3.0, -2.0, c / g])
+
+    rate = lambda sigma: mech.rod_rate(f64(sigma), synthetic(sigma), 0.0)  # noqa: E731
+    at = rate(0.0)
+    assert bool(jnp.all(jnp.isfinite(at)))
+    d1 = float(jnp.max(jnp.abs(rate(1e-3) - at)))
+    d2 = float(jnp.max(jnp.abs(rate(2e-3) - at)))
+    print(per, at, d1, d2)
+    assert d1 < 0.7 * d2 and d2 < 0.5

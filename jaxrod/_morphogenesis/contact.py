@@ -27,22 +27,38 @@ pressure-like multiplier `lambda_A`, which adds `n_x' += lambda_A y'`, `n_y' -= 
 on the enclosed part of the rod (B.24)-(B.25).
 
 **Horizontal repulsion** (3.32) by neighbouring crypts: a body force
-`f_x = q (x^-2 - (1 - x)^-2)` (per unit current length, as the foundation's force in this
-model: `n_x' = gamma (T_x - f_x)`) pushing the rod away from `x = 0` and `x = 1`. It is
-singular at the clamp, where `x = 0`. We do not regularise it: with
-`gamma / x^2 = -(1/x)' + gamma (1 - cos theta) / x^2` (and the same at `x = 1`) the singular
-part integrates exactly, so the state carries the regular horizontal force
-`P = n_x - q (1/x + 1/(1 - x))`, with
+`f_x = q (x^-2 - (1 - x)^-2)` pushing the rod away from `x = 0` and `x = 1`, singular at the
+clamp, where `x = 0`. Two readings are available (`repulsion_per`):
 
-    P' = gamma (T_x - q (1 - cos theta) (x^-2 - (1 - x)^-2)),
-    m' = gamma (P sin theta + q sin theta (1/x + 1/(1 - x)) - n_y cos theta),
+- `"reference"` (default; (3.32) as the issue states it: a force per unit *reference*
+  length): `n_x' = gamma T_x - f_x`. With `gamma_c, gamma_c', gamma_c''` the stretch and its
+  derivatives at the clamp `S0 = 1 - L_mu`, `a = 1 / gamma_c`, `b = gamma_c' / gamma_c^3` and
+  `(1/x)' = -gamma cos theta / x^2`, `(log x)' = gamma cos theta / x`, the singular part
+  integrates exactly: the state carries `P = n_x - q (a / x + b log x)` with
 
-whose right-hand sides stay bounded at the clamp (`sin theta / x -> theta' / x'` and
-`(1 - cos theta) / x^2 -> (theta' / x')^2 / 2` there). The infinite horizontal reaction of the
-clamp, `q / x`, is carried by the clamp alone. The `n_x` column of the solutions and of
-[`jaxrod.RodFields`][] is this `P` (it is `n_x` for `q = 0`). The Heaviside factors of (3.32)
-never act: the force grows without bound as the rod approaches `x = 0` or `x = 1`, so it never
-crosses them.
+      P' = gamma T_x - q S + q (1 - x)^-2,
+      S  = (1 - a gamma cos theta) / x^2 + b gamma cos theta / x,
+      m' = gamma (P sin theta + q sin theta (a / x + b log x) - n_y cos theta),
+
+  where `S` is bounded (the `1/x` parts cancel: `x = gamma_c sigma + gamma_c' sigma^2 / 2 +
+  O(sigma^3)`, `sigma = S0 - (1 - L_mu)`), with the limit
+  `S -> 3 gamma_c'^2 / (2 gamma_c^4) - gamma_c'' / (2 gamma_c^3) + (theta' / x')^2 / 2` at the
+  clamp; `sin theta / x -> theta' / x'` and `sin theta log x -> 0`. (The `log x` term is
+  genuine: the physical `n_x` is `q / (gamma_c x) + q b log x + O(1)` at the clamp.)
+- `"current"` (per unit current length, as the foundation's force in this model):
+  `n_x' = gamma (T_x - f_x)`. With `gamma / x^2 = -(1/x)' + gamma (1 - cos theta) / x^2` (and
+  the same at `x = 1`) the state carries `P = n_x - q (1/x + 1/(1 - x))`, with
+
+      P' = gamma (T_x - q (1 - cos theta) (x^-2 - (1 - x)^-2)),
+      m' = gamma (P sin theta + q sin theta (1/x + 1/(1 - x)) - n_y cos theta),
+
+  bounded at the clamp (`(1 - cos theta) / x^2 -> (theta' / x')^2 / 2`).
+
+No regularisation in either: the infinite horizontal reaction of the clamp is carried by the
+clamp alone. The `n_x` column of the solutions and of [`jaxrod.RodFields`][] is this `P` (it
+is `n_x` for `q = 0`); [`jaxrod.HalfRodMechanics.physical_nx`][] adds the singular part back.
+The Heaviside factors of (3.32) never act: the force grows without bound as the rod approaches
+`x = 0` or `x = 1`, so it never crosses them.
 """
 
 import equinox as eqx
@@ -88,6 +104,7 @@ class HalfRodMechanics(AbstractBVP):
     phase: Float[Array, ""]
     area_on: Float[Array, ""]
     area_target: Float[Array, ""]
+    repulsion_per: str = eqx.field(static=True, default="reference")
 
     @property
     def contact_x(self):
@@ -110,6 +127,30 @@ class HalfRodMechanics(AbstractBVP):
         e = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, upper]))
         return _hermite(self.grid, c, self.gamma, s0) - e[0], e[1] - e[0]
 
+    def clamp_stretch(self):
+        """`(gamma, gamma', gamma'')` at the clamp `S0 = 1 - L_mu` (the interpolant's, from
+        the right): the coefficients of the singular part of `n_x` with the repulsion per
+        reference length."""
+        def gam(s):
+            return smooth_interp(s, self.grid, self.gamma[:, None])[0]
+
+        def dgam(s):
+            return jax.jvp(gam, (s,), (jnp.ones_like(s),))
+
+        (g0, g1), (_, g2) = jax.jvp(dgam, (self.lower,), (jnp.ones_like(self.lower),))
+        return g0, g1, g2
+
+    def singular_nx(self, x):
+        """The part of the physical `n_x` subtracted from the state's horizontal force
+        `P = n_x - singular_nx(x)` (module docstring): `q (1/x + 1/(1 - x))` per current
+        length; `q (a / x + b log x)` per reference length, `a = 1 / gamma_c`,
+        `b = gamma_c' / gamma_c^3` at the clamp."""
+        q = self.repulsion
+        if self.repulsion_per == "current":
+            return q * (1.0 / x + 1.0 / (1.0 - x))
+        g0, g1, _ = self.clamp_stretch()
+        return q * (1.0 / (g0 * x) + g1 / g0**3 * jnp.log(jnp.abs(x)))
+
     def rod_rate(self, s0, z, lam_a):
         """`dz/dS0` of one block's rod state (6 components) at `S0`; `lam_a` the pressure."""
         x, y, theta, p, ny, m = z
@@ -122,20 +163,37 @@ class HalfRodMechanics(AbstractBVP):
         c, sn = jnp.cos(theta), jnp.sin(theta)
         curv = m / eb + kh
         q = self.repulsion
-        small = jnp.abs(x) < 1e-9
-        xs = jnp.where(small, 1.0, x)
-        sin_over_x = jnp.where(small, curv, sn / xs)
-        half_angle = jnp.where(small, 0.5 * curv**2, 2.0 * (jnp.sin(0.5 * theta) / xs) ** 2)
         xr = 1.0 - x
-        dp = t[0] - q * (half_angle - (1.0 - c) / xr**2) + lam_a * sn
-        dny = t[1] - lam_a * c
-        dm = p * sn + q * (sin_over_x + sn / xr) - ny * c
-        return g * jnp.stack([c, sn, curv, dp, dny, dm])
+        if self.repulsion_per == "current":
+            small = jnp.abs(x) < 1e-9
+            xs = jnp.where(small, 1.0, x)
+            sin_over_x = jnp.where(small, curv, sn / xs)
+            half_angle = jnp.where(small, 0.5 * curv**2,
+                                   2.0 * (jnp.sin(0.5 * theta) / xs) ** 2)
+            dp = g * (t[0] - q * (half_angle - (1.0 - c) / xr**2) + lam_a * sn)
+            dm = g * (p * sn + q * (sin_over_x + sn / xr) - ny * c)
+        else:
+            # n_x' = gamma T_x - q (x^-2 - (1 - x)^-2) with P = n_x - q (a / x + b log x):
+            # P' = gamma T_x - q S + q (1 - x)^-2, S = (1 - a gamma cos theta) / x^2
+            # + b gamma cos theta / x bounded; at the clamp (x = 0) its limit
+            # 3 g1^2 / (2 g0^4) - g2 / (2 g0^3) + curv^2 / 2.
+            g0, g1, g2 = self.clamp_stretch()
+            a, b = 1.0 / g0, g1 / g0**3
+            small = jnp.abs(x) < 1e-7
+            xs = jnp.where(small, 1.0, x)
+            gc = g * c
+            sing = jnp.where(small, 1.5 * g1**2 / g0**4 - 0.5 * g2 / g0**3 + 0.5 * curv**2,
+                             (1.0 - a * gc) / xs**2 + b * gc / xs)
+            sin_over_x = jnp.where(small, curv, sn / xs)
+            sin_log = jnp.where(small, 0.0, sn * jnp.log(jnp.abs(xs)))
+            dp = g * (t[0] + lam_a * sn) - q * sing + q / xr**2
+            dm = g * (p * sn + q * (a * sin_over_x + b * sin_log) - ny * c)
+        return jnp.stack([g * c, g * sn, g * curv, dp, g * (t[1] - lam_a * c), dm])
 
     def physical_nx(self, z):
-        """The physical `n_x = P + q (1/x + 1/(1 - x))` from a block state (away from the
+        """The physical `n_x = P + singular_nx(x)` from a block state (away from the
         clamp)."""
-        return z[NX] + self.repulsion * (1.0 / z[X] + 1.0 / (1.0 - z[X]))
+        return z[NX] + self.singular_nx(z[X])
 
     def vector_field(self, u, z, q, args):
         lo, hi = self.ends(q)
@@ -278,8 +336,9 @@ class HalfRodMechanics(AbstractBVP):
         return lam1, lam2
 
     def distributed_force(self, sol: Solution, u):
-        """The distributed contact force `lambda(S0) = -gamma (T_x - f_x)` on the region
-        (B.15) at block coordinates `u` of the middle block (zero outside region contact)."""
+        """The distributed contact force on the region (B.15), `lambda(S0) = -(gamma T_x - f_x)`
+        (`-gamma (T_x - f_x)` with `repulsion_per="current"`), at block coordinates `u` of
+        the middle block (zero outside region contact)."""
         q = sol.parameters
         lo, hi = self.ends(q)
         s0 = lo[1] + (hi[1] - lo[1]) * u
@@ -322,7 +381,7 @@ def reblock(mech: HalfRodMechanics, sol: Solution, s1, s2, lam_a, phase):
     xc = mech.contact_x
     middle = middle.at[:, X].set(xc).at[:, THETA].set(-0.5 * jnp.pi)
     if phase == REGION:
-        pc = -mech.repulsion * (1.0 / xc + 1.0 / (1.0 - xc))
+        pc = -mech.singular_nx(xc)
         middle = middle.at[:, NX].set(pc).at[:, M].set(0.0)
     else:
         middle = middle.at[:, NX].set(right[0, NX])

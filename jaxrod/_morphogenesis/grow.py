@@ -262,6 +262,27 @@ def _select(mask, new, old):
     )
 
 
+def _traced_zero(tree):
+    """`0` depending on every traced inexact leaf of `tree` (`None` if none is traced)."""
+    leaves = [x for x in jax.tree_util.tree_leaves(tree)
+              if isinstance(x, jax.core.Tracer) and eqx.is_inexact_array(x)]
+    if not leaves:
+        return None
+    return 0.0 * sum(jnp.sum(jnp.where(jnp.isfinite(x), x, 0.0)) for x in leaves)
+
+
+def _tie(tree, zero):
+    """`tree` with `zero` (from `_traced_zero`) added to every inexact array leaf: under the
+    user's `grad` / `vmap` every phase's `evolve` then sees the same traced inputs (the start
+    time, the slow state, the carried equilibrium, the area target), so the phases share one
+    traced and compiled simulation (the first phase's would otherwise be untraced where the
+    later ones, which start from located events, are traced: a second compilation)."""
+    if zero is None:
+        return tree
+    return jax.tree_util.tree_map(
+        lambda x: x + zero.astype(x.dtype) if eqx.is_inexact_array(x) else x, tree)
+
+
 def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_steps,
                   adjoint, progress, throw, max_phase):
     ft1 = _concrete_float(t1)
@@ -278,6 +299,7 @@ def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_
                         is_leaf=lambda x: x is None)
     kw = dict(solver=solver, rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps,
               adjoint=adjoint, progress=progress)
+    zero = _traced_zero((model, state0, t0))
     runs = []  # (model, evolution, t_start)
     switches = []
     t_start, state, current = t0, state0, model
@@ -289,6 +311,9 @@ def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_
 
             print(f"grow: {CONTACT_PHASES[phase]} phase from t = {float(t_start):.4g}",
                   file=sys.stderr, flush=True)
+        t_start, state = _tie((t_start, state), zero)
+        current = eqx.tree_at(lambda m: (m.start, m.area_target), current,
+                              _tie((current.start, current.area_target), zero))
         evo = _evolve_phase(current, state, t_start, t1, jnp.clip(saves, t_start, t1), **kw)
         runs.append((current, evo, t_start))
         switched = _concrete(evo.switched, phase < max_phase)

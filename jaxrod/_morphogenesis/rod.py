@@ -149,6 +149,11 @@ class GrowingRod2D(AbstractQuasiStaticModel):
       region are located events of one run of [`jaxrod.grow`][].
     - `repulsion`: the strength `q >= 0` of the horizontal repulsion (3.32) by neighbouring
       crypts (default `None`: none).
+    - `repulsion_per`: how the repulsion's `f_x` is measured (static): `"reference"`
+      (default, the issue's and (3.32)'s reading: a force per unit reference length,
+      `n_x' = gamma T_x - f_x`) or `"current"` (per unit current length, like the
+      foundation's force: `n_x' = gamma (T_x - f_x)`). Both integrate the clamp singularity
+      exactly ([`jaxrod.HalfRodMechanics`][]).
     - `gap`: the half-width `x0 > 0` of the contact opening: the rod touches its mirror image
       when it reaches `x = 1/2 - x0` (default 0.02, the thesis's value).
     - `symmetric`: solve for symmetric shapes on the half domain (B.7) (static; default: when
@@ -189,11 +194,13 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     contact: str = eqx.field(static=True)
     symmetric: bool = eqx.field(static=True)
     grading: float = eqx.field(static=True)
+    repulsion_per: str = eqx.field(static=True)
 
     def __init__(self, foundation=None, growth=None, chi=0.0, bending=1.0, direction=-1,
                  num_intervals=48, start=None, homotopy_steps=8, *, sloughing=None,
                  ageing_rate=1.0, contact_gap=0.01, min_excess=1e-3, contact="none",
-                 repulsion=None, gap=0.02, symmetric=None, grading=0.0):
+                 repulsion=None, gap=0.02, symmetric=None, grading=0.0,
+                 repulsion_per="reference"):
         foundation = ElasticFoundation() if foundation is None else foundation
         growth = UniformGrowth() if growth is None else growth
         sloughing = NoSloughing() if sloughing is None else sloughing
@@ -225,6 +232,10 @@ class GrowingRod2D(AbstractQuasiStaticModel):
                 raise ValueError(f"{name} must be finite and >= 0, got {fv}")
         if contact not in ("none", "point", "area"):
             raise ValueError(f"contact must be 'none', 'point' or 'area', got {contact!r}")
+        if repulsion_per not in ("reference", "current"):
+            raise ValueError("repulsion_per must be 'reference' (f_x per unit reference length, "
+                             f"(3.32)) or 'current' (per unit current length), got "
+                             f"{repulsion_per!r}")
         qv = None if repulsion is None else _concrete_float(repulsion)
         if qv is not None and not (qv >= 0 and math.isfinite(qv)):
             raise ValueError(f"repulsion q must be finite and >= 0 (3.32), got {qv}")
@@ -258,6 +269,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         self.homotopy_steps = int(homotopy_steps)
         self.contact, self.symmetric = contact, bool(symmetric)
         self.grading = float(grading)
+        self.repulsion_per = repulsion_per
         self.repulsion = _f(0.0 if repulsion is None else repulsion)
         self.gap = _f(gap)
         self.phase, self.area_on, self.area_target = _f(0.0), _f(0.0), _f(0.0)
@@ -311,7 +323,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
             return HalfRodMechanics(
                 self.grid, state.gamma, state.foundation, state.kappa, self.foundation,
                 self.bending, lower, self.repulsion, self.gap, self.phase, self.area_on,
-                self.area_target,
+                self.area_target, self.repulsion_per,
             )
         return MorphoMechanics(self.grid, state.gamma, state.foundation, state.kappa,
                                self.foundation, self.bending, lower, upper)

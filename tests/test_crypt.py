@@ -24,7 +24,9 @@ f64 = lambda x: jnp.asarray(x, jnp.float64)
 TOL = dict(rtol=f64(1e-7), atol=f64(1e-9))
 T1 = 5.0
 SAVES = f64([0.5, 1.0, 2.0, 3.0, 4.0, 4.5, 5.0])
-RUN = dict(throw=False)
+# Every forward run with the progress meter of `jaxrod crypt` (on stderr): one compiled
+# simulation for the runs here, the CLI's and the notebook's (`JAXROD_NOTEBOOK_FAST`).
+RUN = dict(throw=False, progress="stderr")
 
 
 def rod(contact="point", q=0.0, n=N, **kw):
@@ -49,8 +51,9 @@ def test_phases_and_switch_times(runs):
     for name, (_, res) in runs.items():
         tc, tr = float(res.t_contact), float(res.t_region_contact)
         assert 0.5 < tc < T1, (name, tc, res.stop_reason)
-        # contact alone and constant area run to T1 in point contact; with q = 10 the run
-        # stops cleanly (with its reason) before T1, keeping what it computed
+        # contact alone and constant area run to T1 in point contact; with q = 10 region
+        # contact follows (a run that cannot continue stops cleanly with its reason, keeping
+        # what it computed)
         assert bool(res.successful) or (bool(res.stopped) and res.stop_reason), name
         ph = np.asarray(res.contact.phase)
         ts = np.asarray(res.ts)
@@ -185,14 +188,16 @@ def test_contact_time_converges_in_mesh(runs):
 
 @pytest.mark.slow
 def test_aspect_gradient_through_contact():
-    """d(final D_a / W_a)/dq and d/drho by reverse mode (`jax.grad`, both at once) through
-    the located first contact (at t = 2.01 with q = 10), the phase hand-over and the
+    """d(final D_a / W_a)/dq and d/drho by reverse mode (`jax.value_and_grad`, both at once)
+    through the located first contact (at t = 2.63 with q = 10), the phase hand-over and the
     implicitly differentiated solves, against central differences (which reuse the compiled
-    forward run of the other tests). Rejected trial steps (a failed solve: NaN) and unreached
-    save times are differentiated at a finite fallback (`_safe_equilibrium`): a zero
-    cotangent through a linear solve at a NaN solution made the gradient NaN."""
-    t1 = f64(2.5)
-    saves = f64([0.5, 1.0, 1.5, 2.0, 2.2, 2.4, 2.5])  # 7 saves: the shared forward program
+    forward run of the other tests). The phases share one traced simulation under `grad`
+    (`grow` ties their traced inputs), so reverse mode compiles one forward and one backward
+    program. Rejected trial steps (a failed solve: NaN) and unreached save times are
+    differentiated at a finite fallback (`_safe_equilibrium`): a zero cotangent through a
+    linear solve at a NaN solution made the gradient NaN."""
+    t1 = f64(3.0)
+    saves = f64([0.5, 1.0, 1.5, 2.0, 2.5, 2.8, 3.0])  # 7 saves: the shared forward program
 
     def ratio(q, rho, **kw):
         model = jr.GrowingRod2D(jr.RemodellingFoundation(rho, f64(50.0)),
@@ -201,19 +206,24 @@ def test_aspect_gradient_through_contact():
         res = jr.grow(model, t1, saves, **TOL, max_phase=1, **kw)
         return res.measures.depth[-1] / res.measures.width[-1], res
 
-    value, res = ratio(f64(10.0), f64(10.0), **RUN)
-    assert 1.0 < float(res.t_contact) < 2.5 and int(res.contact.phase[-1]) == 1
-    assert np.isfinite(float(value))
-    dq, drho = jax.grad(lambda q, rho: ratio(q, rho, throw=False)[0], argnums=(0, 1))(
-        f64(10.0), f64(10.0))
+    (value, aux), (dq, drho) = jax.value_and_grad(
+        lambda q, rho: ratio(q, rho, throw=False), argnums=(0, 1), has_aux=True
+    )(f64(10.0), f64(10.0))
     h = 1e-3
-    fd_q = (ratio(f64(10.0 + h), f64(10.0), **RUN)[0]
-            - ratio(f64(10.0 - h), f64(10.0), **RUN)[0]) / (2 * h)
-    fd_rho = (ratio(f64(10.0), f64(10.0 + h), **RUN)[0]
-              - ratio(f64(10.0), f64(10.0 - h), **RUN)[0]) / (2 * h)
-    print(float(dq), float(fd_q), float(drho), float(fd_rho))
+    plus_q, res = ratio(f64(10.0 + h), f64(10.0), **RUN)
+    # the concrete run goes through point contact (the traced one assumes the switch)
+    assert 2.0 < float(res.t_contact) < 3.0 and int(res.contact.phase[-1]) == 1
+    assert bool(res.successful)
+    assert float(aux.t_contact) == pytest.approx(float(res.t_contact), abs=1e-3)
+    fd_q = (plus_q - ratio(f64(10.0 - h), f64(10.0), **RUN)[0]) / (2 * h)
+    plus_rho = ratio(f64(10.0), f64(10.0 + h), **RUN)[0]
+    minus_rho = ratio(f64(10.0), f64(10.0 - h), **RUN)[0]
+    fd_rho = (plus_rho - minus_rho) / (2 * h)
+    print(float(value), float(dq), float(fd_q), float(drho), float(fd_rho))
+    assert np.isfinite(float(value))
+    # the traced run's value is the concrete one's (the mean of the rho differences, O(h^2))
+    assert float(value) == pytest.approx(0.5 * float(plus_rho + minus_rho), rel=1e-5)
     assert abs(float(fd_q)) > 1e-2  # the derivatives are not trivially zero
-    # forward mode (measured before): dq = 0.0946504 (differences: 0.0946503), drho = 0.00475855
     np.testing.assert_allclose(dq, fd_q, rtol=1e-4, atol=1e-8)
     np.testing.assert_allclose(drho, fd_rho, rtol=1e-4, atol=1e-8)
 
@@ -229,28 +239,32 @@ def test_bad_input():
         jr.GrowingRod2D(contact="touching")
     with pytest.raises(ValueError, match="symmetric"):
         jr.GrowingRod2D(contact="point", symmetric=False)
+    with pytest.raises(ValueError, match="repulsion_per"):
+        rod(q=1.0, repulsion_per="spatial")
 
 
 
 @pytest.mark.slow
 def test_crypt_cli_json(capsys):
-    """`jaxrod crypt --json` (Fig. 3.21's defaults: q = 10, point contact) with uniform growth
-    on a small mesh, through first contact: the report's keys, the located contact time
-    (the library's t_contact = 2.0097 for t0 = 0 at rtol 1e-7), the phase series and
-    `final_depth_over_width = D_a / W_a` at the last save."""
+    """`jaxrod crypt --json` (Fig. 3.21's defaults: q = 10, point contact, the repulsion per
+    reference length) with uniform growth on a small mesh, through first contact: the
+    report's keys, the located contact time (the library's t_contact = 2.6345 at rtol 1e-5),
+    the phase series and `final_depth_over_width = D_a / W_a` at the last save. Its compiled
+    simulation is the other tests' (the same model structure, 7 saves, the progress meter)."""
     import json
 
     from jaxrod.internal import main
 
-    argv = ["crypt", "--t", "2.5", "--growth", "uniform", "--intervals", str(N), "--saves",
+    argv = ["crypt", "--t", "3.0", "--growth", "uniform", "--intervals", str(N), "--saves",
             "7", "--grading", "0", "--json"]
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("t", "depth", "width", "aspect", "peak", "phase"):
         assert len(report[key]) == 7, key
-    assert report["t_contact"] == pytest.approx(2.0097, abs=2e-3)
+    assert report["repulsion_per"] == "reference"
+    assert report["t_contact"] == pytest.approx(2.6345, abs=2e-3)
     assert report["t_region_contact"] is None
-    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]  # t = 2.5 k / 7
+    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # t = 3 k / 7
     assert report["final_depth_over_width"] == pytest.approx(
         report["depth"][-1] / report["width"][-1])
     assert report["successful"] and report["stop_reason"] == ""
@@ -259,7 +273,8 @@ def test_crypt_cli_json(capsys):
 def test_crypt_cli_bad_arguments(capsys):
     from jaxrod.internal import main
 
-    for argv in (["--q", "-1"], ["--gap", "0"], ["--contact", "touching"]):
+    for argv in (["--q", "-1"], ["--gap", "0"], ["--contact", "touching"],
+                 ["--repulsion-per", "spatial"]):
         with pytest.raises(SystemExit) as err:
             main(["crypt", *argv])
         assert err.value.code == 2, argv

@@ -82,7 +82,8 @@ def crypt_report(full: dict) -> dict:
         t_contact=full["t_contact"], t_region_contact=full["t_region_contact"],
         final_depth_over_width=last, t_final=full["t_final"], successful=full["successful"],
         stop_reason=full["stop_reason"] or ("" if full["successful"] else full["message"]),
-        k=full["k"], rho=full["rho"], q=full["q"], gap=full["gap"], contact=full["contact"],
+        k=full["k"], rho=full["rho"], q=full["q"],
+        repulsion_per=full["repulsion_per"], gap=full["gap"], contact=full["contact"],
         growth=full["growth"], sigma_w=full["sigma_w"], sloughing=full["sloughing"],
         intervals=full["intervals"], ode_steps=full["ode_steps"], shapes=full["shapes"],
     )

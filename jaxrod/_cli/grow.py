@@ -102,6 +102,11 @@ def add_contact_arguments(p, contact="none", q=None):
                         f"crypts (default {'none' if q is None else q})")
     p.add_argument("--gap", type=_number("--gap", low=0.0, strict=True), default=0.02,
                    help="half-width x0 > 0 of the contact opening (default 0.02)")
+    p.add_argument("--repulsion-per", dest="repulsion_per", choices=("reference", "current"),
+                   default="reference",
+                   help="the repulsion (3.32) as a force per unit reference length (default, "
+                        "n_x' = gamma T_x - f_x) or per unit current length "
+                        "(n_x' = gamma (T_x - f_x))")
 
 
 def _model(ns):
@@ -134,7 +139,8 @@ def _model(ns):
                            num_intervals=ns.intervals, sloughing=sloughing, contact=contact,
                            repulsion=None if q is None else f(q),
                            gap=f(getattr(ns, "gap", 0.02)),
-                           grading=getattr(ns, "grading", 0.0))
+                           grading=getattr(ns, "grading", 0.0),
+                           repulsion_per=getattr(ns, "repulsion_per", "reference"))
 
 
 def _report(ns, res, model):
@@ -172,6 +178,7 @@ def _report(ns, res, model):
         "length": series(m.length), "boundary": series(m.boundary),
         "ode_steps": int(res.evolution.num_steps),
         "contact": getattr(ns, "contact", "none"), "q": getattr(ns, "q", None),
+        "repulsion_per": getattr(ns, "repulsion_per", "reference"),
         "gap": getattr(ns, "gap", 0.02),
         "phase": (series(res.contact.phase) if res.contact is not None
                   else [0.0] * int(valid.sum())),

@@ -5,9 +5,11 @@ repulsion q = 10 (3.32), point-then-region self-contact with the gap x0 = 0.02 (
 grown from t0 = 0.01 to t = 5.25 on the half domain (16 collocation intervals per block,
 state grid and mesh graded toward the tip with `grading = 6`, rtol 1e-5): up to three phases
 (free, point contact, region contact), each an `evolve` run of the same compiled simulation,
-switching at located events. (On the graded grid the neck stays at x = 0.418 < 1/2 - x0: the
-run reaches t = 5.25 without contact; the uniform grid's contact at t = 4.48 was an artefact
-of the unresolved growth spike at the tip.)
+switching at located events. The repulsion is a force per unit reference length (the default;
+`JAXROD_CRYPT_REPULSION_PER=current` for per unit current length). (On the graded grid the
+neck stays at x = 0.353 (0.418 per current length) < 1/2 - x0: the run reaches t = 5.25
+without contact; the uniform grid's contact at t = 4.48 was an artefact of the unresolved
+growth spike at the tip.)
 
 - `compile_seconds`: the first call (compilation of the guess, the phase switches and the
   simulation, plus one run), minus one warm run;
@@ -44,12 +46,14 @@ N = int(os.environ.get("JAXROD_CRYPT_INTERVALS", "16"))
 GRADING = float(os.environ.get("JAXROD_CRYPT_GRADING", "6"))
 WARM = int(os.environ.get("JAXROD_CRYPT_WARM", "1"))
 RTOL = 1e-5
+REPULSION_PER = os.environ.get("JAXROD_CRYPT_REPULSION_PER", "reference")
 
 
 def model():
     return jr.GrowingRod2D(
         jr.RemodellingFoundation(f(10.0), f(50.0)), jr.WntSignalGrowth(f(0.16), "eulerian"),
         num_intervals=N, grading=GRADING, contact="point", repulsion=f(10.0), gap=f(0.02),
+        repulsion_per=REPULSION_PER,
     )
 
 
@@ -100,6 +104,7 @@ def main():
         "stop_reason": res.stop_reason,
         "intervals_per_block": N,
         "grading": GRADING,
+        "repulsion_per": REPULSION_PER,
         "rtol": RTOL,
         "machine": platform.machine(),
         "cpus": os.cpu_count(),

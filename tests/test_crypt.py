@@ -3,11 +3,12 @@ Appendix B): `GrowingRod2D(contact=..., repulsion=..., gap=...)` and `jaxrod.gro
 
 Compilation dominates: every forward contact run here shares one compiled simulation
 (remodelling foundation k = 50, rho = 10, uniform growth, the half domain with N = 8 intervals
-per block, 7 save times; `contact="point"` and `"area"`, every value of q and rho, the
-tolerances and the final time are the same compiled run, and so are the reduced-size runs of
-Figs. 3.18-3.20 in `notebooks/06_crypt.ipynb`, which find it in the persistent compilation
-cache), plus the CLI's run (with its progress meter), one whole-domain run for the comparison
-with today's `grow`, a finer mesh for convergence and the reverse-mode gradient.
+per block, 7 save times, the progress meter of `jaxrod crypt`; `contact="point"` and `"area"`,
+every value of q and rho, the tolerances, the final time and every contact phase are the same
+compiled run, and so are the CLI's run and the reduced-size runs of Figs. 3.18-3.20 in
+`notebooks/06_crypt.ipynb`, which find it in the persistent compilation cache), plus one
+whole-domain run for the comparison with today's `grow`, a finer mesh for convergence and the
+reverse-mode gradient (one forward and one backward program for all its phases).
 """
 
 import equinox as eqx

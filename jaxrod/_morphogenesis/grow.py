@@ -202,6 +202,8 @@ def _evolve_phase(model, state0, t0, t1, saves, *, solver, rtol, atol, dt0, max_
         jumps = jnp.reshape(_f(t1) + span + 1.0, (1,)) if jumps is None else _f(jumps)
         controller = diffrax.PIDController(rtol=_f(rtol), atol=_f(atol), dtmin=1e-8 * span,
                                            force_dtmin=False, jump_ts=jumps)
+    model, state0, t0, t1, saves, controller = _committed(
+        (model, state0, _f(t0), _f(t1), saves, controller))
     return evolve(model, state0, t0, t1, saveat=saves, solver=solver, rtol=rtol, atol=atol,
                   dt0=dt0, max_steps=max_steps, adjoint=adjoint, progress=progress,
                   throw=False, stepsize_controller=controller)
@@ -269,6 +271,25 @@ def _traced_zero(tree):
     if not leaves:
         return None
     return 0.0 * sum(jnp.sum(jnp.where(jnp.isfinite(x), x, 0.0)) for x in leaves)
+
+
+def _committed(tree):
+    """The array leaves committed to one device (tracers too: their values). `jit` keys its
+    cache on whether an argument is committed, and a phase's inputs are a mix: the first
+    phase's come from the automatic guess and the caller (uncommitted), the later ones' from
+    the switch solves and the previous phase (committed), so without this a contact run
+    compiled its simulation once per phase (and under `grad` its forward pass)."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    concrete = [x for x in leaves
+                if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)]
+    device = next(iter(concrete[0].devices())) if concrete else jax.devices()[0]
+
+    def one(x):
+        if isinstance(x, jax.Array):  # concrete arrays and tracers
+            return jax.device_put(x, device)
+        return x
+
+    return jax.tree_util.tree_map(one, tree)
 
 
 def _tie(tree, zero):
@@ -378,6 +399,13 @@ def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_
         lambda e: (e.ts, e.states, e.mechanics, e.num_steps), last, (ts, states, mech, steps)
     )
     valid = joined.valid
+    if zero is not None:
+        # Under `grad`: every output of every phase's `evolve` then gets a cotangent (zero for
+        # those the measures do not need), so the phases' backward passes are one program.
+        # (The last phase's final state would otherwise get none where the earlier phases'
+        # get one from the phase after: a second backward compilation.)
+        dep = _traced_zero(tuple(r[1] for r in runs))
+        measures, series = _tie((measures, series), dep)
     measures = jax.tree_util.tree_map(lambda x: jnp.where(valid, x, jnp.nan), measures)
     out = GrowResult(ts=ts, states=states, measures=measures, evolution=joined, contact=series,
                      t_contact=t_contact, t_region_contact=t_region,

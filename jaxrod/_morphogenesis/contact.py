@@ -56,7 +56,7 @@ clamp, where `x = 0`. Two readings are available (`repulsion_per`):
 
 No regularisation in either: the infinite horizontal reaction of the clamp is carried by the
 clamp alone. The `n_x` column of the solutions and of [`jaxrod.RodFields`][] is this `P` (it
-is `n_x` for `q = 0`); [`jaxrod.HalfRodMechanics.physical_nx`][] adds the singular part back.
+is `n_x` for `q = 0`); `HalfRodMechanics.physical_nx` adds the singular part back.
 The Heaviside factors of (3.32) never act: the force grows without bound as the rod approaches
 `x = 0` or `x = 1`, so it never crosses them.
 """

@@ -3,9 +3,10 @@ Appendix B): `GrowingRod2D(contact=..., repulsion=..., gap=...)` and `jaxrod.gro
 
 Compilation dominates: every forward contact run here shares one compiled simulation
 (remodelling foundation k = 50, rho = 10, uniform growth, the half domain with N = 8 intervals
-per block, 7 save times, the progress meter of `jaxrod crypt`; `contact="point"` and `"area"`,
+per block, 7 save times, no progress meter (a host callback, which the persistent cache cannot
+store); `contact="point"` and `"area"`,
 every value of q and rho, the tolerances, the final time and every contact phase are the same
-compiled run, and so are the CLI's run and the reduced-size runs of Figs. 3.18-3.20 in
+compiled run, and so are the CLI's run (`--quiet`) and the reduced-size runs of Figs. 3.18-3.20 in
 `notebooks/06_crypt.ipynb`, which find it in the persistent compilation cache), plus one
 whole-domain run for the comparison with today's `grow`, a finer mesh for convergence and the
 reverse-mode gradient (one forward and one backward program for all its phases).
@@ -25,9 +26,7 @@ f64 = lambda x: jnp.asarray(x, jnp.float64)
 TOL = dict(rtol=f64(1e-7), atol=f64(1e-9))
 T1 = 5.0
 SAVES = f64([0.5, 1.0, 2.0, 3.0, 4.0, 4.5, 5.0])
-# Every forward run with the progress meter of `jaxrod crypt` (on stderr): one compiled
-# simulation for the runs here, the CLI's and the notebook's (`JAXROD_NOTEBOOK_FAST`).
-RUN = dict(throw=False, progress="stderr")
+RUN = dict(throw=False)
 
 
 def rod(contact="point", q=0.0, n=N, **kw):
@@ -251,13 +250,14 @@ def test_crypt_cli_json(capsys):
     reference length) with uniform growth on a small mesh, through first contact: the
     report's keys, the located contact time (the library's t_contact = 2.6345 at rtol 1e-5),
     the phase series and `final_depth_over_width = D_a / W_a` at the last save. Its compiled
-    simulation is the other tests' (the same model structure, 7 saves, the progress meter)."""
+    simulation is the other tests' (the same model structure, 7 saves, `--quiet`: no progress
+    meter)."""
     import json
 
     from jaxrod.internal import main
 
     argv = ["crypt", "--t", "3.0", "--growth", "uniform", "--intervals", str(N), "--saves",
-            "7", "--grading", "0", "--json"]
+            "7", "--grading", "0", "--quiet", "--json"]
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("t", "depth", "width", "aspect", "peak", "phase"):

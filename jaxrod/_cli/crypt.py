@@ -63,6 +63,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--rtol", type=_number("--rtol", low=0.0, strict=True), default=1e-5,
                    help="relative tolerance of the time stepping (default 1e-5)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress meter on stderr (the run then compiles to the same program "
+                        "as a library call without one)")
     p.add_argument("--out", default=None,
                    help="directory for crypt.png, crypt.gif, measures.png and crypt.json")
     p.set_defaults(func=run, foundation="remodelling", nu=0.1, beta=0.5, chi=0.0, stop=None,

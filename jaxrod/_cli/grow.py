@@ -271,7 +271,8 @@ def simulate(ns: argparse.Namespace, command: str, saves, banner: str | None):
     with contextlib.redirect_stdout(sys.stderr):
         try:
             res = jr.grow(model, jnp.asarray(ns.t, jnp.float64), saves, t0=T0, rtol=ns.rtol,
-                          atol=1e-2 * ns.rtol, progress="stderr", throw=True)
+                          atol=1e-2 * ns.rtol,
+                          progress=None if getattr(ns, "quiet", False) else "stderr", throw=True)
         except jr.MorphogenesisError as err:
             print(f"jaxrod {command}: {err}", file=sys.stderr)
             res = err.result

@@ -3,13 +3,16 @@ Appendix B): `GrowingRod2D(contact=..., repulsion=..., gap=...)` and `jaxrod.gro
 
 Compilation dominates: every forward contact run here shares one compiled simulation
 (remodelling foundation k = 50, rho = 10, uniform growth, the half domain with N = 8 intervals
-per block, 7 save times; `contact="point"` and `"area"`, every value of q and rho, the
-tolerances and the final time are the same compiled run, and so are the reduced-size runs of
-Figs. 3.18-3.20 in `notebooks/06_crypt.ipynb`, which find it in the persistent compilation
-cache), plus the CLI's run (with its progress meter), one whole-domain run for the comparison
-with today's `grow`, a finer mesh for convergence and the reverse-mode gradient.
+per block, 7 save times, no progress meter (a host callback, which the persistent cache cannot
+store); `contact="point"` and `"area"`,
+every value of q and rho, the tolerances, the final time and every contact phase are the same
+compiled run, and so are the CLI's run (`--quiet`) and the reduced-size runs of Figs. 3.18-3.20 in
+`notebooks/06_crypt.ipynb`, which find it in the persistent compilation cache), plus one
+whole-domain run for the comparison with today's `grow`, a finer mesh for convergence and the
+reverse-mode gradient (one forward and one backward program for all its phases).
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,8 +51,9 @@ def test_phases_and_switch_times(runs):
     for name, (_, res) in runs.items():
         tc, tr = float(res.t_contact), float(res.t_region_contact)
         assert 0.5 < tc < T1, (name, tc, res.stop_reason)
-        # contact alone and constant area run to T1 in point contact; with q = 10 the run
-        # stops cleanly (with its reason) before T1, keeping what it computed
+        # contact alone and constant area run to T1 in point contact; with q = 10 region
+        # contact follows (a run that cannot continue stops cleanly with its reason, keeping
+        # what it computed)
         assert bool(res.successful) or (bool(res.stopped) and res.stop_reason), name
         ph = np.asarray(res.contact.phase)
         ts = np.asarray(res.ts)
@@ -184,14 +188,16 @@ def test_contact_time_converges_in_mesh(runs):
 
 @pytest.mark.slow
 def test_aspect_gradient_through_contact():
-    """d(final D_a / W_a)/dq and d/drho by reverse mode (`jax.grad`, both at once) through
-    the located first contact (at t = 2.01 with q = 10), the phase hand-over and the
+    """d(final D_a / W_a)/dq and d/drho by reverse mode (`jax.value_and_grad`, both at once)
+    through the located first contact (at t = 2.63 with q = 10), the phase hand-over and the
     implicitly differentiated solves, against central differences (which reuse the compiled
-    forward run of the other tests). Rejected trial steps (a failed solve: NaN) and unreached
-    save times are differentiated at a finite fallback (`_safe_equilibrium`): a zero
-    cotangent through a linear solve at a NaN solution made the gradient NaN."""
-    t1 = f64(2.5)
-    saves = f64([0.5, 1.0, 1.5, 2.0, 2.2, 2.4, 2.5])  # 7 saves: the shared forward program
+    forward run of the other tests). The phases share one traced simulation under `grad`
+    (`grow` ties their traced inputs), so reverse mode compiles one forward and one backward
+    program. Rejected trial steps (a failed solve: NaN) and unreached save times are
+    differentiated at a finite fallback (`_safe_equilibrium`): a zero cotangent through a
+    linear solve at a NaN solution made the gradient NaN."""
+    t1 = f64(3.0)
+    saves = f64([0.5, 1.0, 1.5, 2.0, 2.5, 2.8, 3.0])  # 7 saves: the shared forward program
 
     def ratio(q, rho, **kw):
         model = jr.GrowingRod2D(jr.RemodellingFoundation(rho, f64(50.0)),
@@ -200,19 +206,24 @@ def test_aspect_gradient_through_contact():
         res = jr.grow(model, t1, saves, **TOL, max_phase=1, **kw)
         return res.measures.depth[-1] / res.measures.width[-1], res
 
-    value, res = ratio(f64(10.0), f64(10.0), **RUN)
-    assert 1.0 < float(res.t_contact) < 2.5 and int(res.contact.phase[-1]) == 1
-    assert np.isfinite(float(value))
-    dq, drho = jax.grad(lambda q, rho: ratio(q, rho, throw=False)[0], argnums=(0, 1))(
-        f64(10.0), f64(10.0))
+    (value, aux), (dq, drho) = jax.value_and_grad(
+        lambda q, rho: ratio(q, rho, throw=False), argnums=(0, 1), has_aux=True
+    )(f64(10.0), f64(10.0))
     h = 1e-3
-    fd_q = (ratio(f64(10.0 + h), f64(10.0), **RUN)[0]
-            - ratio(f64(10.0 - h), f64(10.0), **RUN)[0]) / (2 * h)
-    fd_rho = (ratio(f64(10.0), f64(10.0 + h), **RUN)[0]
-              - ratio(f64(10.0), f64(10.0 - h), **RUN)[0]) / (2 * h)
-    print(float(dq), float(fd_q), float(drho), float(fd_rho))
+    plus_q, res = ratio(f64(10.0 + h), f64(10.0), **RUN)
+    # the concrete run goes through point contact (the traced one assumes the switch)
+    assert 2.0 < float(res.t_contact) < 3.0 and int(res.contact.phase[-1]) == 1
+    assert bool(res.successful)
+    assert float(aux.t_contact) == pytest.approx(float(res.t_contact), abs=1e-3)
+    fd_q = (plus_q - ratio(f64(10.0 - h), f64(10.0), **RUN)[0]) / (2 * h)
+    plus_rho = ratio(f64(10.0), f64(10.0 + h), **RUN)[0]
+    minus_rho = ratio(f64(10.0), f64(10.0 - h), **RUN)[0]
+    fd_rho = (plus_rho - minus_rho) / (2 * h)
+    print(float(value), float(dq), float(fd_q), float(drho), float(fd_rho))
+    assert np.isfinite(float(value))
+    # the traced run's value is the concrete one's (the mean of the rho differences, O(h^2))
+    assert float(value) == pytest.approx(0.5 * float(plus_rho + minus_rho), rel=1e-5)
     assert abs(float(fd_q)) > 1e-2  # the derivatives are not trivially zero
-    # forward mode (measured before): dq = 0.0946504 (differences: 0.0946503), drho = 0.00475855
     np.testing.assert_allclose(dq, fd_q, rtol=1e-4, atol=1e-8)
     np.testing.assert_allclose(drho, fd_rho, rtol=1e-4, atol=1e-8)
 
@@ -228,28 +239,33 @@ def test_bad_input():
         jr.GrowingRod2D(contact="touching")
     with pytest.raises(ValueError, match="symmetric"):
         jr.GrowingRod2D(contact="point", symmetric=False)
+    with pytest.raises(ValueError, match="repulsion_per"):
+        rod(q=1.0, repulsion_per="spatial")
 
 
 
 @pytest.mark.slow
 def test_crypt_cli_json(capsys):
-    """`jaxrod crypt --json` (Fig. 3.21's defaults: q = 10, point contact) with uniform growth
-    on a small mesh, through first contact: the report's keys, the located contact time
-    (the library's t_contact = 2.0097 for t0 = 0 at rtol 1e-7), the phase series and
-    `final_depth_over_width = D_a / W_a` at the last save."""
+    """`jaxrod crypt --json` (Fig. 3.21's defaults: q = 10, point contact, the repulsion per
+    reference length) with uniform growth on a small mesh, through first contact: the
+    report's keys, the located contact time (the library's t_contact = 2.6345 at rtol 1e-5),
+    the phase series and `final_depth_over_width = D_a / W_a` at the last save. Its compiled
+    simulation is the other tests' (the same model structure, 7 saves, `--quiet`: no progress
+    meter)."""
     import json
 
     from jaxrod.internal import main
 
-    argv = ["crypt", "--t", "2.5", "--growth", "uniform", "--intervals", str(N), "--saves",
-            "7", "--grading", "0", "--json"]
+    argv = ["crypt", "--t", "3.0", "--growth", "uniform", "--intervals", str(N), "--saves",
+            "7", "--grading", "0", "--quiet", "--json"]
     assert main(argv) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("t", "depth", "width", "aspect", "peak", "phase"):
         assert len(report[key]) == 7, key
-    assert report["t_contact"] == pytest.approx(2.0097, abs=2e-3)
+    assert report["repulsion_per"] == "reference"
+    assert report["t_contact"] == pytest.approx(2.6345, abs=2e-3)
     assert report["t_region_contact"] is None
-    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]  # t = 2.5 k / 7
+    assert report["phase"] == [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # t = 3 k / 7
     assert report["final_depth_over_width"] == pytest.approx(
         report["depth"][-1] / report["width"][-1])
     assert report["successful"] and report["stop_reason"] == ""
@@ -258,7 +274,8 @@ def test_crypt_cli_json(capsys):
 def test_crypt_cli_bad_arguments(capsys):
     from jaxrod.internal import main
 
-    for argv in (["--q", "-1"], ["--gap", "0"], ["--contact", "touching"]):
+    for argv in (["--q", "-1"], ["--gap", "0"], ["--contact", "touching"],
+                 ["--repulsion-per", "spatial"]):
         with pytest.raises(SystemExit) as err:
             main(["crypt", *argv])
         assert err.value.code == 2, argv
@@ -290,3 +307,68 @@ def test_graded_grid_helpers():
     assert float(m[0]) == 0.0 and float(m[-1]) == 1.0 and float(np.diff(m)[-1]) < 0.1 / 8
     with pytest.raises(ValueError, match="grading"):
         jr.GrowingRod2D(grading=-1.0)
+
+
+@pytest.mark.parametrize("per", ["reference", "current"])
+def test_repulsion_singularity_integrated_exactly(per):
+    """The repulsion (3.32) with its clamp singularity integrated exactly
+    (`HalfRodMechanics`, module docstring): on a stretch with a slope at the clamp (so that
+    the `log x` part of the reference reading acts), the physical `n_x` of the solved
+    equilibrium satisfies the untransformed balance `n_x' = gamma T_x - f_x` (reference length)
+    or `gamma (T_x - f_x)` (current length) between points near the clamp and near the axis,
+    by Gauss-Legendre quadrature on the collocation solution; and the transformed right-hand
+    side is continuous at the clamp (its limit there, `x = 0`, is the value)."""
+    from jaxrod._interpolation import smooth_interp
+
+    q = 10.0
+    model = rod("point", q, repulsion_per=per)
+    state = model.initial_state(f64(0.0))
+    state = eqx.tree_at(lambda s: s.gamma, state, 1.3 + 0.6 * jnp.sin(jnp.pi * model.grid))
+    mech = model.mechanics(f64(0.0), state)
+    sol = jr.solve_bvp(mech, jr.LobattoIIIA(), model.guess(f64(0.0), state))
+    assert bool(sol.successful)
+    full = mech.full_solution(sol)
+    mech0 = eqx.tree_at(lambda m: m.repulsion, mech, f64(0.0))
+    nodes, weights = np.polynomial.legendre.leggauss(200)
+
+    def rates(s0):
+        z = full.evaluate(s0)  # u = S0 on the whole domain (lower = 0)
+        r0 = jax.vmap(lambda s, zz: mech0.rod_rate(s, zz, 0.0))(s0, z[:, :BLOCK])
+        gamma = smooth_interp(s0, mech.grid, mech.gamma)
+        fx = q * (z[:, X] ** -2 - (1.0 - z[:, X]) ** -2)
+        return z, r0[:, 3], gamma, fx
+
+    scale = 0.0
+    for a, b in ((0.01, 0.2), (0.003, 0.45), (0.2, 0.45)):
+        s0 = f64(0.5 * (b - a) * nodes + 0.5 * (a + b))
+        w = 0.5 * (b - a) * weights
+        z, gtx, gamma, fx = rates(s0)
+        body = fx if per == "reference" else gamma * fx
+        integral = float(jnp.sum(w * (gtx - body)))
+        ends = full.evaluate(f64([a, b]))
+        jump = float(mech.physical_nx(ends[1]) - mech.physical_nx(ends[0]))
+        scale = max(scale, float(jnp.sum(w * body)))
+        print(per, a, b, jump, integral)
+        assert jump == pytest.approx(integral, rel=2e-4, abs=2e-4 * scale)
+    assert scale > 100.0  # the repulsion dominates near the clamp
+    # The transformed right-hand side is continuous at the clamp (its value at x = 0 is the
+    # limit): on a synthetic state near the clamp with x = int gamma cos theta exactly
+    # (theta = c sigma, the moment from theta' = gamma (m / E_b)), the rates approach the
+    # clamp's to first order (the collocation cubic's x is only O(h^2) accurate in x'', to
+    # which the cancelling 1/x parts are sensitive, so it is not used here).
+    c = 1.7
+
+    def synthetic(sigma):
+        r = 0.5 * sigma * (nodes + 1.0)
+        gq = smooth_interp(f64(r), mech.grid, mech.gamma)
+        x = 0.5 * sigma * jnp.sum(weights * gq * jnp.cos(c * r))
+        g = smooth_interp(f64(sigma), mech.grid, mech.gamma)
+        return jnp.stack([x, -0.01, c * sigma, 3.0, -2.0, c / g])
+
+    rate = lambda sigma: mech.rod_rate(f64(sigma), synthetic(sigma), 0.0)  # noqa: E731
+    at = rate(0.0)
+    assert bool(jnp.all(jnp.isfinite(at)))
+    d1 = float(jnp.max(jnp.abs(rate(1e-3) - at)))
+    d2 = float(jnp.max(jnp.abs(rate(2e-3) - at)))
+    print(per, at, d1, d2)
+    assert d1 < 0.7 * d2 and d2 < 0.5

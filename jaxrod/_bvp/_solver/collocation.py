@@ -23,6 +23,16 @@ def _matmul(a, b):
     return out
 
 
+def _midpoint(h, z0, z1, f0, f1):
+    """The collocation cubic at the interval's midpoint, `(z0 + z1)/2 + h (f0 - f1)/8`."""
+    return 0.5 * (z0 + z1) + h * (f0 - f1) / 8
+
+
+def _simpson_residual(h, z0, z1, f0, fm, f1):
+    """The compressed Lobatto IIIA residual `z1 - z0 - h (f0 + 4 fm + f1)/6`."""
+    return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
+
+
 def _field(model, args, u, z, q):
     """The vector field at the points `(u[i], z[i], q[i])`."""
     return jax.vmap(lambda uu, zz, qq: model.vector_field(uu, zz, qq, args))(u, z, q)
@@ -66,9 +76,9 @@ class LobattoIIIA(AbstractBVPSolver):
         h = u1 - u0
         f0 = model.vector_field(u0, z0, q, args)
         f1 = model.vector_field(u1, z1, q, args)
-        zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
+        zm = _midpoint(h, z0, z1, f0, f1)
         fm = model.vector_field(u0 + 0.5 * h, zm, q, args)
-        return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
+        return _simpson_residual(h, z0, z1, f0, fm, f1)
 
     def interval_residuals(self, model, args, mesh, z, q):
         """`interval_residual` on every interval, with the field evaluated once per node (or, with
@@ -77,9 +87,9 @@ class LobattoIIIA(AbstractBVPSolver):
         residual costs `2N + 1` field evaluations instead of `3N`."""
         h = (mesh[1:] - mesh[:-1])[:, None]
         f0, f1 = self._end_fields(model, args, mesh, z, q)
-        zm = 0.5 * (z[:-1] + z[1:]) + h * (f0 - f1) / 8
+        zm = _midpoint(h, z[:-1], z[1:], f0, f1)
         fm = _field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
-        return z[1:] - z[:-1] - h * (f0 + 4 * fm + f1) / 6
+        return _simpson_residual(h, z[:-1], z[1:], f0, fm, f1)
 
     def _end_fields(self, model, args, mesh, z, q):
         """The vector field at both ends of every interval, with the interval's parameters
@@ -115,7 +125,7 @@ class LobattoIIIA(AbstractBVPSolver):
         these in one launch (`BlockBanded.factorise_hermite_simpson`)."""
         h1 = (mesh[1:] - mesh[:-1])[:, None]
         (f0, j0, k0), (f1, j1, k1) = self._ends(model, args, mesh, z, q)
-        zm = 0.5 * (z[:-1] + z[1:]) + h1 * (f0 - f1) / 8
+        zm = _midpoint(h1, z[:-1], z[1:], f0, f1)
         _, jm, km = _field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
         return h1[:, 0], j0, j1, jm, k0, k1, km
 
@@ -149,12 +159,12 @@ class LobattoIIIA(AbstractBVPSolver):
         num = mesh.shape[0] - 1
         h = (mesh[1:] - mesh[:-1])[:, None]
         z0, z1, f0, f1 = values[:-1], values[1:], derivatives[:-1], derivatives[1:]
-        zm = 0.5 * (z0 + z1) + h * (f0 - f1) / 8
+        zm = _midpoint(h, z0, z1, f0, f1)
         u_d, s_d, ds_d = _defect_points(mesh, values, derivatives)
         u = jnp.concatenate([mesh[:-1] + 0.5 * h[:, 0], u_d])
         f = _field(model, args, u, jnp.concatenate([zm, s_d]),
                    jnp.broadcast_to(q, (u.shape[0],) + q.shape))
-        r = z1 - z0 - h * (f0 + 4 * f[:num] + f1) / 6
+        r = _simpson_residual(h, z0, z1, f0, f[:num], f1)
         rb = model.boundary_residual(values[0], values[-1], q, args)
         norm = jnp.maximum(jnp.max(jnp.abs(r)), jnp.max(jnp.abs(rb)))
         return norm, _defect(mesh, ds_d, f[num:])

@@ -238,6 +238,17 @@ class _Program:
         return jax.tree_util.tree_unflatten(self.out_treedef, flat)
 
 
+def _lapack_targets() -> set:
+    """jaxlib's LAPACK custom-call targets (known up front, so that `jax.export` traces once);
+    empty if this jaxlib does not list them (then `_export` learns them from its error)."""
+    try:
+        from jaxlib import lapack
+
+        return set(lapack._lapack.registrations())
+    except Exception:
+        return set()
+
+
 def _export(jitted, skeleton, leaves):
     """Trace `jitted` for these arguments through `jax.export`: the exported program and the
     output skeleton."""
@@ -258,10 +269,23 @@ def _export(jitted, skeleton, leaves):
         return out_leaves
 
     flat.__name__ = flat.__qualname__ = getattr(jitted, "__name__", "fn")
-    checks = [export.DisabledSafetyCheck.custom_call(t) for t in native_targets]
+    import re
+
+    targets = set(native_targets) | _lapack_targets()
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type) for x in leaves]
-    exported = export.export(jax.jit(flat), disabled_checks=checks)(*specs)
-    return exported, box["out"]
+    while True:
+        checks = [export.DisabledSafetyCheck.custom_call(t) for t in sorted(targets)]
+        try:
+            exported = export.export(jax.jit(flat), disabled_checks=checks)(*specs)
+            return exported, box["out"]
+        except ValueError as error:
+            # A stored program is replayed only by the same JAX version and backend (both are
+            # in its key), so custom calls without cross-version guarantees (jaxlib's LAPACK
+            # kernels, e.g. `lapack_dormqr_ffi` in lineax's QR) are safe to store.
+            found = set(re.findall(r"custom_call @([\w.]+)\(", str(error))) - targets
+            if "custom calls whose targets" not in str(error) or not found:
+                raise
+            targets |= found
 
 
 def cached_jit(fn):

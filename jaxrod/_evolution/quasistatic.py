@@ -30,6 +30,7 @@ from .._bvp.linear import BlockBanded
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp, solve_bvp_factorised
+from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Int, PyTree, Scalar
 from .._results import RESULTS, check_inputs, checks_as_nan, is_traced, raise_if_failed
 
@@ -461,7 +462,7 @@ def evolve(
     return res
 
 
-@eqx.filter_jit
+@cached_jit
 def _evolve(
     model, state0, t0, t1, saveat, *, solver, controller, dt0, max_steps, bvp_solver,
     warm_start, adjoint, meter,

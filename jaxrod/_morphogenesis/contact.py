@@ -68,9 +68,9 @@ import jax.numpy as jnp
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._custom_types import Array, Float
-from .._interpolation import cumulative_integral, hermite_scalar as _hermite, smooth_interp
 from .foundations import AbstractFoundation
 from .laws import AbstractStiffness
+from .slow_fields import SlowFields, slow_fields
 
 __all__ = ["CONTACT_PHASES", "HalfRodMechanics"]
 
@@ -105,6 +105,16 @@ class HalfRodMechanics(AbstractBVP):
     area_on: Float[Array, ""]
     area_target: Float[Array, ""]
     repulsion_per: str = eqx.field(static=True, default="reference")
+    tables: SlowFields
+
+    def __init__(self, grid, gamma, fstate, kappa, foundation, bending, lower, repulsion, gap,
+                 phase, area_on, area_target, repulsion_per="reference"):
+        self.grid, self.gamma, self.fstate, self.kappa = grid, gamma, fstate, kappa
+        self.foundation, self.bending, self.lower = foundation, bending, lower
+        self.repulsion, self.gap, self.phase = repulsion, gap, phase
+        self.area_on, self.area_target, self.repulsion_per = area_on, area_target, repulsion_per
+        # The profiles' slopes, arc length and clamp values, once per state (not per point).
+        self.tables = slow_fields(grid, gamma, kappa, fstate, lower, 1.0 - lower, clamp=True)
 
     @property
     def contact_x(self):
@@ -122,22 +132,13 @@ class HalfRodMechanics(AbstractBVP):
 
     def arclength(self, s0):
         """Current arc length `s(S0)` from the clamp at `1 - L_mu`, and the total length."""
-        c = cumulative_integral(self.gamma, self.grid)
-        upper = 1.0 - self.lower
-        e = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, upper]))
-        return _hermite(self.grid, c, self.gamma, s0) - e[0], e[1] - e[0]
+        return self.tables.arclength(s0)
 
     def clamp_stretch(self):
         """`(gamma, gamma', gamma'')` at the clamp `S0 = 1 - L_mu` (the interpolant's, from
         the right): the coefficients of the singular part of `n_x` with the repulsion per
         reference length."""
-        def gam(s):
-            return smooth_interp(s, self.grid, self.gamma[:, None])[0]
-
-        def dgam(s):
-            return jax.jvp(gam, (s,), (jnp.ones_like(s),))
-
-        (g0, g1), (_, g2) = jax.jvp(dgam, (self.lower,), (jnp.ones_like(self.lower),))
+        g0, g1, g2 = self.tables.clamp
         return g0, g1, g2
 
     def singular_nx(self, x):
@@ -154,9 +155,7 @@ class HalfRodMechanics(AbstractBVP):
     def rod_rate(self, s0, z, lam_a):
         """`dz/dS0` of one block's rod state (6 components) at `S0`; `lam_a` the pressure."""
         x, y, theta, p, ny, m = z
-        fields = jnp.concatenate([self.gamma[:, None], self.kappa[:, None], self.fstate], 1)
-        interpolated = smooth_interp(s0, self.grid, fields)
-        g, kh, fs = interpolated[0], interpolated[1], interpolated[2:]
+        g, kh, fs = self.tables.at(s0)
         s, length = self.arclength(s0)
         eb = self.bending(s0, s, length)
         t = self.foundation.tension(s0, jnp.stack([x, y]), fs)

@@ -33,6 +33,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Float, Scalar
 from .._evolution.quasistatic import (
     AbstractQuasiStaticModel,
@@ -56,6 +57,7 @@ from .laws import (
     RodFields,
     UniformGrowth,
 )
+from .slow_fields import SlowFields, slow_fields
 
 __all__ = [
     "GrowingRod2D",
@@ -102,20 +104,23 @@ class MorphoMechanics(AbstractBVP):
     bending: AbstractStiffness
     lower: Float[Array, ""]
     upper: Float[Array, ""]
+    tables: SlowFields
+
+    def __init__(self, grid, gamma, fstate, kappa, foundation, bending, lower, upper):
+        self.grid, self.gamma, self.fstate, self.kappa = grid, gamma, fstate, kappa
+        self.foundation, self.bending, self.lower, self.upper = foundation, bending, lower, upper
+        # The profiles' slopes and arc length, once per state (not per collocation point).
+        self.tables = slow_fields(grid, gamma, kappa, fstate, lower, upper)
 
     def arclength(self, s0):
         """Current arc length `s(S0)` from the domain's left end, and the length `l`."""
-        c = cumulative_integral(self.gamma, self.grid)
-        ends = _hermite(self.grid, c, self.gamma, jnp.stack([self.lower, self.upper]))
-        return _hermite(self.grid, c, self.gamma, s0) - ends[0], ends[1] - ends[0]
+        return self.tables.arclength(s0)
 
     def vector_field(self, u, z, q, args):
         x, y, theta, nx, ny, m = z
         width = self.upper - self.lower
         s0 = self.lower + width * u
-        fields = jnp.concatenate([self.gamma[:, None], self.kappa[:, None], self.fstate], 1)
-        interpolated = smooth_interp(s0, self.grid, fields)
-        g, kh, fs = interpolated[0], interpolated[1], interpolated[2:]
+        g, kh, fs = self.tables.at(s0)
         s, length = self.arclength(s0)
         eb = self.bending(s0, s, length)
         t = self.foundation.tension(s0, jnp.stack([x, y]), fs)
@@ -575,12 +580,12 @@ class GrowingRod2D(AbstractQuasiStaticModel):
         return eqx.tree_at(lambda s_: (s_.gamma, s_.boundary), state, (gamma, boundary))
 
 
-@eqx.filter_jit
+@cached_jit
 def _auto_guess(model, t, state):
     return model._auto_guess(t, state)
 
 
-@eqx.filter_jit
+@cached_jit
 def _half_guess(model, t, state):
     return model._half_guess(t, state)
 

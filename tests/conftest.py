@@ -80,14 +80,24 @@ XDIST_GROUPS = {
     "test_docs.py": "docs",
     "test_docs_site.py": "docs",
 }
-UNGROUPED = {"test_notebooks.py"}
+# A notebook that repeats a test file's simulations at reduced size runs after that file, on
+# its worker (a group's tests run in collection order, and `test_notebooks.py` comes late):
+# its kernel then finds their traced programs (`cached_jit`) and compiled programs in the
+# persistent cache instead of tracing and compiling them again. The others share nothing with
+# the tests and are spread one by one.
+NOTEBOOK_GROUPS = {"06_crypt.ipynb": "test_crypt"}
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.path.name
-        if name not in UNGROUPED:
+        if name == "test_notebooks.py":
+            path = getattr(getattr(item, "callspec", None), "params", {}).get("path")
+            group = NOTEBOOK_GROUPS.get(getattr(path, "name", None))
+            if group is not None:
+                item.add_marker(pytest.mark.xdist_group(group))
+        else:
             item.add_marker(pytest.mark.xdist_group(XDIST_GROUPS.get(name, item.path.stem)))
 
 

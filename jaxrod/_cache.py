@@ -282,13 +282,15 @@ def _export(jitted, skeleton, leaves):
             # A stored program is replayed only by the same JAX version and backend (both are
             # in its key), so custom calls without cross-version guarantees (jaxlib's LAPACK
             # kernels, e.g. `lapack_dormqr_ffi` in lineax's QR) are safe to store.
-            found = set(re.findall(r"custom_call @([\w.]+)\(", str(error))) - targets
+            # Never a host callback: its stored form would point into this process.
+            found = {t for t in re.findall(r"custom_call @([\w.]+)\(", str(error))
+                     if t.startswith("lapack_")} - targets
             if "custom calls whose targets" not in str(error) or not found:
                 raise
             targets |= found
 
 
-def cached_jit(fn):
+def cached_jit(fn=None, *, store_if=None):
     """`equinox.filter_jit(fn)`, whose traced program is also stored on disk for later processes.
 
     With the compilation cache on ([`jaxrod.internal.enable_compilation_cache`][]), a call with
@@ -299,9 +301,15 @@ def cached_jit(fn):
     traced once by `jax.export` and stored. Calls with traced arguments (inside `jit`, `vmap`,
     `grad`), static arguments that cannot be pickled, several devices, or a function that
     cannot be exported, are plain `equinox.filter_jit` calls. Results are the same arrays either
-    way (the stored program is the one `fn` traces to).
+    way (the stored program is the one `fn` traces to). Programs with host callbacks (a
+    progress meter) cannot be stored: `store_if(*args, **kwargs)`, if given, says from the
+    arguments whether to try, so that such a call is traced once (as a plain jit), not twice.
+    As a decorator with options: `@cached_jit(store_if=...)`.
     """
     import functools
+
+    if fn is None:
+        return functools.partial(cached_jit, store_if=store_if)
     import hashlib
     import pickle
     import tempfile
@@ -314,6 +322,8 @@ def cached_jit(fn):
     def wrapper(*args, **kwargs):
         folder = _programs_state["dir"]
         if folder is None or _debugging() or not _serialisable() or jax.device_count() != 1:
+            return jitted(*args, **kwargs)
+        if store_if is not None and not store_if(*args, **kwargs):
             return jitted(*args, **kwargs)
         flat, treedef = jax.tree_util.tree_flatten((args, kwargs))
         spec, leaves = [], []

@@ -236,6 +236,30 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
         with jax.debug_nans(True):  # a debugging mode: plain jit
             assert np.array_equal(cached(x, 5.0)[0], x * 5.0)
         assert len(os.listdir(folder)) == 3
+        # `store_if` false: plain jit, nothing stored.
+        gated = cached_jit(scale, store_if=lambda x, factor, fn=None: factor < 10)
+        assert np.array_equal(gated(x, 11.0)[0], x * 11.0)
+        assert len(os.listdir(folder)) == 3
+
+        # A host callback is never stored (its stored form would point into this process):
+        # plain jit, the callback still runs; jaxlib's LAPACK kernels (a QR) are stored.
+        def noisy(x):
+            jax.debug.callback(lambda v: calls.append(float(v)), jnp.sum(x))
+            return 2 * x
+
+        def qr_solve(a, b):
+            return lx.linear_solve(lx.MatrixLinearOperator(a), b, lx.QR(), throw=False).value
+
+        noisy.__module__ = qr_solve.__module__ = "jaxrod._probe"
+        calls = []
+        assert np.array_equal(cached_jit(noisy)(x), 2 * x) and calls == [3.0]
+        assert len(os.listdir(folder)) == 3
+        a = jnp.array([[2.0, 1.0], [1.0, 3.0], [0.0, 1.0]])
+        b = jnp.array([1.0, 2.0, 3.0])
+        ref = np.linalg.lstsq(np.asarray(a), np.asarray(b), rcond=None)[0]
+        np.testing.assert_allclose(cached_jit(qr_solve)(a, b), ref, rtol=1e-12)
+        assert len(os.listdir(folder)) == 4
+        np.testing.assert_allclose(cached_jit(qr_solve)(a, b), ref, rtol=1e-12)  # replayed
     finally:
         _programs_state.clear()
         _programs_state.update(saved)

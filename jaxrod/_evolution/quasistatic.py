@@ -462,7 +462,7 @@ def evolve(
     return res
 
 
-@cached_jit
+@cached_jit(store_if=lambda *args, meter, **kwargs: isinstance(meter, diffrax.NoProgressMeter))
 def _evolve(
     model, state0, t0, t1, saveat, *, solver, controller, dt0, max_steps, bvp_solver,
     warm_start, adjoint, meter,

@@ -16,6 +16,7 @@ from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._cache import cached_jit
 from .._geometry import self_intersection
 from .._interpolation import hermite_evaluate
 from .._results import RESULTS
@@ -101,7 +102,7 @@ class _Corrected(eqx.Module):
     log_abs_det: jax.Array
 
 
-@eqx.filter_jit
+@cached_jit
 def _correct(problem, guess, solver, args):
     """One corrector solve, then, from one more factorisation of the bordered Jacobian `J` at
     the converged point: the tangent `J^{-1} e` (`e` the arclength row; it is oriented so that
@@ -125,7 +126,7 @@ def _correct(problem, guess, solver, args):
                       fact.sign_det, fact.log_abs_det)
 
 
-@eqx.filter_jit
+@cached_jit
 def _null_vector(problem, sol, solver, args, seed_r, seed_rb):
     """A null vector of the (nearly singular) bordered Jacobian at a located branch point by
     two steps of inverse iteration; normalised in the arclength metric."""
@@ -142,7 +143,7 @@ def _null_vector(problem, sol, solver, args, seed_r, seed_rb):
     return dz / scale, dlam / scale
 
 
-@eqx.filter_jit
+@cached_jit
 def _tangent_at(model, where, solver, sol, args):
     """`d(solution)/d(lam)` at fixed `lam` by implicit differentiation (the natural tangent)."""
 

@@ -19,6 +19,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp
+from .._cache import cached_jit
 from .arclength import continue_branch
 
 __all__ = ["Homotopy", "buckled_start", "homotopy_solve", "homotopy_steps", "warm_solve"]
@@ -26,7 +27,7 @@ __all__ = ["Homotopy", "buckled_start", "homotopy_solve", "homotopy_steps", "war
 _SOLVER = LobattoIIIA()
 
 
-@eqx.filter_jit
+@cached_jit
 def warm_solve(model: AbstractBVP, guess: Guess | Solution) -> Solution:
     """`solve_bvp(model, LobattoIIIA(), guess, throw=False)`, jitted: the warm-started solve
     that the homotopy and the fitting drivers repeat (one compilation per model structure,

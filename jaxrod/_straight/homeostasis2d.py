@@ -82,6 +82,7 @@ import numpy as np
 import optimistix as optx
 from jax.experimental.jet import jet
 
+from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc import as_float as _f, is_concrete as _is_concrete, map_batches
 from .._results import RESULTS, raise_if_failed
@@ -398,13 +399,7 @@ def _shooting_determinant(u, args):
     return determinant(u, params, depth, opts["s0"])
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=(
-        "depth_mode", "order", "rtol", "atol", "max_steps", "v_tol", "newton",
-        "homotopy_steps",
-    ),
-)
+@cached_jit  # static: the keyword options (Python values)
 def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_steps, v_tol,
            newton, homotopy_steps):
     opts = dict(s0=s0, order=order, rtol=rtol, atol=atol, max_steps=max_steps, v_tol=v_tol)
@@ -482,7 +477,7 @@ def _solve_ad(params, depth, u0, ts, s0, static):
     return _solve(params, depth, u0, ts, s0, **dict(static))
 
 
-@functools.partial(jax.jit, static_argnums=(5,))
+@cached_jit  # static: `static` (a tuple of option pairs)
 def _jacobian(params, depth, u0, ts, s0, static):
     flat, unravel = jax.flatten_util.ravel_pytree((params, depth))
 
@@ -655,7 +650,7 @@ def straight_buckling_determinant(k, rho, mu=10.0, n_star=-0.5, n0=-0.55, sigma_
                          atol=float(atol), max_steps=int(max_steps), v_tol=float(v_tol))
 
 
-@functools.partial(jax.jit, static_argnames=("order", "rtol", "atol", "max_steps", "v_tol"))
+@cached_jit  # static: the keyword options
 def _straight_det(params, s0, **opts):
     opts = dict(opts, s0=s0)
     def theta1(m0):
@@ -811,7 +806,7 @@ class Homeostasis2DMap(eqx.Module):
     g: Float[Array, "nk nr num"]
 
 
-@functools.partial(jax.jit, static_argnames=("rtol", "atol", "homotopy_steps"))
+@cached_jit  # static: rtol, atol, homotopy_steps
 def _map_solve(kk, rr, rest, grid, *, rtol, atol, homotopy_steps):
     # One compiled program per grid shape and options: the parameters are arguments, so a
     # second map (other k, rho, kappa, ...) reuses it.

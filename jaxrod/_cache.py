@@ -215,122 +215,27 @@ def _serialisable() -> bool:
     return _programs_state["serialisable"]
 
 
-def _machine_key() -> str:
-    """The host's CPU (model and instruction-set flags): a compiled executable is stored for
-    this machine only, since XLA:CPU compiles for the CPU it runs on."""
-    if "machine" not in _programs_state:
-        import hashlib
-        import platform
-
-        text = platform.machine() + platform.processor()
-        try:
-            with open("/proc/cpuinfo") as f:
-                text += "".join(sorted({line for line in f
-                                        if line.startswith(("model name", "flags"))}))
-        except OSError:
-            pass
-        _programs_state["machine"] = hashlib.sha256(text.encode()).hexdigest()[:16]
-    return _programs_state["machine"]
-
-
 class _Program:
     """One stored program: the exported function of the flat array arguments, and the structure
-    of its output with `_Leaf`s where the arrays go.
+    of its output with `_Leaf`s where the arrays go."""
 
-    It runs as a compiled executable, itself stored beside the program (`<key>-<machine>.exe`,
-    `jax.experimental.serialize_executable`): a later process loads it directly, without
-    lowering the program again to look it up in JAX's compilation cache (~20-30 ms per
-    program, most of a warm CLI call's replays). Where it cannot be stored or loaded, the
-    program is compiled as usual (JAX's persistent cache still serves the compilation)."""
-
-    def __init__(self, exported, out_skeleton, name, path=None):
+    def __init__(self, exported, out_skeleton, name):
         def run(*arrays):
             return exported.call(*arrays)
 
         # The replay is named for the function (profiles, the compilation cache's file names).
         run.__name__ = run.__qualname__ = f"stored_{name}"
         self.call = jax.jit(run)
-        self.compiled = None
-        self.exe_path = None if path is None else f"{path[:-len('.jaxprog')]}-{_machine_key()}.exe"
         self.out_skeleton = out_skeleton
         flat, self.out_treedef = jax.tree_util.tree_flatten(out_skeleton)
         self.out_flat = flat
         self.out_slots = [i for i, x in enumerate(flat) if isinstance(x, _Leaf)]
 
-    def _executable(self, leaves):
-        import pickle
-
-        from jax.experimental import serialize_executable
-
-        if self.exe_path is not None and os.path.exists(self.exe_path):
-            try:
-                with open(self.exe_path, "rb") as f:
-                    blob, in_tree, out_tree = pickle.load(f)
-                return serialize_executable.deserialize_and_load(blob, in_tree, out_tree), True
-            except Exception:  # unreadable or from another jaxlib: compile again, overwrite
-                pass
-        hits = _cache_hits()
-        compiled = self.call.lower(*leaves).compile()
-        # An executable that JAX loaded from its own cache does not serialise completely on
-        # XLA:CPU (a later process fails to find its fused kernels): store only fresh ones.
-        if self.exe_path is not None and _cache_hits() == hits:
-            try:
-                data = pickle.dumps(serialize_executable.serialize(compiled), protocol=4)
-                _write_atomic(os.path.dirname(self.exe_path), self.exe_path, data)
-            except Exception:  # not serialisable here: the compilation cache still serves it
-                pass
-        return compiled, False
-
     def __call__(self, leaves):
-        if self.compiled is None:
-            self.compiled, loaded = self._executable(leaves)
-            if loaded:
-                try:
-                    return self._run(leaves)
-                except jax.errors.JaxRuntimeError as error:
-                    if "not found" not in str(error).lower():
-                        raise
-                    # An incomplete stored executable (its kernels missing): compile afresh.
-                    os.remove(self.exe_path)
-                    self.compiled, _ = self._executable(leaves)
-        return self._run(leaves)
-
-    def _run(self, leaves):
         flat = list(self.out_flat)
-        for i, x in zip(self.out_slots, self.compiled(*leaves) or ()):  # no results: None
+        for i, x in zip(self.out_slots, self.call(*leaves) or ()):  # no array results: None
             flat[i] = x
         return jax.tree_util.tree_unflatten(self.out_treedef, flat)
-
-
-_HITS = []  # a listener's count of JAX's persistent-cache hits, registered on first use
-
-
-def _cache_hits() -> int:
-    """How many compilations JAX's persistent cache has served in this process."""
-    if not _HITS:
-        _HITS.append(0)
-
-        def count(event, **kwargs):
-            if event == "/jax/compilation_cache/cache_hits":
-                _HITS[0] += 1
-
-        jax.monitoring.register_event_listener(count)
-    return _HITS[0]
-
-
-def _write_atomic(folder, path, data):
-    """Write `data` to `path` through a temporary file in `folder` (a concurrent process never
-    reads half a file); I/O errors are ignored (nothing is stored)."""
-    import tempfile
-
-    try:
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except OSError:
-        pass
 
 
 def _lapack_targets() -> set:
@@ -471,8 +376,7 @@ def _load_or_export(folder, key, jitted, skeleton, leaves, pickle, tempfile):
         try:
             with open(path, "rb") as f:
                 blob, out_skeleton = pickle.load(f)
-            return _Program(export.deserialize(bytearray(blob)), out_skeleton, jitted.__name__,
-                            path)
+            return _Program(export.deserialize(bytearray(blob)), out_skeleton, jitted.__name__)
         except Exception:  # unreadable or stale: trace again and overwrite
             pass
     try:
@@ -480,5 +384,12 @@ def _load_or_export(folder, key, jitted, skeleton, leaves, pickle, tempfile):
         data = pickle.dumps((bytes(exported.serialize()), out_skeleton), protocol=4)
     except Exception:  # not exportable (e.g. host callbacks) or no serialiser: plain jit
         return False
-    _write_atomic(folder, path, data)
-    return _Program(exported, out_skeleton, jitted.__name__, path)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)  # atomic: a concurrent process never reads half a file
+    except OSError:
+        pass
+    return _Program(exported, out_skeleton, jitted.__name__)

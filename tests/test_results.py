@@ -175,15 +175,12 @@ def test_persistent_compilation_cache_hits_in_a_second_process(tmp_path):
     second = run()
     assert second["successful"]
     assert second["hits"] >= 1 and second["misses"] == 0, second
-    # The rod solve's program was stored traced and compiled by the first process
-    # (`cached_jit`); the second loads its executable without tracing or lowering anything,
-    # to the same numbers.
-    stored = os.listdir(cache / "programs")
-    assert any(n.endswith(".jaxprog") for n in stored), stored
-    assert any(n.endswith(".exe") for n in stored), stored
+    # The rod solve's program was stored traced by the first process (`cached_jit`) and the
+    # second replays it without tracing solve_bvp, to the same numbers.
+    assert os.listdir(cache / "programs"), "no stored program"
     assert any(name == "_solve_bvp" for name in first["rod_traced"]), first["rod_traced"]
-    assert "stored__solve_bvp" in first["rod_traced"]  # the replay, lowered once
-    assert not any("solve_bvp" in str(name) for name in second["rod_traced"]), second
+    assert not any(name == "_solve_bvp" for name in second["rod_traced"]), second["rod_traced"]
+    assert "stored__solve_bvp" in second["rod_traced"]  # the replay: no solver code traced
     assert second["rod_values"] == first["rod_values"]
     assert np.max(np.abs(np.asarray(first["rod_values"])[:, 1])) == 0.0  # flat below gamma*
     print(f"first process {first['seconds']:.2f} s, second {second['seconds']:.2f} s")
@@ -216,13 +213,9 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
     try:
         enable_compilation_cache(str(tmp_path))
         folder = tmp_path / "programs"
-
-        def programs():
-            return [n for n in os.listdir(folder) if n.endswith(".jaxprog")]
-
         x = jnp.arange(3.0)
         out = cached(x, 2.0)
-        assert len(programs()) == 1
+        assert len(os.listdir(folder)) == 1
         ref = eqx.filter_jit(scale)(x, 2.0)
         assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
         assert all(np.array_equal(a, b) for a, b in
@@ -230,16 +223,11 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
         assert out[1]["tag"] == "done"
         cached(x, 3.0)  # another static value: another program
         cached(jnp.arange(4.0), 2.0)  # another shape: another program
-        assert len(programs()) == 3
+        assert len(os.listdir(folder)) == 3
         # A fresh wrapper (a new process) loads the stored program.
         again = cached_jit(scale)(x, 2.0)
         assert np.array_equal(again[0], out[0])
-        # A stored executable that cannot be loaded: compiled afresh (and stored again).
-        for name in os.listdir(folder):
-            if name.endswith(".exe"):
-                (folder / name).write_bytes(b"not an executable")
-        assert np.array_equal(cached_jit(scale)(x, 2.0)[0], out[0])
-        assert len(programs()) == 3
+        assert len(os.listdir(folder)) == 3
         # User code in the key, and traced arguments: plain jit, nothing stored.
         lam = cached(x, 2.0, lambda y: y + 1)
         assert np.array_equal(lam[0], x * 2.0 + 1)
@@ -247,11 +235,11 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
         assert np.array_equal(grad, jnp.full(3, 2.0))
         with jax.debug_nans(True):  # a debugging mode: plain jit
             assert np.array_equal(cached(x, 5.0)[0], x * 5.0)
-        assert len(programs()) == 3
+        assert len(os.listdir(folder)) == 3
         # `store_if` false: plain jit, nothing stored.
         gated = cached_jit(scale, store_if=lambda x, factor, fn=None: factor < 10)
         assert np.array_equal(gated(x, 11.0)[0], x * 11.0)
-        assert len(programs()) == 3
+        assert len(os.listdir(folder)) == 3
 
         # A host callback is never stored (its stored form would point into this process):
         # plain jit, the callback still runs; jaxlib's LAPACK kernels (a QR) are stored.
@@ -265,12 +253,12 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
         noisy.__module__ = qr_solve.__module__ = "jaxrod._probe"
         calls = []
         assert np.array_equal(cached_jit(noisy)(x), 2 * x) and calls == [3.0]
-        assert len(programs()) == 3
+        assert len(os.listdir(folder)) == 3
         a = jnp.array([[2.0, 1.0], [1.0, 3.0], [0.0, 1.0]])
         b = jnp.array([1.0, 2.0, 3.0])
         ref = np.linalg.lstsq(np.asarray(a), np.asarray(b), rcond=None)[0]
         np.testing.assert_allclose(cached_jit(qr_solve)(a, b), ref, rtol=1e-12)
-        assert len(programs()) == 4
+        assert len(os.listdir(folder)) == 4
         np.testing.assert_allclose(cached_jit(qr_solve)(a, b), ref, rtol=1e-12)  # replayed
     finally:
         _programs_state.clear()

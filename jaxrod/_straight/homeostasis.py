@@ -50,6 +50,7 @@ Beyond the profiles (thesis Section 4.4, (4.62)-(4.77)):
   vectorised integrator.
 """
 
+import functools
 import warnings
 
 import diffrax
@@ -59,7 +60,6 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._interpolation import hermite_cell
 from .._misc import as_float as _f, is_concrete as _is_concrete, map_batches
@@ -390,7 +390,7 @@ def _status_of(result, bad_event, y):
     return jnp.where(ok, 0, code).astype(jnp.int32)
 
 
-@cached_jit  # static: s0, rtol, atol, max_steps, v_tol (Python numbers)
+@functools.partial(jax.jit, static_argnames=("s0", "rtol", "atol", "max_steps", "v_tol"))
 def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_tol):
     # The threshold switch H(n* - n) is piecewise constant in s: n' = k (s - p) > 0 while p < s,
     # so n crosses n* at most once (upwards, feedback on -> off). Phase 1 integrates from the
@@ -788,7 +788,7 @@ class HomeostasisMap(eqx.Module):
         return self.successful
 
 
-@cached_jit  # static: num, s0, rtol, atol, v_tol, max_steps
+@functools.partial(jax.jit, static_argnames=("num", "s0", "rtol", "atol", "v_tol", "max_steps"))
 def _map_batch(k, rho, mu, n_star, n0, sigma_w, *, num, s0, rtol, atol, v_tol, max_steps):
     ts = jnp.linspace(0.0, 1.0, num)
 

@@ -477,7 +477,7 @@ def _solve_ad(params, depth, u0, ts, s0, static):
     return _solve(params, depth, u0, ts, s0, **dict(static))
 
 
-@cached_jit  # static: `static` (a tuple of option pairs)
+@functools.partial(jax.jit, static_argnums=(5,))  # a host callback: not stored
 def _jacobian(params, depth, u0, ts, s0, static):
     flat, unravel = jax.flatten_util.ravel_pytree((params, depth))
 

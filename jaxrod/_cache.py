@@ -239,8 +239,8 @@ class _Program:
 
 
 def _lapack_targets() -> set:
-    """jaxlib's LAPACK custom-call targets (known up front, so that `jax.export` traces once);
-    empty if this jaxlib does not list them (then `_export` learns them from its error)."""
+    """jaxlib's LAPACK custom-call targets; empty if this jaxlib does not list them (then a
+    program that uses them is not stored: a plain jit)."""
     try:
         from jaxlib import lapack
 
@@ -269,25 +269,15 @@ def _export(jitted, skeleton, leaves):
         return out_leaves
 
     flat.__name__ = flat.__qualname__ = getattr(jitted, "__name__", "fn")
-    import re
-
-    targets = set(native_targets) | _lapack_targets()
+    # A stored program is replayed only by the same JAX version and backend (both are in its
+    # key), so custom calls without cross-version guarantees (jaxlib's LAPACK kernels, e.g.
+    # `lapack_dormqr_ffi` in lineax's QR) are safe to store; host callbacks never are (export
+    # refuses them).
+    targets = sorted(set(native_targets) | _lapack_targets())
+    checks = [export.DisabledSafetyCheck.custom_call(t) for t in targets]
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type) for x in leaves]
-    while True:
-        checks = [export.DisabledSafetyCheck.custom_call(t) for t in sorted(targets)]
-        try:
-            exported = export.export(jax.jit(flat), disabled_checks=checks)(*specs)
-            return exported, box["out"]
-        except ValueError as error:
-            # A stored program is replayed only by the same JAX version and backend (both are
-            # in its key), so custom calls without cross-version guarantees (jaxlib's LAPACK
-            # kernels, e.g. `lapack_dormqr_ffi` in lineax's QR) are safe to store.
-            # Never a host callback: its stored form would point into this process.
-            found = {t for t in re.findall(r"custom_call @([\w.]+)\(", str(error))
-                     if t.startswith("lapack_")} - targets
-            if "custom calls whose targets" not in str(error) or not found:
-                raise
-            targets |= found
+    exported = export.export(jax.jit(flat), disabled_checks=checks)(*specs)
+    return exported, box["out"]
 
 
 def cached_jit(fn=None, *, store_if=None):

@@ -1,7 +1,7 @@
 """The slow fields of a Chapter 3 rod's state, tabulated once for its equilibrium's vector field.
 
 The mechanics of [`jaxrod.GrowingRod2D`][] evaluate, at every collocation point, the
-C^1 interpolants of `gamma`, `kappa_hat` and the foundation state (`smooth_interp`), the current
+C^1 interpolants of `gamma`, `kappa_hat` and the foundation state (`smooth_interp`'s), the current
 arc length `s(S0) = int gamma` (the exact integral of that interpolant, `cumulative_integral`)
 and, with repulsion per reference length, `gamma` and two derivatives at the clamp. The node
 slopes, the cumulative integral and the clamp values depend on the state only, not on the point
@@ -21,7 +21,6 @@ from .._interpolation import (
     grid_slopes,
     hermite_evaluate,
     hermite_scalar,
-    smooth_interp,
 )
 
 __all__ = ["SlowFields", "slow_fields"]
@@ -56,19 +55,18 @@ def slow_fields(grid, gamma, kappa, fstate, lower, upper, *, clamp=False) -> Slo
     """[`SlowFields`][jaxrod._morphogenesis.slow_fields.SlowFields] of a state on the domain
     `[lower, upper]` (with the clamp values if `clamp`)."""
     values = jnp.concatenate([gamma[:, None], kappa[:, None], fstate], 1)
+    slopes = grid_slopes(grid, values)
     arc = cumulative_integral(gamma, grid)
     ends = hermite_scalar(grid, arc, gamma, jnp.stack([lower, upper]))
+    at_clamp = None
+    if clamp:
+        # gamma's interpolant (the first column: `grid_slopes` works column by column)
+        def gam(s):
+            return hermite_evaluate(grid, values[:, :1], slopes[:, :1], s)[0]
 
-    if not clamp:
-        return SlowFields(grid, values, grid_slopes(grid, values), arc, ends[0],
-                          ends[1] - ends[0], None)
+        def dgam(s):
+            return jax.jvp(gam, (s,), (jnp.ones_like(s),))
 
-    def gam(s):
-        return smooth_interp(s, grid, gamma[:, None])[0]
-
-    def dgam(s):
-        return jax.jvp(gam, (s,), (jnp.ones_like(s),))
-
-    (g0, g1), (_, g2) = jax.jvp(dgam, (lower,), (jnp.ones_like(lower),))
-    return SlowFields(grid, values, grid_slopes(grid, values), arc, ends[0], ends[1] - ends[0],
-                      jnp.stack([g0, g1, g2]))
+        (g0, g1), (_, g2) = jax.jvp(dgam, (lower,), (jnp.ones_like(lower),))
+        at_clamp = jnp.stack([g0, g1, g2])
+    return SlowFields(grid, values, slopes, arc, ends[0], ends[1] - ends[0], at_clamp)

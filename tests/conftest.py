@@ -79,17 +79,28 @@ XDIST_GROUPS = {
     # The documentation: the quick gallery of test_docs.py is the site build's input.
     "test_docs.py": "docs",
     "test_docs_site.py": "docs",
+    # The installed `jaxrod fit homeostasis_fit --quick` repeats test_inverse.py's CLI run.
+    "test_cli_fit_installed.py": "test_inverse",
 }
+# A file that repeats another's computations in a subprocess runs after it (moved there in the
+# collection order, which a group's tests keep): the subprocess finds its compiled programs.
+RUN_AFTER = {"test_cli_fit_installed.py": "test_inverse.py"}
 # A notebook that repeats a test file's simulations at reduced size runs after that file, on
 # its worker (a group's tests run in collection order, and `test_notebooks.py` comes late):
 # its kernel then finds their traced programs (`cached_jit`) and compiled programs in the
 # persistent cache instead of tracing and compiling them again. The others share nothing with
 # the tests and are spread one by one.
-NOTEBOOK_GROUPS = {"06_crypt.ipynb": "test_crypt"}
+NOTEBOOK_GROUPS = {"06_crypt.ipynb": "test_crypt", "02_post_buckling.ipynb": "docs"}
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
+    for late, anchor in RUN_AFTER.items():
+        moved = [item for item in items if item.path.name == late]
+        kept = [item for item in items if item.path.name != late]
+        last = max((i for i, item in enumerate(kept) if item.path.name == anchor), default=None)
+        if moved and last is not None:
+            items[:] = kept[: last + 1] + moved + kept[last + 1 :]
     for item in items:
         name = item.path.name
         if name == "test_notebooks.py":

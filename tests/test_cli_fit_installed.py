@@ -3,11 +3,17 @@
 The studies live in the repository's `inverse/`; the wheel ships them as `jaxrod._studies`
 (hatch force-include) and a source checkout loads `inverse/` under that name, so neither
 depends on the working directory or on `sys.path`.
+
+The wheel here is built without the native kernel (`JAXROD_BUILD_NATIVE=0`: compiling it is
+most of the build's time, and the install that runs this suite built and ships it, which
+`test_linear.py::test_native_kernel_is_built` checks); the installed run finds the kernel this
+process loaded through `$JAXROD_NATIVE_DIR`, as a user's first call finds the one it compiled.
 """
 
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -16,6 +22,7 @@ from pathlib import Path
 import pytest
 
 import jaxrod
+from jaxrod._bvp import _native as jaxrod_native
 from jaxrod._cli import fit as cli_fit
 
 ROOT = Path(__file__).resolve().parent.parent  # the repository (jaxrod may be installed)
@@ -29,7 +36,8 @@ def wheel(tmp_path_factory):
            str(out)]
     if importlib.util.find_spec("hatchling") is not None:
         cmd.insert(5, "--no-build-isolation")
-    subprocess.run(cmd, check=True, cwd=out, timeout=600)
+    env = dict(os.environ, JAXROD_BUILD_NATIVE="0")
+    subprocess.run(cmd, check=True, cwd=out, timeout=600, env=env)
     (path,) = out.glob("jaxrod-*.whl")
     return path
 
@@ -55,7 +63,12 @@ def test_installed_fit_runs_from_any_directory(wheel, tmp_path):
                     "--target", str(site), str(wheel)], check=True, timeout=300)
     work = tmp_path / "elsewhere"
     work.mkdir()
-    env = dict(os.environ, PYTHONPATH=str(site))
+    native = tmp_path / "native"
+    native.mkdir()
+    kernel = Path(jaxrod_native.__file__).parent / jaxrod_native.library_name()
+    if kernel.exists():  # else the installed run compiles it (or uses the pure-JAX solver)
+        shutil.copy(kernel, native / kernel.name)
+    env = dict(os.environ, PYTHONPATH=str(site), JAXROD_NATIVE_DIR=str(native))
     where = subprocess.run(
         [sys.executable, "-c", "import jaxrod; from jaxrod._cli.fit import _load; "
          "print(jaxrod.__file__); print(_load('recover_foundation').__file__); "

@@ -69,6 +69,12 @@ def test_requested_grid_and_status(bimodal):
             getattr(sol, name)[4], getattr(bimodal, name)[40], rtol=1e-10, atol=1e-13
         )
     np.testing.assert_allclose(sol.y1, bimodal.y1, rtol=1e-10)
+    # an unordered grid: a ValueError, or under the user's jit a runtime error (not NaN)
+    with pytest.raises(ValueError, match="non-decreasing within"):
+        solve_homeostasis(1000.0, 10.0, MU, N_STAR, N0, s=grid[::-1])
+    with pytest.raises(eqx.EquinoxRuntimeError, match="non-decreasing within"):
+        eqx.filter_jit(lambda g: solve_homeostasis(1000.0, 10.0, MU, N_STAR, N0, s=g).n)(
+            grid[::-1])
     assert float(sol.n[0]) == N0 and float(sol.v[0]) == 0.0 and float(sol.p[0]) == 0.0
     # stagnation: status 1, reported where it happened; throw=True raises, naming it
     weak = solve_homeostasis(50.0, 35.0, MU, N_STAR, N0, throw=False)

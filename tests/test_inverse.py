@@ -192,7 +192,9 @@ def test_multistart_start_model_structure(setup):
 
 
 def test_least_squares_recovers_exponential_decay():
-    """The small dense LM driver, forward and reverse Jacobians, on a known-truth problem."""
+    """The small dense LM driver, forward and reverse Jacobians, on a known-truth problem. It
+    stops once `x` is converged to rounding (a step below `xtol`), not at `max_iter` after
+    steps that only move within the rounding noise of the residuals."""
     t = jnp.linspace(0.0, 3.0, 40)
     y = 2.5 * jnp.exp(-1.3 * t) + 0.2
 
@@ -203,6 +205,13 @@ def test_least_squares_recovers_exponential_decay():
         res = jaxrod.least_squares(residuals, jnp.asarray([1.0, 0.5, 0.0]), jacobian=jac)
         np.testing.assert_allclose(np.asarray(res.x), [2.5, 1.3, 0.2], rtol=1e-9)
         assert res.successful and res.loss < 1e-24 and res.singular_values.shape == (3,)
+    # With a residual at the optimum (the loss never reaches `tol`) the step test stops it
+    # before the stall test would (four losses that do not decrease).
+    noisy = y + 1e-3 * jnp.sin(7.0 * t)
+    runs = [jaxrod.least_squares(lambda x: x[0] * jnp.exp(-x[1] * t) + x[2] - noisy,
+                                 jnp.asarray([1.0, 0.5, 0.0]), xtol=xtol) for xtol in (1e-12, 0.0)]
+    assert runs[0].iterations <= 7 < runs[1].iterations and all(r.successful for r in runs)
+    np.testing.assert_allclose(runs[0].x, runs[1].x, rtol=1e-12)
     with pytest.raises(ValueError, match="jacobian"):
         jaxrod.least_squares(residuals, jnp.zeros(3), jacobian="central")
 

@@ -99,8 +99,8 @@ _damped_step_jit = eqx.filter_jit(damped_step)
 
 
 def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: float = 1e-28,
-                  lam: float = 1e-3, max_step: float = 1.0, jacobian: str = "fwd",
-                  progress: bool = False) -> LeastSquaresResult:
+                  xtol: float = 1e-12, lam: float = 1e-3, max_step: float = 1.0,
+                  jacobian: str = "fwd", progress: bool = False) -> LeastSquaresResult:
     """Minimise `sum(fun(x)^2)` for a small parameter vector `x` by Levenberg-Marquardt
     ([`jaxrod.internal.damped_step`][]; the module notes say why not optimistix's).
 
@@ -115,8 +115,11 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
     (e.g. logs of positive parameters): the damping is Marquardt's (`diag(J^T J)`) and each
     step is capped at `max_step` in the max norm. A trial step whose residuals are not finite
     is rejected (the damping grows). Stops after `max_iter` iterations, when the loss is
-    below `tol`, when no step lowers it (damping above `1e10`), or when it stalls (relative
-    decrease below `1e-10` four times in a row).
+    below `tol`, when an accepted step is below `xtol` relative to `x` in the max norm
+    (`max|dx| <= xtol (xtol + max|x|)`, MINPACK's test: `x` is converged to rounding, and
+    further steps only move within the residuals' rounding noise), when no step lowers the loss
+    (damping above `1e10`), or when it stalls (relative decrease below `1e-10` four times in a
+    row).
     """
     if jacobian not in ("fwd", "rev"):
         raise ValueError(f"least_squares: jacobian must be 'fwd' or 'rev', got {jacobian!r}.")
@@ -141,7 +144,7 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
     if not np.isfinite(loss):
         raise RuntimeError("least_squares: the residuals at x0 are not finite.")
     history = [loss]
-    stall, it = 0, 0
+    stall, it, small = 0, 0, False
     for it in range(1, max_iter + 1):
         while True:
             dx = _damped_step_jit(r, jac, jnp.asarray(lam), jnp.asarray(float(max_step)))
@@ -153,19 +156,20 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
                 break
         if lam > 1e10:
             break
+        small = float(jnp.max(jnp.abs(dx))) <= xtol * (xtol + float(jnp.max(jnp.abs(x))))
         x = x + dx
         r, jac = lin(x, args)
         prev, loss = loss, float(jnp.sum(r**2))
         history.append(loss)
         if progress:
             print(f"  lm {it:3d}: loss {loss:.4e} lambda {lam:.2e}")
-        if loss < tol:
+        if loss < tol or small:
             break
         stall = stall + 1 if prev - loss <= 1e-10 * prev else 0
         if stall >= 4:
             break
     sv = np.linalg.svd(np.asarray(jac), compute_uv=False)
-    converged = np.isfinite(loss) and (loss < tol or stall >= 4 or lam > 1e10
+    converged = np.isfinite(loss) and (loss < tol or small or stall >= 4 or lam > 1e10
                                        or it < max_iter)
     return LeastSquaresResult(x=x, residuals=r, loss=loss, history=np.asarray(history),
                               jacobian=jac, singular_values=sv, iterations=it,

@@ -50,7 +50,6 @@ Beyond the profiles (thesis Section 4.4, (4.62)-(4.77)):
   vectorised integrator.
 """
 
-import functools
 import warnings
 
 import diffrax
@@ -60,10 +59,11 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._interpolation import hermite_cell
 from .._misc import as_float as _f, is_concrete as _is_concrete, map_batches
-from .._results import RESULTS, raise_if_failed
+from .._results import RESULTS, checks_as_nan, raise_if_failed
 from .laws import heaviside, wnt
 
 __all__ = [
@@ -332,6 +332,10 @@ def solve_homeostasis(
             g_np = np.asarray(grid)
             if not (np.all(np.diff(g_np) >= 0.0) and g_np[0] >= 0.0 and g_np[-1] <= 1.0):
                 raise ValueError("solve_homeostasis: s must be non-decreasing within [0, 1]")
+        else:  # in the caller's trace, as the parameter checks (`_solve` has no callbacks)
+            bad = jnp.any(jnp.diff(grid) < 0.0) | (grid[0] < 0.0) | (grid[-1] > 1.0)
+            grid = eqx.error_if(grid, bad,
+                                "solve_homeostasis: s must be non-decreasing within [0, 1]")
     sol = _solve(
         *params,
         grid,
@@ -390,7 +394,7 @@ def _status_of(result, bad_event, y):
     return jnp.where(ok, 0, code).astype(jnp.int32)
 
 
-@functools.partial(jax.jit, static_argnames=("s0", "rtol", "atol", "max_steps", "v_tol"))
+@cached_jit  # static: the keyword options (Python values)
 def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_tol):
     # The threshold switch H(n* - n) is piecewise constant in s: n' = k (s - p) > 0 while p < s,
     # so n crosses n* at most once (upwards, feedback on -> off). Phase 1 integrates from the
@@ -412,6 +416,12 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
         max_steps=max_steps,
         throw=False,
     )
+    with checks_as_nan():  # the host checked `s` (ordered; clipped into each phase here)
+        return _solve_phases(k, rho, mu, n_star, n0, sigma_w, ts, s0, y0, h0, g0, vt,
+                             root_finder, common)
+
+
+def _solve_phases(k, rho, mu, n_star, n0, sigma_w, ts, s0, y0, h0, g0, vt, root_finder, common):
     sol1 = diffrax.diffeqsolve(
         t0=s0,
         dt0=s0,
@@ -788,7 +798,7 @@ class HomeostasisMap(eqx.Module):
         return self.successful
 
 
-@functools.partial(jax.jit, static_argnames=("num", "s0", "rtol", "atol", "v_tol", "max_steps"))
+@cached_jit  # static: the keyword options
 def _map_batch(k, rho, mu, n_star, n0, sigma_w, *, num, s0, rtol, atol, v_tol, max_steps):
     ts = jnp.linspace(0.0, 1.0, num)
 

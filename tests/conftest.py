@@ -90,7 +90,11 @@ RUN_AFTER = {"test_cli_fit_installed.py": "test_inverse.py"}
 # its kernel then finds their traced programs (`cached_jit`) and compiled programs in the
 # persistent cache instead of tracing and compiling them again. The others share nothing with
 # the tests and are spread one by one.
-NOTEBOOK_GROUPS = {"06_crypt.ipynb": "test_crypt", "02_post_buckling.ipynb": "docs"}
+NOTEBOOK_GROUPS = {
+    "06_crypt.ipynb": "test_crypt",
+    "07_homeostasis_2d.ipynb": "test_homeostasis2d",
+    "02_post_buckling.ipynb": "docs",  # the quick gallery computes its diagrams (same sizes)
+}
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -71,3 +71,12 @@ def test_notebook_runs(path, kernel_name):
         if output.get("output_type") == "error"
     ]
     assert not errors, errors
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_enables_the_cache(path):
+    """Every notebook turns the persistent compilation cache on in its first code cell, before
+    anything compiles: a second run (and the test suite's kernels) reuses compiled programs."""
+    nb = nbformat.read(path, as_version=4)
+    first = next(cell for cell in nb.cells if cell.cell_type == "code")
+    assert "jaxrod.internal.enable_compilation_cache()" in first.source, path.name

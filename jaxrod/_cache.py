@@ -72,7 +72,7 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
 # the array shapes, and replays it in later processes without running the Python function.
 
 _PROGRAMS = "programs"
-_programs_state: dict = {"dir": None, "env": None}
+_programs_state: dict = {"dir": None, "env": {}}
 
 
 class _Leaf:
@@ -88,12 +88,15 @@ class _Leaf:
         return (_Leaf, (self.shape, self.dtype, self.weak))
 
 
-def _environment_key() -> bytes:
+def _environment_key(promotion: str | None = None) -> bytes:
     """Everything besides the arguments that the traced program depends on: jaxrod's source
     (every file of the package), the versions of JAX and the libraries jaxrod traces through,
     the backend, the devices, whether the native kernel is used, and the JAX options that change
-    tracing."""
-    if _programs_state["env"] is None:
+    tracing. `promotion`: the dtype promotion mode to key for (default: the current one)."""
+    if promotion is None:
+        promotion = str(jax.config.jax_numpy_dtype_promotion)
+    envs = _programs_state.setdefault("env", {})
+    if promotion not in envs:
         import hashlib
         import importlib.metadata as md
 
@@ -115,11 +118,10 @@ def _environment_key() -> bytes:
                 versions.append((dist, md.version(dist)))
             except md.PackageNotFoundError:
                 versions.append((dist, None))
-        config = tuple(
+        config = (("jax_numpy_dtype_promotion", promotion),) + tuple(
             (name, str(getattr(jax.config, name, None)))
             for name in (
                 "jax_enable_x64",
-                "jax_numpy_dtype_promotion",
                 "jax_default_matmul_precision",
                 "jax_enable_checks",
                 "jax_debug_nans",
@@ -134,8 +136,8 @@ def _environment_key() -> bytes:
                  native_available(), os.environ.get("JAXROD_NATIVE", ""))
             ).encode()
         )
-        _programs_state["env"] = digest.digest()
-    return _programs_state["env"]
+        envs[promotion] = digest.digest()
+    return envs[promotion]
 
 
 def _skeleton(tree, traced_ok=False):
@@ -347,28 +349,40 @@ def cached_jit(fn=None, *, store_if=None):
             material = _key_bytes((name, skeleton))
         except Exception:  # a static argument without a stable pickle: no stable key
             return False
-        key = hashlib.sha256(_environment_key() + material).hexdigest()[:40]
-        if key not in programs:
+        keys = [hashlib.sha256(_environment_key() + material).hexdigest()[:40]]
+        if str(jax.config.jax_numpy_dtype_promotion) != "strict":
+            # A program traced under strict promotion is also the one standard promotion
+            # traces (strict only refuses implicit promotions; where it traces, the operations
+            # are the same), so a test suite's programs serve notebooks and scripts. Never the
+            # other way round: strict tracing must still check the code.
+            keys.append(hashlib.sha256(_environment_key("strict") + material).hexdigest()[:40])
+        if keys[0] not in programs:
             folder = _programs_state["dir"]
-            programs[key] = _load_or_export(folder, key, jitted, skeleton, leaves, pickle, tempfile)
-        return programs[key]
+            programs[keys[0]] = _load_or_export(folder, keys, jitted, skeleton, leaves, pickle,
+                                                tempfile)
+        return programs[keys[0]]
 
     seen: dict = {}
     wrapper.jitted = jitted
     return wrapper
 
 
-def _load_or_export(folder, key, jitted, skeleton, leaves, pickle, tempfile):
+def _load_or_export(folder, keys, jitted, skeleton, leaves, pickle, tempfile):
+    """The program stored under the first of `keys` found, or a new one traced and stored under
+    `keys[0]` (`False`: not exportable)."""
     from jax import export
 
-    path = os.path.join(folder, key + ".jaxprog")
-    if os.path.exists(path):
-        try:
-            with open(path, "rb") as f:
-                blob, out_skeleton = pickle.load(f)
-            return _Program(export.deserialize(bytearray(blob)), out_skeleton, jitted.__name__)
-        except Exception:  # unreadable or stale: trace again and overwrite
-            pass
+    for key in keys:
+        path = os.path.join(folder, key + ".jaxprog")
+        if os.path.exists(path):
+            try:
+                with open(path, "rb") as f:
+                    blob, out_skeleton = pickle.load(f)
+                return _Program(export.deserialize(bytearray(blob)), out_skeleton,
+                                jitted.__name__)
+            except Exception:  # unreadable or stale: trace again and overwrite
+                pass
+    path = os.path.join(folder, keys[0] + ".jaxprog")
     try:
         exported, out_skeleton = _export(jitted, skeleton, leaves)
         data = pickle.dumps((bytes(exported.serialize()), out_skeleton), protocol=4)

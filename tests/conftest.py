@@ -85,15 +85,19 @@ XDIST_GROUPS = {
 # A file that repeats another's computations in a subprocess runs after it (moved there in the
 # collection order, which a group's tests keep): the subprocess finds its compiled programs.
 RUN_AFTER = {"test_cli_fit_installed.py": "test_inverse.py"}
-# A notebook that repeats a test file's simulations at reduced size runs after that file, on
-# its worker (a group's tests run in collection order, and `test_notebooks.py` comes late):
-# its kernel then finds their traced programs (`cached_jit`) and compiled programs in the
-# persistent cache instead of tracing and compiling them again. The others share nothing with
-# the tests and are spread one by one.
+# A notebook that repeats a test file's computations at reduced size (the same structures and
+# shapes) runs after that file, on its worker (a group's tests run in collection order, and
+# `test_notebooks.py` comes after these files): its kernel then finds their traced programs
+# (`cached_jit`; those stored under the tests' strict promotion serve the kernel's standard
+# promotion) and compiled programs in the persistent cache instead of tracing and compiling
+# them again. Notebook 03 shares nothing (its models are its own classes) and goes anywhere.
 NOTEBOOK_GROUPS = {
-    "06_crypt.ipynb": "test_crypt",
-    "07_homeostasis_2d.ipynb": "test_homeostasis2d",
+    "01_linear_stability.ipynb": "chapter2",  # the canonical rod of helpers.py
     "02_post_buckling.ipynb": "docs",  # the quick gallery computes its diagrams (same sizes)
+    "04_growth_homeostasis.ipynb": "chapter4",  # test_grow1d's simulation, the homeostasis grid
+    "05_inverse.ipynb": "test_inverse",  # the mesh and fit of test_inverse.py
+    "06_crypt.ipynb": "test_crypt",  # the contact runs of test_crypt.py's fixture
+    "07_homeostasis_2d.ipynb": "test_homeostasis2d",  # its 21-point grid
 }
 
 

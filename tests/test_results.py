@@ -260,6 +260,16 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
         np.testing.assert_allclose(cached_jit(qr_solve)(a, b), ref, rtol=1e-12)
         assert len(os.listdir(folder)) == 4
         np.testing.assert_allclose(cached_jit(qr_solve)(a, b), ref, rtol=1e-12)  # replayed
+        # Standard promotion (notebooks, scripts) replays a program stored under strict
+        # promotion (the tests' mode, which only refuses implicit promotions); strict never
+        # replays one traced under standard promotion.
+        with jax.numpy_dtype_promotion("standard"):
+            again = cached_jit(scale)(x, 2.0)
+            assert np.array_equal(again[0], out[0]) and len(os.listdir(folder)) == 4
+            cached_jit(scale)(x, 7.0)
+            assert len(os.listdir(folder)) == 5
+        assert np.array_equal(cached_jit(scale)(x, 7.0)[0], x * 7.0)
+        assert len(os.listdir(folder)) == 6
     finally:
         _programs_state.clear()
         _programs_state.update(saved)

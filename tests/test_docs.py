@@ -76,6 +76,8 @@ def quick_gallery(tmp_path_factory):
                 env={**os.environ, "MPLBACKEND": "Agg"},
             )
             assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+            # the gallery is documentation: it uses no deprecated jaxrod name
+            assert "is deprecated; use" not in proc.stderr, proc.stderr[-4000:]
     return out
 
 

@@ -134,7 +134,7 @@ net_axial_stress = eqx.filter_jit(jaxrod.net_axial_stress)
 
 def solve_at(rod, guess):
     sol = jaxrod.solve_bvp(rod, SOLVER, guess, throw=False)
-    return sol if bool(sol.converged) else None
+    return sol if bool(sol.successful) else None
 
 
 @functools.cache
@@ -238,7 +238,7 @@ def fig_2_3():
     fig, ax = plt.subplots(figsize=(7, 5))
     jaxrod.plot_pitchfork_phase_diagram(phase, ax, infinite_transition=k_inf)
     ax.set_title(r"Fig. 2.3: pitchfork type (sign of $\gamma_2 = -K_1/K_2$)")
-    ok = np.asarray(phase.converged)
+    ok = np.asarray(phase.successful)
     return Outcome(
         REPRODUCED,
         f"The super/subcritical boundary oscillates in L0 and tends to the infinite-rod value "

@@ -62,7 +62,7 @@ def run(n_scipy: int = 100) -> dict:
     print(
         f"homeostasis_map 50x50 on {jax.devices()[0].platform} x{len(jax.devices())}: "
         f"{jax_s:.2f} s warm (median of 3; first call incl. compile {first:.1f} s), "
-        f"{int(m.success.sum())} of 2500 points homeostatic"
+        f"{int(m.successful.sum())} of 2500 points homeostatic"
     )
     kk, rr = np.meshgrid(np.asarray(ks), np.asarray(rhos), indexing="ij")
     idx = np.linspace(0, kk.size - 1, n_scipy).round().astype(int)
@@ -71,7 +71,7 @@ def run(n_scipy: int = 100) -> dict:
     diffs = []
     for i in idx:
         ok, y1, _ = _scipy_point(float(kk.flat[i]), float(rr.flat[i]), ts)
-        if ok and bool(m.success.ravel()[i]):
+        if ok and bool(m.successful.ravel()[i]):
             diffs.append(abs(y1[0] - float(m.n1.ravel()[i])))
     scipy_sub = time.perf_counter() - t
     scipy_s = scipy_sub / len(idx) * kk.size

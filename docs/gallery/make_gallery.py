@@ -1345,7 +1345,7 @@ def homeostasis_map():
 @entry("4.13", "Phase space of homeostatic growth profiles", "04_growth_homeostasis §4")
 def fig_4_13():
     hmap = homeostasis_map()
-    ok = np.asarray(hmap.success)
+    ok = np.asarray(hmap.successful)
     agree = np.asarray(hmap.local_min_at_base == hmap.predicted)[ok]
     return Outcome(REPRODUCED, f"The numerical classification follows the analytic boundary "
                    f"(4.61) at {int(agree.sum())} of {agree.size} points with a solution.",
@@ -1384,7 +1384,7 @@ def fig_4_17():
     for k in (10.0, 1000.0):
         sol = jaxrod.solve_homeostasis(k, 1.0, MU_H, NSTAR_H, N0_H, SIGMA_W)
         kc = float(jaxrod.bimodality_threshold(MU_H, NSTAR_H, N0_H, 1.0, SIGMA_W))
-        numbers[f"k = {k:g}"] = {"success": bool(sol.success), "bimodal": bool(
+        numbers[f"k = {k:g}"] = {"success": bool(sol.successful), "bimodal": bool(
             jaxrod.is_bimodal(sol)), "k_c(rho = 1)": round(kc, 2),
             "s at max g": round(float(sol.s[jnp.argmax(sol.g)]), 4)}
         if k == 1000.0:

@@ -395,6 +395,7 @@ def _status_of(result, bad_event, y):
 
 
 @cached_jit  # static: the keyword options (Python values)
+@checks_as_nan()  # diffrax's own `saveat` checks: the caller checked `s` (clipped per phase here)
 def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_tol):
     # The threshold switch H(n* - n) is piecewise constant in s: n' = k (s - p) > 0 while p < s,
     # so n crosses n* at most once (upwards, feedback on -> off). Phase 1 integrates from the
@@ -416,12 +417,6 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
         max_steps=max_steps,
         throw=False,
     )
-    with checks_as_nan():  # the host checked `s` (ordered; clipped into each phase here)
-        return _solve_phases(k, rho, mu, n_star, n0, sigma_w, ts, s0, y0, h0, g0, vt,
-                             root_finder, common)
-
-
-def _solve_phases(k, rho, mu, n_star, n0, sigma_w, ts, s0, y0, h0, g0, vt, root_finder, common):
     sol1 = diffrax.diffeqsolve(
         t0=s0,
         dt0=s0,

@@ -214,6 +214,8 @@ def test_least_squares_recovers_exponential_decay():
     np.testing.assert_allclose(runs[0].x, runs[1].x, rtol=1e-12)
     with pytest.raises(ValueError, match="jacobian"):
         jaxrod.least_squares(residuals, jnp.zeros(3), jacobian="central")
+    with pytest.raises(ValueError, match="xtol"):
+        jaxrod.least_squares(residuals, jnp.zeros(3), xtol=-1.0)
 
 
 def test_cli_fit_quick_json(tmp_path, capsys):

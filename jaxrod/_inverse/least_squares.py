@@ -123,6 +123,9 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
     """
     if jacobian not in ("fwd", "rev"):
         raise ValueError(f"least_squares: jacobian must be 'fwd' or 'rev', got {jacobian!r}.")
+    if not (np.isfinite(xtol) and xtol >= 0):
+        raise ValueError(f"least_squares: xtol must be a finite number >= 0 (0: no step test), "
+                         f"got {xtol!r}.")
     x = jnp.asarray(x0, jnp.float64)
     if x.ndim != 1:
         raise ValueError(f"least_squares: x0 must be a 1-D array, got shape {x.shape}.")

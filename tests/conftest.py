@@ -14,7 +14,7 @@ it:
   already in `XLA_FLAGS` come later and so take precedence.
 - JAX's persistent compilation cache ([`jaxrod.internal.enable_compilation_cache`][]) in
   `$JAXROD_CACHE_DIR`, default `.pytest_cache/jax` under the repository: the two xdist workers
-  and the notebook kernels (which inherit the variable, see `test_notebooks.py`) reuse each
+  and the notebook kernel and CLI subprocesses (which inherit the variable) reuse each
   other's programs, and a second run reuses the first's. `JAXROD_CACHE_DIR=off` disables it.
 - One BLAS thread per worker (`OPENBLAS_NUM_THREADS=1` unless set): with two xdist workers on
   two cores, OpenBLAS's own threads oversubscribe the machine and a small dense `eigvals` (the
@@ -57,8 +57,8 @@ enable_compilation_cache()  # $JAXROD_CACHE_DIR (set above unless the caller cho
 
 # Files that share compiled programs (the same rod structures and meshes) run on one worker
 # under `--dist loadgroup`. Every other file is a group of its own (as `--dist loadfile`: its
-# module fixtures are computed once), except the notebooks, which share nothing in-process and
-# are spread one by one (their kernels share the persistent cache instead).
+# module fixtures are computed once); each notebook joins the group whose programs it repeats
+# (`NOTEBOOK_GROUPS`).
 XDIST_GROUPS = {
     # Chapter 2: the canonical rod of helpers.py on its mesh, the session fixtures below.
     "test_bifurcation.py": "chapter2",
@@ -76,9 +76,11 @@ XDIST_GROUPS = {
     "test_grow1d.py": "chapter4",
     "test_growth1d_homeostasis.py": "chapter4",
     "test_homeostasis.py": "chapter4",
-    # The documentation: the quick gallery of test_docs.py is the site build's input.
-    "test_docs.py": "docs",
-    "test_docs_site.py": "docs",
+    # Self-contact and the documentation: the quick gallery of test_docs.py (run in-process,
+    # the site build's input) computes Figs. 3.18-3.21 with test_crypt.py's simulation.
+    "test_crypt.py": "contact_docs",
+    "test_docs.py": "contact_docs",
+    "test_docs_site.py": "contact_docs",
     # The installed `jaxrod fit homeostasis_fit --quick` repeats test_inverse.py's CLI run.
     "test_cli_fit_installed.py": "test_inverse",
 }
@@ -87,16 +89,15 @@ XDIST_GROUPS = {
 RUN_AFTER = {"test_cli_fit_installed.py": "test_inverse.py"}
 # A notebook that repeats a test file's computations at reduced size (the same structures and
 # shapes) runs after that file, on its worker (a group's tests run in collection order, and
-# `test_notebooks.py` comes after these files): its kernel then finds their traced programs
-# (`cached_jit`; those stored under the tests' strict promotion serve the kernel's standard
-# promotion) and compiled programs in the persistent cache instead of tracing and compiling
-# them again. Notebook 03 shares nothing (its models are its own classes) and goes anywhere.
+# `test_notebooks.py` comes after these files): run in that worker (`test_notebooks.py`), it
+# finds their traced and compiled programs in memory instead of tracing and compiling them
+# again. Notebook 03 shares nothing (its models are its own classes) and goes anywhere.
 NOTEBOOK_GROUPS = {
     "01_linear_stability.ipynb": "chapter2",  # the canonical rod of helpers.py
-    "02_post_buckling.ipynb": "docs",  # the quick gallery computes its diagrams (same sizes)
+    "02_post_buckling.ipynb": "contact_docs",  # the quick gallery's diagrams (same sizes)
     "04_growth_homeostasis.ipynb": "chapter4",  # test_grow1d's simulation, the homeostasis grid
     "05_inverse.ipynb": "test_inverse",  # the mesh and fit of test_inverse.py
-    "06_crypt.ipynb": "test_crypt",  # the contact runs of test_crypt.py's fixture
+    "06_crypt.ipynb": "contact_docs",  # test_crypt.py's contact runs, the gallery's crypt
     "07_homeostasis_2d.ipynb": "test_homeostasis2d",  # its 21-point grid
 }
 

@@ -19,8 +19,8 @@ import fcntl
 import importlib.util
 import json
 import os
-import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import jax
@@ -33,8 +33,6 @@ import jaxrod.internal
 
 ROOT = Path(__file__).resolve().parent.parent
 GALLERY_SCRIPT = ROOT / "docs" / "gallery" / "make_gallery.py"
-# seconds; the quick gallery takes about 2-4 minutes on 2 free cores
-GALLERY_TIMEOUT = float(os.environ.get("JAXROD_DOCS_GALLERY_TIMEOUT", 900))
 
 
 def load(path, name):
@@ -59,7 +57,12 @@ def gallery_module():
 @pytest.fixture(scope="session")
 def quick_gallery(tmp_path_factory):
     """`make_gallery.py --quick` output directory, generated once per session (or an existing
-    one named by `$JAXROD_DOCS_QUICK_GALLERY`, to iterate on the site tests)."""
+    one named by `$JAXROD_DOCS_QUICK_GALLERY`, to iterate on the site tests).
+
+    The script runs in this process (its `main`, as `python make_gallery.py --quick` would),
+    after `test_crypt.py` on the same worker (one xdist group, `conftest.py`): its self-contact
+    figures are that file's compiled simulation, found in memory. It runs under the tests'
+    strict dtype promotion, and it is documentation: it may use no deprecated jaxrod name."""
     if os.environ.get("JAXROD_DOCS_QUICK_GALLERY"):
         return Path(os.environ["JAXROD_DOCS_QUICK_GALLERY"])
     shared = tmp_path_factory.getbasetemp()
@@ -70,14 +73,12 @@ def quick_gallery(tmp_path_factory):
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = out / "gallery.json"
         if not (done.is_file() and not json.loads(done.read_text()).get("partial")):
-            proc = subprocess.run(
-                [sys.executable, str(GALLERY_SCRIPT), "--quick", "--out", str(out)],
-                cwd=ROOT, capture_output=True, text=True, timeout=GALLERY_TIMEOUT,
-                env={**os.environ, "MPLBACKEND": "Agg"},
-            )
-            assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
-            # the gallery is documentation: it uses no deprecated jaxrod name
-            assert "is deprecated; use" not in proc.stderr, proc.stderr[-4000:]
+            gallery = load(GALLERY_SCRIPT, "jaxrod_docs_gallery_quick")
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                gallery.main(["--quick", "--out", str(out)])
+            deprecated = [str(w.message) for w in caught if "is deprecated; use" in str(w.message)]
+            assert not deprecated, deprecated
     return out
 
 
@@ -94,10 +95,6 @@ def test_quick_gallery(quick_gallery):
                                "not reproduced"), r
         assert r["reason"]
         assert "computation failed" not in r["reason"], (fig, r["reason"])
-        if fig in ("3.18", "3.19", "3.20", "3.21"):
-            assert r["status"] == "not reproduced"
-            assert r["reason"] == "self-contact not yet implemented"
-            continue
         assert r["image"] and (quick_gallery / r["image"]).stat().st_size > 1000, fig
     page = (quick_gallery / "index.md").read_text()
     assert page.count("**Status:**") == len(EXPECTED)
@@ -114,6 +111,22 @@ def test_quick_gallery(quick_gallery):
         assert lib["depth(2)"] >= lib["depth(1)"] and lib["peak(2)"] <= lib["peak(1)"]
     author = n38["author's sign, $\\nu$ = 0.5"]
     assert author["depth(2)"] < author["depth(1)"] and author["peak(2)"] > author["peak(1)"]
+    # Self-contact (Figs. 3.18-3.21, test_crypt.py's mesh): contact alone bulges widest, q = 10
+    # least; constant area changes nothing before contact; q hastens contact; the Wnt crypt
+    # reaches t = 5.25 without contact (not reproduced).
+    n318 = records["3.18"]["numbers"]
+    widths = [n318[m]["W_a"] for m in ("contact alone", "constant area", "repulsion q = 1",
+                                       "repulsion q = 10")]
+    assert widths == sorted(widths, reverse=True) and widths[0] > widths[-1] + 0.3
+    assert n318["contact alone"]["t_contact"] == n318["constant area"]["t_contact"]
+    n319 = records["3.19"]["numbers"]
+    assert n319["contact alone"]["t_region"] is None
+    assert n319["repulsion q = 10"]["t_region"] == pytest.approx(4.326, abs=0.01)
+    t320 = [records["3.20"]["numbers"][f"q {q}"] for q in (0, 1, 10)]
+    assert t320 == sorted(t320, reverse=True) and t320[2] == pytest.approx(2.634, abs=0.005)
+    assert records["3.21"]["status"] == "not reproduced"
+    n321 = records["3.21"]["numbers"]
+    assert n321["t_contact"] is None and 2.0 < n321["D_a / W_a"] < 2.6
     # Fig. 3.15: sigma_b = 0.24 does not give a larger N than 0.08 at b = 0.5.
     n315 = records["3.15"]["numbers"]
     assert n315["sigma_b 0.24"]["b 0.5"]["N"] <= n315["sigma_b 0.08"]["b 0.5"]["N"]

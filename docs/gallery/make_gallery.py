@@ -76,7 +76,7 @@ class Entry:
     figure: str  # "2.1"
     title: str
     notebook: str | None  # the notebook section that computes it interactively
-    func: object  # () -> Outcome (None for figures not implemented)
+    func: object  # () -> Outcome
 
 
 ENTRIES: list[Entry] = []
@@ -868,8 +868,8 @@ def fig_3_9():
     return Outcome(
         DIFFERENCE,
         "A larger nu lowers both net stresses, as in the thesis. The thesis's rise of n3 for "
-        "nu = 0.01 after growth (self-contact) is absent: this rod never reaches self-contact "
-        "(and self-contact is not implemented).",
+        "nu = 0.01 after growth (self-contact) is absent: this rod (k = 868) never touches "
+        "itself (self-contact: Figs. 3.18-3.21).",
         {"k": K3, "beta": 0.5, "nu": nus()}, numbers, fig)
 
 
@@ -1100,11 +1100,172 @@ def fig_3_17():
                    {"k": K3, "rho": 10.0, "sigma_W": 0.16, "t1": 3.0}, numbers, fig)
 
 
-for _fig, _title in (("3.18", "Morphologies for different self-contact mechanisms"),
-                     ("3.19", "Time to self-contact along a region"),
-                     ("3.20", "Horizontal spatial repulsion and the time to self-contact"),
-                     ("3.21", "A simulation of crypt morphogenesis with self-contact")):
-    ENTRIES.append(Entry(_fig, _title, None, None))
+# Self-contact and spatial competition (Sections 3.4.7-3.4.8, Appendix B), as
+# notebooks/06_crypt.ipynb computes them: k = 50, rho = 10, the half domain with `crypt_n()`
+# intervals per block, a gap 2 x0 = 0.04. The quick sizes are tests/test_crypt.py's (8
+# intervals per block, 7 save times): the mechanisms are one compiled simulation, which the test
+# session has compiled already.
+
+
+def crypt_n():
+    return size(8, 16)
+
+
+def crypt_rod(contact="point", q=0.0, growth=None, sloughing=None, grading=0.0):
+    growth = jaxrod.UniformGrowth(a(1.0)) if growth is None else growth
+    return jaxrod.GrowingRod2D(jaxrod.RemodellingFoundation(a(10.0), a(50.0)), growth,
+                               num_intervals=crypt_n(), contact=contact, repulsion=a(q),
+                               gap=a(0.02), sloughing=sloughing, grading=grading)
+
+
+def crypt_run(t1, model, **kw):
+    rtol = size(1e-5, 1e-6)
+    saves = jnp.linspace(0.25, t1, size(7, 11))
+    return jaxrod.grow(model, a(t1), saves, rtol=a(rtol), atol=a(rtol / 100), throw=False, **kw)
+
+
+def crypt_shape(model, res, i, num=401):
+    sol = jax.tree_util.tree_map(lambda x: x[i], res.evolution.mechanics)
+    state = jax.tree_util.tree_map(lambda x: x[i], res.states)
+    z = np.asarray(model.shape(state, sol).evaluate(jnp.linspace(0.0, 1.0, num)))
+    return z[:, 0], z[:, 1]
+
+
+def last_valid(res):
+    return int(np.flatnonzero(np.asarray(res.valid))[-1])
+
+
+def finite_or_none(x):
+    x = float(x)
+    return round(x, 4) if np.isfinite(x) else None
+
+
+MECHANISMS = {  # name: (contact, q, line style)
+    "contact alone": ("point", 0.0, dict(color="green", ls=":")),
+    "constant area": ("area", 0.0, dict(color="orange", ls="--")),
+    "repulsion q = 1": ("point", 1.0, dict(color="brown", ls="-.")),
+    "repulsion q = 10": ("point", 10.0, dict(color="brown", ls="-")),
+}
+
+
+@functools.cache
+def crypt_mechanisms():
+    t1 = 5.0
+    runs = {}
+    for name, (contact, q, _) in MECHANISMS.items():
+        model = crypt_rod(contact, q)
+        runs[name] = (model, crypt_run(t1, model))
+    return t1, runs
+
+
+@entry("3.18", "Morphologies for different self-contact mechanisms", "06_crypt §1")
+def fig_3_18():
+    t1, runs = crypt_mechanisms()
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    numbers = {}
+    for name, (model, res) in runs.items():
+        i = last_valid(res)
+        ax.plot(*crypt_shape(model, res, i), label=name, **MECHANISMS[name][2])
+        m = res.measures
+        numbers[name] = {"t": round(float(res.ts[i]), 4), "D_a": round(float(m.depth[i]), 4),
+                         "W_a": round(float(m.width[i]), 4),
+                         "A_a": round(float(m.aspect[i]), 4),
+                         "t_contact": finite_or_none(res.t_contact)}
+    ax.axvline(0.5, color="0.8", lw=0.5)
+    ax.set_aspect("equal")
+    ax.set(xlabel="x", ylabel="y")
+    ax.legend(fontsize=7)
+    ax.set_title(f"Fig. 3.18: the four mechanisms at t = {t1:g}", fontsize=10)
+    fig.tight_layout()
+    return Outcome(
+        REPRODUCED,
+        "Contact alone gives the widest invagination (the bulb below the contact point grows "
+        "sideways); constant enclosed area (3.33) and the repulsion (3.32) give narrower shapes, "
+        "q = 10 the narrowest (the smallest aspect ratio A_a = W_a / D_a), as in the thesis. "
+        "Constant area changes nothing before contact.",
+        {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "intervals per block": crypt_n()},
+        numbers, fig)
+
+
+@entry("3.19", "Time to self-contact along a region", "06_crypt §2")
+def fig_3_19():
+    t1, runs = crypt_mechanisms()
+    names = list(runs)
+    numbers = {n: {"t_contact": finite_or_none(runs[n][1].t_contact),
+                   "t_region": finite_or_none(runs[n][1].t_region_contact)} for n in names}
+    delays = [float(runs[n][1].t_region_contact - runs[n][1].t_contact) for n in names]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(range(len(names)), np.nan_to_num(delays, nan=0.0),
+           color=[MECHANISMS[n][2]["color"] for n in names])
+    ax.set_xticks(range(len(names)), names, fontsize=8)
+    ax.set_ylabel("t_region - t_contact")
+    ax.set_title(f"Fig. 3.19: point contact to region contact (runs to t = {t1:g})",
+                 fontsize=10)
+    fig.tight_layout()
+    return Outcome(
+        DIFFERENCE,
+        "The switch to region contact is located where the moment at the contact point "
+        "vanishes, m(S_c) = 0. The thesis finds contact alone slowest to reach region contact; "
+        "in our runs it has not reached region contact by the end of the run at all (a bar of "
+        "zero height: no region contact), which agrees in tendency; with q = 10 point contact "
+        "comes at t = 2.634 and region contact at t = 4.326 (8 intervals per block).",
+        {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "intervals per block": crypt_n()},
+        numbers, fig)
+
+
+@entry("3.20", "Horizontal spatial repulsion and the time to self-contact", "06_crypt §3")
+def fig_3_20():
+    t1 = 5.0
+    qs = size((0.0, 1.0, 10.0), (0.0, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0))
+    t_first = [float(crypt_run(t1, crypt_rod("point", q), max_phase=0).t_contact) for q in qs]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(qs, t_first, "o-")
+    ax.set_xscale("symlog", linthresh=0.5)
+    ax.set(xlabel="q", ylabel="time to first contact")
+    ax.set_title("Fig. 3.20", fontsize=10)
+    fig.tight_layout()
+    return Outcome(
+        REPRODUCED,
+        "The time to first contact falls as the repulsion q grows, as in the thesis (a run "
+        "that ends before touching shows no point: with q = 0 contact comes at t = 4.41). "
+        "Only the free phase is computed (max_phase = 0: the run stops at the located contact).",
+        {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "q": list(qs)},
+        {f"q {q:g}": finite_or_none(t) for q, t in zip(qs, t_first)}, fig)
+
+
+@entry("3.21", "A simulation of crypt morphogenesis with self-contact", "06_crypt §4")
+def fig_3_21():
+    t1 = 5.25
+    # Age-dependent sloughing at rate 0 is no sloughing; it makes the structure notebook 06's.
+    model = crypt_rod("point", 10.0, growth=jaxrod.WntSignalGrowth(a(0.16), "eulerian"),
+                      sloughing=jaxrod.AgeSloughing(a(2.0), a(0.0)), grading=6.0)
+    res = crypt_run(t1, model)
+    valid = np.flatnonzero(np.asarray(res.valid))
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for j, i in enumerate(valid):
+        x, y = crypt_shape(model, res, i)
+        for xx in (x, -x, 2.0 - x):
+            ax.plot(xx, y, color=plt.get_cmap("copper")(j / max(len(valid) - 1, 1)), lw=1)
+    ax.set_aspect("equal")
+    ax.set(xlabel="x", ylabel="y", xlim=(-0.6, 1.6))
+    i = valid[-1]
+    m = res.measures
+    ratio = float(m.depth[i] / m.width[i])
+    ax.set_title(f"Fig. 3.21: Wnt growth, q = 10, t = {float(res.ts[i]):.2f}: "
+                 f"D_a / W_a = {ratio:.2f}", fontsize=10)
+    fig.tight_layout()
+    return Outcome(
+        NOT_REPRODUCED,
+        "The thesis's crypt touches itself along a region before t = 5.25. With the repulsion "
+        "(3.32) per reference length the run reaches t = 5.25 without contact: the neck stays "
+        "at x = 0.353 (contact needs 1/2 - x0 = 0.48), D_a / W_a = 2.33 (3.15 per current "
+        "length), converged in the mesh to 0.05 %. Notebook 06 lists the readings we examined.",
+        {"k": 50.0, "rho": 10.0, "q": 10.0, "sigma_W": 0.16, "x0": 0.02, "grading": 6.0,
+         "t1": t1, "intervals per block": crypt_n()},
+        {"t": round(float(res.ts[i]), 4), "D_a": round(float(m.depth[i]), 4),
+         "W_a": round(float(m.width[i]), 4), "D_a / W_a": round(ratio, 4),
+         "t_contact": finite_or_none(res.t_contact),
+         "phase": int(np.asarray(res.contact.phase)[i])}, fig)
 
 
 @entry("3.22", "Age-dependent sloughing", "03_morphogenesis §8")
@@ -1199,7 +1360,7 @@ def profiles_figure(law_kind, mu, title):
     law, sim = law_of(law_kind, mu), rigid_sim(law_kind, mu)
     s0 = jnp.linspace(0.0, 1.0, 401)
     w0 = jaxrod.wnt(s0, SIGMA_W)
-    ts = jnp.arange(1, 201) * 0.05
+    ts = jnp.arange(1, 201, dtype=jnp.float64) * 0.05
     g = jaxrod.incremental_growth(law, ts[:, None], w0[None, :])
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     for gi, c in zip(g[::4], plt.cm.coolwarm_r(np.linspace(0, 1, len(g[::4])))):
@@ -1466,26 +1627,21 @@ def run_entries(entries, out):
     for e in entries:
         slug = "fig_" + e.figure.replace(".", "_")
         start = time.perf_counter()
-        if e.func is None:
-            rec = {"figure": e.figure, "title": e.title, "status": NOT_REPRODUCED,
-                   "reason": "self-contact not yet implemented", "params": {}, "numbers": {},
-                   "image": None, "seconds": 0.0, "function": None}
-        else:
-            try:
-                o = e.func()
-            except Exception as err:  # keep going: one failure must not lose the others
-                o = Outcome(NOT_REPRODUCED, f"the computation failed: {type(err).__name__}: "
-                            f"{str(err)[:300]}", {})
-            assert o.status in STATUSES, o.status
-            image = None
-            if o.fig is not None:
-                image = f"{slug}.png"
-                o.fig.savefig(out / image, dpi=size(60, 110), bbox_inches="tight")
-                plt.close(o.fig)
-            rec = {"figure": e.figure, "title": e.title, "status": o.status, "reason": o.reason,
-                   "params": jsonable(o.params), "numbers": jsonable(o.numbers), "image": image,
-                   "seconds": round(time.perf_counter() - start, 1), "function": e.func.__name__,
-                   "notebook": e.notebook}
+        try:
+            o = e.func()
+        except Exception as err:  # keep going: one failure must not lose the others
+            o = Outcome(NOT_REPRODUCED, f"the computation failed: {type(err).__name__}: "
+                        f"{str(err)[:300]}", {})
+        assert o.status in STATUSES, o.status
+        image = None
+        if o.fig is not None:
+            image = f"{slug}.png"
+            o.fig.savefig(out / image, dpi=size(60, 110), bbox_inches="tight")
+            plt.close(o.fig)
+        rec = {"figure": e.figure, "title": e.title, "status": o.status, "reason": o.reason,
+               "params": jsonable(o.params), "numbers": jsonable(o.numbers), "image": image,
+               "seconds": round(time.perf_counter() - start, 1), "function": e.func.__name__,
+               "notebook": e.notebook}
         print(f"[gallery] Fig. {e.figure}: {rec['status']} ({rec['seconds']} s)", flush=True)
         records.append(rec)
         # Keep what is computed: a long run that is stopped still leaves its records.
@@ -1526,7 +1682,7 @@ def write_page(records, discrepancies, out, quick, seconds):
         lines.append(f"| [{r['figure']}](#{anchor}) | {STATUS_BADGE[r['status']]} | "
                      f"{md(first_sentence(r['reason'])).replace('|', '/')} |")
     lines += ["", "## Discrepancies with the thesis", ""] + discrepancies + [""]
-    source = {e.figure: e.func for e in ENTRIES if e.func is not None}
+    source = {e.figure: e.func for e in ENTRIES}
     for r in records:
         anchor = "fig-" + r["figure"].replace(".", "-")
         lines += [f"## Fig. {r['figure']}: {md(r['title'])} {{#{anchor}}}", ""]

@@ -12,7 +12,9 @@ import pytest
 
 from jaxrod import (
     RESULTS,
+    bimodality_condition,
     bimodality_threshold_2d,
+    homeostasis2d_map,
     homeostasis2d_series,
     slough_rate,
     solve_homeostasis,
@@ -31,6 +33,45 @@ def solve(**kw):
     kw.setdefault("rho", 35.0)
     kw.setdefault("s", GRID)
     return solve_homeostasis_2d(mu=MU, n_star=N_STAR, n0=kw.pop("n0", N0), **kw)
+
+
+def test_map_is_the_pointwise_solve_and_classifies_it():
+    """`homeostasis2d_map` over a 2 x 2 (k, rho) grid at kappa = 2 (notebook 07's reduced map,
+    which runs after this file and reuses its compiled program) gives, at every point, the
+    single solve with the same options (continued from the straight state in four steps of
+    kappa), and classifies each growth profile by its own definitions."""
+    ks, rhos = np.array([100.0, 1000.0]), np.array([5.0, 50.0])
+    m = homeostasis2d_map(ks, rhos, kappa=2.0, num=21)
+    assert m.g.shape == (2, 2, 21) and m.s.shape == (21,)
+    ok = np.asarray(m.successful)
+    assert ok.sum() == 3  # (k, rho) = (1000, 5) does not converge at kappa = 2
+    for i, k in enumerate(ks):
+        for j, rho in enumerate(rhos):
+            one = solve_homeostasis_2d(k, rho, MU, N_STAR, N0, kappa=2.0, num=21,
+                                       homotopy_steps=4, rtol=1e-9, atol=1e-11, throw=False)
+            assert bool(one.successful) == ok[i, j]
+            if not ok[i, j]:  # reported as failed, never a number
+                assert np.all(np.isnan(np.asarray(m.g[i, j])))
+                assert np.isnan(float(m.base_curvature[i, j]))
+                assert not (m.bimodal[i, j] or m.local_min_at_base[i, j])
+                continue
+            for name in ("depth", "base_curvature", "slough_rate"):
+                np.testing.assert_allclose(getattr(m, name)[i, j], getattr(one, name),
+                                           rtol=1e-9, atol=1e-12, err_msg=name)
+            np.testing.assert_allclose(m.g[i, j], one.g, rtol=1e-9, atol=1e-12)
+    g = np.asarray(m.g)[ok]
+    gmax = g.max(axis=-1)
+    np.testing.assert_array_equal(np.asarray(m.bimodal)[ok],
+                                  g[:, 0] < gmax - 1e-10 * np.abs(gmax))
+    np.testing.assert_array_equal(np.asarray(m.local_min_at_base)[ok], g[:, 1] > g[:, 0])
+    np.testing.assert_array_equal(np.asarray(m.s_gmax)[ok], np.asarray(m.s)[g.argmax(axis=-1)])
+    kk, rr = np.meshgrid(ks, rhos, indexing="ij")
+    kc2 = np.asarray(bimodality_threshold_2d(MU, N_STAR, N0, rr, m.base_curvature))
+    np.testing.assert_array_equal(np.asarray(m.predicted_2d)[ok], (kk > kc2)[ok])
+    np.testing.assert_array_equal(m.predicted_1d, bimodality_condition(kk, rr, MU, N_STAR, N0))
+    # both profile types occur on this grid (the classification is not vacuous)
+    bimodal = np.asarray(m.bimodal)[ok]
+    assert np.any(bimodal) and not np.all(bimodal)
 
 
 @pytest.fixture(scope="module")

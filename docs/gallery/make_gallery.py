@@ -1135,6 +1135,11 @@ def last_valid(res):
     return int(np.flatnonzero(np.asarray(res.valid))[-1])
 
 
+def crypt_params(t1, **extra):
+    return {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "intervals per block": crypt_n(),
+            **extra}
+
+
 def finite_or_none(x):
     x = float(x)
     return round(x, 4) if np.isfinite(x) else None
@@ -1183,8 +1188,7 @@ def fig_3_18():
         "sideways); constant enclosed area (3.33) and the repulsion (3.32) give narrower shapes, "
         "q = 10 the narrowest (the smallest aspect ratio A_a = W_a / D_a), as in the thesis. "
         "Constant area changes nothing before contact.",
-        {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "intervals per block": crypt_n()},
-        numbers, fig)
+        crypt_params(t1), numbers, fig)
 
 
 @entry("3.19", "Time to self-contact along a region", "06_crypt §2")
@@ -1209,8 +1213,7 @@ def fig_3_19():
         "in our runs it has not reached region contact by the end of the run at all (a bar of "
         "zero height: no region contact), which agrees in tendency; with q = 10 point contact "
         "comes at t = 2.634 and region contact at t = 4.326 (8 intervals per block).",
-        {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "intervals per block": crypt_n()},
-        numbers, fig)
+        crypt_params(t1), numbers, fig)
 
 
 @entry("3.20", "Horizontal spatial repulsion and the time to self-contact", "06_crypt §3")
@@ -1229,7 +1232,7 @@ def fig_3_20():
         "The time to first contact falls as the repulsion q grows, as in the thesis (a run "
         "that ends before touching shows no point: with q = 0 contact comes at t = 4.41). "
         "Only the free phase is computed (max_phase = 0: the run stops at the located contact).",
-        {"k": 50.0, "rho": 10.0, "x0": 0.02, "t1": t1, "q": list(qs)},
+        crypt_params(t1, q=list(qs)),
         {f"q {q:g}": finite_or_none(t) for q, t in zip(qs, t_first)}, fig)
 
 
@@ -1260,8 +1263,7 @@ def fig_3_21():
         "(3.32) per reference length the run reaches t = 5.25 without contact: the neck stays "
         "at x = 0.353 (contact needs 1/2 - x0 = 0.48), D_a / W_a = 2.33 (3.15 per current "
         "length), converged in the mesh to 0.05 %. Notebook 06 lists the readings we examined.",
-        {"k": 50.0, "rho": 10.0, "q": 10.0, "sigma_W": 0.16, "x0": 0.02, "grading": 6.0,
-         "t1": t1, "intervals per block": crypt_n()},
+        crypt_params(t1, q=10.0, sigma_W=0.16, grading=6.0),
         {"t": round(float(res.ts[i]), 4), "D_a": round(float(m.depth[i]), 4),
          "W_a": round(float(m.width[i]), 4), "D_a / W_a": round(ratio, 4),
          "t_contact": finite_or_none(res.t_contact),

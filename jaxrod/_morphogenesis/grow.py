@@ -230,6 +230,7 @@ def _concrete(x, default):
     return default if is_traced(x) else bool(x)
 
 
+@eqx.filter_jit
 def _contact_series(model, evo):
     """[`jaxrod.ContactSeries`][] of one phase's run."""
 
@@ -256,6 +257,33 @@ def _contact_series(model, evo):
     )
 
 
+@eqx.filter_jit
+def _switch(current, t_sw, state, values, parameters, *, to_region, area):
+    """The hand-over at a located switch (one compiled program per kind, not dozens of eager
+    operations): the equilibrium at `t_sw` in the old formulation, re-cut at the contact point
+    ([`reblock`][jaxrod._morphogenesis.contact.reblock]) and solved in the new one. Returns the
+    next phase's model (started from that solution) and both solutions on the whole domain."""
+    mesh = current.mesh
+    mech = current.mechanics(t_sw, state)
+    sol = solve_bvp(mech, LobattoIIIA(), Guess(mesh, values, parameters), throw=False)
+    if to_region:
+        sc = sol.parameters[0]
+        nxt = eqx.tree_at(lambda m: m.phase, current, _f(2.0))
+        guess = reblock(mech, sol, sc, sc, sol.parameters[2], REGION)
+        after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
+    else:
+        sc, _ = mech.neck(sol)
+        nxt = eqx.tree_at(lambda m: (m.phase, m.area_on), current, (_f(1.0), _f(0.0)))
+        guess = reblock(mech, sol, sc, sc, _f(0.0), POINT)
+        after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
+        nxt = eqx.tree_at(lambda m: (m.area_on, m.area_target), nxt,
+                          (_f(1.0 if area else 0.0), after.values[-1, AREA]))
+    full_after = nxt.mechanics(t_sw, state).full_solution(after)
+    nxt = eqx.tree_at(lambda m: m.start, nxt, Guess(mesh, after.values, after.parameters))
+    return nxt, mech.full_solution(sol), full_after
+
+
+@eqx.filter_jit
 def _select(mask, new, old):
     return jax.tree_util.tree_map(
         lambda a, b: jnp.where(jnp.reshape(mask, mask.shape + (1,) * (a.ndim - 1)), a, b)
@@ -354,34 +382,17 @@ def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_
             elif not _concrete(evo.successful, True):
                 reason = message(evo.result)
             break
-        t_sw, state = evo.t_final, evo.final_state
-        mech = current.mechanics(t_sw, state)
-        sol = solve_bvp(mech, LobattoIIIA(), Guess(mesh, evo.final_values,
-                                                    evo.final_parameters), throw=False)
-        if phase == 0:
-            sc, _ = mech.neck(sol)
-            nxt = eqx.tree_at(lambda m: (m.phase, m.area_on), current, (_f(1.0), _f(0.0)))
-            guess = reblock(mech, sol, sc, sc, _f(0.0), POINT)
-            first = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
-            area = first.values[-1, AREA]
-            on = _f(1.0 if contact == "area" else 0.0)
-            nxt = eqx.tree_at(lambda m: (m.area_on, m.area_target), nxt, (on, area))
-            guess = Guess(mesh, first.values, first.parameters)
-            after = first
-        else:
-            if _concrete_float(model.chi) is None or _concrete_float(model.chi) != 0.0:
-                reason = ("region contact with curvature relaxation (chi > 0) is not modelled: "
-                          "the run stops at the switch to region contact")
-                break
-            sc = sol.parameters[0]
-            nxt = eqx.tree_at(lambda m: m.phase, current, _f(2.0))
-            guess = reblock(mech, sol, sc, sc, sol.parameters[2], REGION)
-            after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
-            guess = Guess(mesh, after.values, after.parameters)
-        switches.append((t_sw, mech.full_solution(sol),
-                         nxt.mechanics(t_sw, state).full_solution(after)))
-        nxt = eqx.tree_at(lambda m: m.start, nxt, guess)
-        t_start, current = t_sw, nxt
+        if phase == 1 and (_concrete_float(model.chi) is None
+                           or _concrete_float(model.chi) != 0.0):
+            reason = ("region contact with curvature relaxation (chi > 0) is not modelled: "
+                      "the run stops at the switch to region contact")
+            break
+        t_sw = evo.t_final
+        nxt, before, after = _switch(current, t_sw, evo.final_state, evo.final_values,
+                                     evo.final_parameters, to_region=phase == 1,
+                                     area=contact == "area")
+        switches.append((t_sw, before, after))
+        t_start, state, current = t_sw, evo.final_state, nxt
     # Join the phases: each save time from the phase run that covers it.
     ts = _f(saves)
     model0, evo, _ = runs[0]

@@ -3,8 +3,13 @@
 Used for BVP solutions (node values and derivatives, [`jaxrod.Solution`][]), for the slow fields
 on the state grid of the Chapter 3 and Chapter 4 rods (finite-difference slopes), and for the
 refinement of extrema and the inversion of monotone interpolants.
+
+The evaluators are jitted: a host-side call (measures, phase switches, plots) runs as one
+compiled program per shape instead of a dozen eager operations, and inside a traced program
+repeated calls with the same shapes are traced once (XLA inlines the calls).
 """
 
+import jax
 import jax.numpy as jnp
 
 from ._custom_types import Array, Float
@@ -43,6 +48,7 @@ def hermite_cell(t, y0, y1, d0, d1):
     return h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1, g00 * y0 + g10 * d0 + g01 * y1 + g11 * d1
 
 
+@jax.jit
 def hermite_evaluate(mesh, values, derivatives, u):
     """Evaluate the piecewise cubic Hermite interpolant of `values` (`(nodes, components)`) with
     node `derivatives` on `mesh` at `u` (scalar or array); returns `u.shape + (components,)`.
@@ -93,6 +99,7 @@ def nonuniform_slopes(x, y):
     return jnp.concatenate([d[:1], inner, d[-1:]])
 
 
+@jax.jit
 def grid_slopes(grid, flat):
     """Node slopes of node values `flat` (leading axis: nodes) on any increasing `grid`: the
     slopes of the three-point quadratics (second order everywhere, one-sided at the ends). On
@@ -110,6 +117,7 @@ def grid_slopes(grid, flat):
     return jnp.concatenate([first[None], inner, last[None]], axis=0)
 
 
+@jax.jit
 def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points ..."]):
     """C^1 interpolation of `values` on the (uniform or graded) `grid` at `x`: the cubic
     Hermite interpolant with finite-difference slopes
@@ -128,6 +136,7 @@ def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points
     return out.reshape(jnp.shape(x) + values.shape[1:])
 
 
+@jax.jit
 def cumulative_integral(values: Float[Array, " points"],
                         grid: Float[Array, " points"] | None = None) -> Float[Array, " points"]:
     """`C(S0) = int_0^S0 f` at the points of a grid of `[0, 1]` (uniform if `grid` is `None`,

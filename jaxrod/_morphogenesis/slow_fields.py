@@ -11,6 +11,8 @@ traced a few dozen times in a simulation) holds only the per-point cubic evaluat
 values are the same arithmetic as computing them inside the field.
 """
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -51,6 +53,7 @@ class SlowFields(eqx.Module):
         return hermite_scalar(self.grid, self.arc, self.values[:, 0], s0) - self.start, self.length
 
 
+@functools.partial(jax.jit, static_argnames="clamp")
 def slow_fields(grid, gamma, kappa, fstate, lower, upper, *, clamp=False) -> SlowFields:
     """[`SlowFields`][jaxrod._morphogenesis.slow_fields.SlowFields] of a state on the domain
     `[lower, upper]` (with the clamp values if `clamp`)."""

@@ -166,6 +166,7 @@ def _base_state(params, m0):
     return jnp.stack([z, z, z, m0 + z, n0, z, z, z, -g0, z])
 
 
+@functools.partial(jax.jit, static_argnames="order")  # host calls: one program, not eager jets
 def _taylor_coefficients(params, m0, order):
     """`(y_0, ..., y_K)` of the bounded series solution at the base (module docstring)."""
     n_star, n0 = params[3], params[4]

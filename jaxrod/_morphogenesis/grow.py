@@ -267,15 +267,14 @@ def _switch(current, t_sw, state, values, parameters, *, to_region, area):
     mech = current.mechanics(t_sw, state)
     sol = solve_bvp(mech, LobattoIIIA(), Guess(mesh, values, parameters), throw=False)
     if to_region:
-        sc = sol.parameters[0]
+        sc, lam_a, kind = sol.parameters[0], sol.parameters[2], REGION
         nxt = eqx.tree_at(lambda m: m.phase, current, _f(2.0))
-        guess = reblock(mech, sol, sc, sc, sol.parameters[2], REGION)
-        after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
     else:
-        sc, _ = mech.neck(sol)
+        (sc, _), lam_a, kind = mech.neck(sol), _f(0.0), POINT
         nxt = eqx.tree_at(lambda m: (m.phase, m.area_on), current, (_f(1.0), _f(0.0)))
-        guess = reblock(mech, sol, sc, sc, _f(0.0), POINT)
-        after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
+    guess = reblock(mech, sol, sc, sc, lam_a, kind)
+    after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
+    if not to_region:
         nxt = eqx.tree_at(lambda m: (m.area_on, m.area_target), nxt,
                           (_f(1.0 if area else 0.0), after.values[-1, AREA]))
     full_after = nxt.mechanics(t_sw, state).full_solution(after)

@@ -13,12 +13,15 @@ notebook after the test files whose computations it repeats (same structures, sa
 also runs under the tests' float64 and strict dtype promotion, so an implicit promotion in a
 notebook fails here as it would in the library.
 
-One notebook is also run the way a user runs it, in a separate IPython kernel through nbclient
-(`test_notebook_runs_in_a_kernel`): the kernel is always this interpreter (`sys.executable`;
-the test writes a throwaway kernelspec into a temporary directory and puts it first on
-`JUPYTER_PATH`, so neither a user-level `python3` kernelspec nor an `ipykernel install` is
-involved), and it inherits this process's environment (the fast-compile `XLA_FLAGS` and the
-test session's compilation cache, `conftest.py`).
+One notebook (`KERNEL_NOTEBOOK`) runs instead the way a user runs it, in a separate IPython
+kernel through nbclient (`test_notebook_runs_in_a_kernel`; running it in the worker as well
+would repeat the same cells): the kernel is always this interpreter (`sys.executable`; the test
+writes a throwaway kernelspec into a temporary directory and puts it first on `JUPYTER_PATH`, so
+neither a user-level `python3` kernelspec nor an `ipykernel install` is involved), and it
+inherits this process's environment (the fast-compile `XLA_FLAGS` and the test session's
+compilation cache, `conftest.py`) plus `JAX_NUMPY_DTYPE_PROMOTION=strict`, so that it too runs
+under strict promotion. It runs on the worker of the tests whose programs it repeats
+(`conftest.NOTEBOOK_GROUPS`), after them.
 """
 
 import json
@@ -53,7 +56,8 @@ def notebook_env(monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.name != KERNEL_NOTEBOOK],
+                         ids=lambda p: p.name)
 def test_notebook_runs(path, notebook_env):
     import matplotlib
     import matplotlib.pyplot as plt
@@ -89,12 +93,17 @@ def kernel_name(tmp_path, monkeypatch, notebook_env):
     (spec_dir / "kernel.json").write_text(json.dumps(spec))
     paths = [str(tmp_path)] + [p for p in os.environ.get("JUPYTER_PATH", "").split(os.pathsep) if p]
     monkeypatch.setenv("JUPYTER_PATH", os.pathsep.join(paths))
+    monkeypatch.setenv("JAX_NUMPY_DTYPE_PROMOTION", "strict")  # as the tests run
     return KERNEL_NAME
 
 
 @pytest.mark.slow
-def test_notebook_runs_in_a_kernel(kernel_name):
-    nb = nbformat.read(NOTEBOOK_DIR / KERNEL_NOTEBOOK, as_version=4)
+@pytest.mark.parametrize("path", [NOTEBOOK_DIR / KERNEL_NOTEBOOK], ids=lambda p: p.name)
+def test_notebook_runs_in_a_kernel(path, kernel_name):
+    nb = nbformat.read(path, as_version=4)
+    # the kernel really ran under strict promotion (the variable reached it)
+    nb.cells.append(nbformat.v4.new_code_cell(
+        "import jax\nassert jax.config.jax_numpy_dtype_promotion == 'strict'"))
     client = nbclient.NotebookClient(
         nb,
         kernel_name=kernel_name,

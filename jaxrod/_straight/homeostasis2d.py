@@ -79,7 +79,6 @@ import jax
 import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jax.experimental.jet import jet
 
 from .._cache import cached_jit
@@ -371,65 +370,161 @@ def _residual(u, args):
 
 
 def _newton(params, depth, u0, depth_mode, opts, newton):
+    """Newton's method for the shooting unknowns `u` of `R(u) = 0` (`_residual`), differentiable
+    by the implicit function theorem. Returns `(u, converged)`.
+
+    The iterates and the stopping rule are those of `optimistix.Newton` with its Cauchy
+    termination: `u <- u - J^{-1} R(u)` until the step is below `atol + rtol |u|` and
+    `|R(u)| < atol` (max norms), at most `steps` iterations; a non-finite iterate (a failed
+    integration has a NaN residual) stops it unconverged. It is written here rather than taken
+    from `optimistix.root_find` because optimistix's `Newton` linearises the residual with
+    `jax.linearize`, whose partial evaluation keeps a primal copy of the integrator's
+    `lax.while_loop` beside the tangent one, so every Newton solve traced the integration (and
+    its series start, the larger part of the program) twice. Here one forward-mode pass gives
+    `R` and `dR/du` together, and the implicit-function-theorem tangent
+    `du = -J^{-1} dR/dtheta dtheta` at the solution is one more such pass (all the tangent
+    directions batched)."""
     rtol, atol, steps = newton
-    args = (params, depth, depth_mode, opts)
-    root = optx.root_find(
-        _residual, optx.Newton(rtol=rtol, atol=atol), u0, args=args, max_steps=steps, throw=False
-    )
-    return root.value, root.result == optx.RESULTS.successful
-
-
-def _shooting_determinant(u, args):
-    """`det dR/du` of the shooting residual at the solution `u` (the singular-point monitor
-    `jacobian_det`). It is not differentiable: its tangent is NaN, never a silent zero (a
-    derivative would be a second derivative through the integrator, which would make every
-    differentiated solve compile several times longer)."""
-    params, depth, depth_mode, opts = args
     static = {key: value for key, value in opts.items() if key != "s0"}
 
+    def residual(params, depth, u, s0):
+        return _residual(u, (params, depth, depth_mode, dict(static, s0=s0)))
+
+    def value_and_jacobian(params, depth, u, s0):
+        basis = jnp.eye(u.shape[0], dtype=u.dtype)
+        r, cols = jax.vmap(lambda e: jax.jvp(lambda v: residual(params, depth, v, s0), (u,),
+                                             (e,)), out_axes=(None, 0))(basis)
+        return r, cols.T  # J[i, j] = dR_i / du_j
+
+    # Everything traced is an argument (a custom_jvp function must not close over tracers).
     @jax.custom_jvp
-    def determinant(u, params, depth, s0):
-        jac = jax.jacfwd(_residual)(u, (params, depth, depth_mode, dict(static, s0=s0)))
-        return jnp.linalg.det(jac) if depth_mode else jac[0, 0]
+    def solve(params, depth, u0, s0):
+        def cond(c):
+            _, step, done, _ = c
+            return jnp.logical_not(done) & (step < steps)
 
-    @determinant.defjvp
+        def body(c):
+            u, step, _, _ = c
+            r, jac = value_and_jacobian(params, depth, u, s0)
+            diff = jnp.linalg.solve(jac, r)
+            u_new = u - diff
+            converged = (jnp.max(jnp.abs(diff) / (atol + rtol * jnp.abs(u_new))) < 1.0) & (
+                jnp.max(jnp.abs(r)) < atol)
+            finite = jnp.all(jnp.isfinite(u_new))
+            return u_new, step + 1, converged | jnp.logical_not(finite), converged & finite
+
+        c0 = (u0, jnp.asarray(0), jnp.asarray(False), jnp.asarray(False))
+        u, _, _, converged = jax.lax.while_loop(cond, body, c0)
+        return u, converged
+
+    @solve.defjvp
     def _(primals, tangents):
-        det = determinant(*primals)
-        return det, jnp.full_like(det, jnp.nan)
+        params, depth, u0, s0 = primals
+        dparams, ddepth = tangents[:2]  # (the guess has no effect on a converged solution)
+        u, converged = solve(*primals)
+        nu = u.shape[0]
+        # direction 0: (dparams, ddepth); directions 1..nu: the unknowns' unit vectors
+        stack = lambda t: jnp.concatenate([t[None], jnp.zeros((nu,) + t.shape, t.dtype)])
+        t_params, t_depth = jax.tree.map(stack, (dparams, ddepth))
+        t_u = jnp.concatenate([jnp.zeros((1, nu), u.dtype), jnp.eye(nu, dtype=u.dtype)])
+        dr = jax.vmap(lambda tp, td, tu: jax.jvp(
+            lambda p, d, v: residual(p, d, v, s0), (params, depth, u), (tp, td, tu))[1]
+        )(t_params, t_depth, t_u)
+        du = -jnp.linalg.solve(dr[1:].T, dr[0])
+        return (u, converged), (du, np.zeros((), jax.dtypes.float0))
 
-    return determinant(u, params, depth, opts["s0"])
+    return solve(params, depth, u0, opts["s0"])
+
+
+def _final_pass(params, depth, u, ts, depth_mode, opts):
+    """The integration at the solution `u` on the grid `ts` (`_integrate`'s outputs) and
+    `det dR/du`, the shooting residual's Jacobian in its unknowns (the singular-point monitor
+    `jacobian_det`), from one forward-mode pass: the residual `theta(1)` (and `y(1) - depth`)
+    is read off the last grid point (`s = 1`), so the monitor's derivative rides along the
+    integration the solution needs anyway rather than in a second one.
+
+    The monitor is not differentiable: its tangent is NaN, never a silent zero (a derivative
+    would be a second derivative through the integrator, which would make every differentiated
+    solve compile several times longer); the integration's outputs have their ordinary
+    tangents (one forward-mode pass of the plain integration)."""
+
+    static = {key: value for key, value in opts.items() if key != "s0"}
+
+    def integrate(params, depth, u, ts, s0):
+        m0, p = _split_unknowns(u, params, depth_mode)
+        return _integrate(p, m0, ts, s0=s0, **static)
+
+    def residual_of(ys_full, depth):
+        y1 = ys_full[-1]
+        if depth_mode:
+            return jnp.stack([y1[_TH], y1[_Y] - depth])[: u.shape[0]]
+        return y1[_TH][None]
+
+    # Everything traced is an argument (a custom_jvp function must not close over tracers).
+    @jax.custom_jvp
+    def final(params, depth, u, ts, s0):
+        basis = jnp.eye(u.shape[0], dtype=u.dtype)
+        primal, tangent = jax.vmap(
+            lambda e: jax.jvp(lambda v: integrate(params, depth, v, ts, s0), (u,), (e,)),
+            out_axes=(None, 0),
+        )(basis)
+        jac = jax.vmap(lambda ys: residual_of(ys, depth), out_axes=1)(tangent[2])
+        det = jnp.linalg.det(jac) if depth_mode else jac[0, 0]
+        return primal, det
+
+    @final.defjvp
+    def _(primals, tangents):
+        params, depth, u, ts, s0 = primals
+        # (the grid and s0 are not differentiable: `_solve_ad` refuses their tangents)
+        out, dout = jax.jvp(lambda p, d, v: integrate(p, d, v, ts, s0), (params, depth, u),
+                            tangents[:3])
+        _, det = final(*primals)
+        return (out, det), (dout, jnp.full_like(det, jnp.nan))
+
+    return final(params, depth, u, ts, opts["s0"])
 
 
 @cached_jit  # static: the keyword options (Python values)
 def _solve(params, depth, u0, ts, s0, *, depth_mode, order, rtol, atol, max_steps, v_tol,
            newton, homotopy_steps):
     opts = dict(s0=s0, order=order, rtol=rtol, atol=atol, max_steps=max_steps, v_tol=v_tol)
-    if homotopy_steps > 1:
-        # continue from the straight state: kappa (or the depth) from 0 to its value in
-        # equal steps, each Newton solve started from the previous one
-        target = depth if depth_mode else params[7]
-
-        def step(u, frac):
-            val = jax.lax.stop_gradient(frac * target)
-            if depth_mode:
-                u_new, _ = _newton(params, val, u, True, opts, newton)
-            else:
-                u_new, _ = _newton(params[:7] + (val,) + params[8:], depth, u, False, opts,
-                                   newton)
-            return jnp.where(jnp.all(jnp.isfinite(u_new)), u_new, u), None
-
-        fracs = jnp.arange(1, homotopy_steps, dtype=u0.dtype) / homotopy_steps
-        u_start = jnp.zeros_like(u0) if not depth_mode else u0.at[1].set(0.0)
-        u0, _ = jax.lax.scan(step, jax.lax.stop_gradient(u_start), fracs)
-    u, converged = _newton(params, depth, u0, depth_mode, opts, newton)
     # A Newton run that went non-finite (its residual is NaN wherever the integration stops
     # early) is reported from its starting point, so the result says why the integration
     # stopped (e.g. a stagnation point: no homeostatic state) rather than "non-finite state".
-    u = jnp.where(jnp.all(jnp.isfinite(u)), u, u0)
-    det = _shooting_determinant(u, (params, depth, depth_mode, opts))
-    m0, params = _split_unknowns(u, params, depth_mode)
+    def newton_from(u_start, p, d):
+        u, converged = _newton(p, d, u_start, depth_mode, opts, newton)
+        return jnp.where(jnp.all(jnp.isfinite(u)), u, u_start), converged
+
+    if homotopy_steps > 1:
+        # Continue from the straight state: kappa (or the depth) from 0 to its value in equal
+        # steps, each Newton solve started from the previous one. The last step is the solve
+        # itself (one Newton solve in the program, in the loop); only it is differentiated,
+        # the others just find its guess.
+        fixed, fixed_depth = jax.lax.stop_gradient((params, depth))
+        if depth_mode:
+            def step_problem(frac):
+                return fixed, frac * fixed_depth
+        else:
+            def step_problem(frac):
+                return fixed[:7] + (frac * fixed[7],) + fixed[8:], fixed_depth
+
+        def step(carry, frac):
+            last = frac == 1.0
+            p_step, d_step = step_problem(frac)
+            p_step = tuple(jnp.where(last, a, b) for a, b in zip(params, p_step, strict=True))
+            d_step = jnp.where(last, depth, d_step)
+            return newton_from(carry[0], p_step, d_step), None
+
+        fracs = jnp.arange(1, homotopy_steps + 1, dtype=u0.dtype) / homotopy_steps
+        u_start = jnp.zeros_like(u0) if not depth_mode else u0.at[1].set(0.0)
+        (u, converged), _ = jax.lax.scan(
+            step, (jax.lax.stop_gradient(u_start), jnp.asarray(False)), fracs)
+    else:
+        u, converged = newton_from(u0, params, depth)
     ts_full = jnp.concatenate([ts, jnp.ones(1, dtype=ts.dtype)])
-    status, s_end, ys_full, crossings = _integrate(params, m0, ts_full, **opts)
+    (status, s_end, ys_full, crossings), det = _final_pass(params, depth, u, ts_full,
+                                                          depth_mode, opts)
+    m0, params = _split_unknowns(u, params, depth_mode)
     ys, y1 = ys_full[:-1], ys_full[-1]
     res = jnp.where(depth_mode, jnp.stack([y1[_TH], y1[_Y] - depth])[: u.shape[0]],
                     y1[_TH][None])

@@ -52,8 +52,9 @@ the Taylor coefficients `R_k` being computed by Taylor-mode automatic differenti
 at order `K` (`order`) and evaluated at `s0`, it is accurate to `O(s0^(K+1))`; the solve then
 integrates the regular system from `s0` to 1 (adaptive Dormand-Prince, steps landing on the
 crossings of the kink `n3 = n*` of the threshold law, as in `jaxrod.homeostasis_map`). The
-base moment is found by Newton's method (optimistix) with implicit differentiation, so the
-solution is differentiable (forward mode) in all parameters.
+base moment is found by Newton's method (`_newton`: optimistix's iteration, written so that
+one forward-mode pass gives the residual and its Jacobian) with implicit differentiation, so
+the solution is differentiable (forward mode) in all parameters.
 
 **Bimodality with curvature.** Near the base, `n3 = n_x cos theta + n_y sin theta` gives
 `n3''(0) = n_x''(0) - n0 theta'(0)^2` (`n_y'(0) = k (y - p_y)(0) = 0`), and `n_x''(0) =
@@ -650,8 +651,8 @@ def solve_homeostasis_2d(
     the integrator is an adaptive Dormand-Prince 5(4) with steps landing on the kinks of `g`
     (see `_integrate`). Differentiable in forward (`jax.jvp`, `jax.jacfwd`)
     and reverse mode (`jax.grad`, `jax.vjp`) in the physical parameters, `kappa` and `depth`
-    (not in the grid `s` or `s0`), the base moment by the implicit function theorem
-    (optimistix); `vmap`-able.
+    (not in the grid `s` or `s0`), the base moment by the implicit function theorem;
+    `vmap`-able.
     `throw=True` (default) raises a [`jaxrod.SolverError`][] when the solve fails, naming the
     reason (its `partial` is the solution); `throw=False` reports it in `result` /
     `successful`. Bad parameters always raise a `ValueError`.

@@ -26,7 +26,7 @@ from .._bvp._solver.base import AbstractBVPSolver
 from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at, jacobian_operator, residual
-from .._bvp.linear import BlockBanded
+from .._bvp.linear import BlockBanded, BlockBandedState, solve_state
 from .._bvp.problem import AbstractBVP
 from .._bvp.solution import Guess, Solution
 from .._bvp.solve import solve_bvp, solve_bvp_factorised
@@ -240,19 +240,24 @@ def _nan_like(tree, bad):
 
 
 @eqx.filter_custom_jvp
-def _converged(x, model, t, state, ok, *, bvp_solver, mesh, n):
+def _converged(x, model, t, state, ok, fact, *, bvp_solver, mesh, n):
     """`x` (the converged node values and parameters of `model.mechanics(t, state)`), with the
     implicit-function-theorem tangent `dx = -J^{-1} dF` where the solve converged (`ok`) and a
     zero tangent where it did not (inside a `lax.cond`, so that reverse mode never transposes
     a linear solve at a failed, non-finite solution: a zero cotangent times a NaN Jacobian is
-    NaN, and rejected trial steps and unreached save times are such solves)."""
+    NaN, and rejected trial steps and unreached save times are such solves).
+
+    `fact`: the Jacobian at `x` as Newton's loop factorised it (a `BlockBanded` state), reused
+    for the tangent (and, in reverse mode, for its transposed solve), so that a differentiated
+    simulation neither evaluates nor factorises the Jacobian a second time at every equilibrium;
+    `None` to form and factorise it here."""
     return x
 
 
 @_converged.def_jvp
 def _converged_jvp(primals, tangents, *, bvp_solver, mesh, n):
-    x, model, t, state, ok = primals
-    _, t_model, t_t, t_state, _ = tangents
+    x, model, t, state, ok, fact = primals
+    _, t_model, t_t, t_state, _, _ = tangents
 
     def zero_like(primal, tangent):
         return jax.tree_util.tree_map(
@@ -270,6 +275,8 @@ def _converged_jvp(primals, tangents, *, bvp_solver, mesh, n):
         (r0, rb0), (dr, drb) = eqx.filter_jvp(fn, (model, t, state), (t_model, t_t, t_state))
         dr = jnp.zeros_like(r0) if dr is None else dr  # None: a symbolic zero tangent
         drb = jnp.zeros_like(rb0) if drb is None else drb
+        if isinstance(fact, BlockBandedState):
+            return solve_state(fact, -dr, -drb)
         operator = jax.lax.stop_gradient(
             jacobian_operator(bvp_solver, model.mechanics(t, state), None, mesh, x, n))
         return lx.linear_solve(operator, (-dr, -drb), BlockBanded(), throw=False).value
@@ -301,7 +308,8 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
     fb_q = jnp.broadcast_to(fb_params, (nodes,) + fb_params.shape)
     x = jnp.where(ok, x, jnp.concatenate([fb_values, fb_q], axis=1))
     state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), state, fb_state)
-    x = _converged(x, model, t, state, ok, bvp_solver=bvp_solver, mesh=sol.mesh, n=n)
+    x = _converged(x, model, t, state, ok, _stop(fact), bvp_solver=bvp_solver, mesh=sol.mesh,
+                   n=n)
     z, p = x[:, :n], x[0, n:]
     mech = model.mechanics(t, state)
     derivs = jax.vmap(lambda u, zz: mech.vector_field(u, zz, p, None))(sol.mesh, z)

@@ -46,7 +46,7 @@ with warnings.catch_warnings():
         - quasi-static evolution ([`jaxrod.evolve`][], [`jaxrod.grow`][], [`jaxrod.grow1d`][]):
           `bvp_failed`, `stopped` (a clean stop: not a failure), `ode_failed`;
         - Chapter 4 homeostasis ([`jaxrod.solve_homeostasis`][], Section 4.4):
-          `stagnation_point`, `loss_of_stretch`, `integration_failed`;
+          `stagnation_point`, `loss_of_stretch`, `integration_failed`, `invalid_parameters`;
         - continuation ([`jaxrod.continue_branch`][], [`jaxrod.bifurcation_diagram`][]): why a
           branch ended, `max_points`, `step_collapsed`, `self_intersection`, `left_bounds`,
           `measure_exceeded` (the first, fourth and fifth are normal ends);
@@ -102,6 +102,11 @@ with warnings.catch_warnings():
         loss_of_stretch = "loss of stretch: 1 + n reached 0 before s = 1"
         integration_failed = (
             "integration failed (non-finite state or max_steps reached) before s = 1"
+        )
+        invalid_parameters = (
+            "The parameters are outside the model's domain (the same conditions that raise a "
+            "ValueError for concrete input; reported instead of raised with `throw=False` "
+            "inside jit/vmap/grad): the outputs are NaN."
         )
         # --- continuation: why a branch ended ---
         max_points = "The branch reached `max_points` points (a normal end)."

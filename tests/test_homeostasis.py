@@ -105,6 +105,25 @@ def test_bad_parameters(kwargs, match):
     if kwargs == dict(rho=0.0):  # inside jit: eqx.error_if
         with pytest.raises(eqx.EquinoxRuntimeError, match="rho > 0"):
             eqx.filter_jit(lambda r: solve_homeostasis(200.0, r, MU, N_STAR, N0).n)(0.0)
+        # throw=False inside jit: reported (NaN outputs, a result code), and the program has no
+        # host callback, so the persistent compilation cache can store it
+        def report(r, s):
+            sol = solve_homeostasis(200.0, r, MU, N_STAR, N0, s=s, throw=False)
+            return sol.g, sol.result, sol.successful
+
+        grid = jnp.linspace(0.0, 1.0, 11)
+        report_jit = eqx.filter_jit(report)
+        for r, s, ok in ((0.0, grid, False), (35.0, grid[::-1], False), (35.0, grid, True)):
+            g, result, successful = report_jit(jnp.asarray(r), s)
+            assert bool(successful) == ok
+            assert bool(np.all(np.isfinite(np.asarray(g)))) == ok
+            assert (result == jaxrod.RESULTS.invalid_parameters) == (not ok)
+        good = solve_homeostasis(200.0, 35.0, MU, N_STAR, N0, s=grid)
+        np.testing.assert_allclose(report_jit(jnp.asarray(35.0), grid)[0], good.g, rtol=1e-10)
+        hlo = jax.jit(report).lower(jnp.asarray(0.0), grid).as_text()
+        assert "callback" not in hlo
+        traced = jax.jit(lambda r: solve_homeostasis(200.0, r, MU, N_STAR, N0, s=grid).g)
+        assert "callback" in traced.lower(jnp.asarray(0.0)).as_text()  # throw=True: the check
     if "rho" in kwargs or "n0" in kwargs:
         with pytest.raises(ValueError, match=match):
             homeostasis_map(jnp.array([200.0]), jnp.array([p["rho"]]), mu=p["mu"], n0=p["n0"])

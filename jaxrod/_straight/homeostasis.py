@@ -104,7 +104,8 @@ def _status_of_result(result) -> Int[Array, "..."]:
     status = jnp.zeros(jnp.shape(result._value), jnp.int32)
     for code in range(1, len(_STATUS_RESULTS)):
         status = jnp.where(result == _STATUS_RESULTS[code], code, status)
-    return status
+    # any other failure (`invalid_parameters`) is code 3, "integration failed"
+    return jnp.where((status == 0) & (result != RESULTS.successful), 3, status)
 
 
 def __getattr__(name):
@@ -299,9 +300,12 @@ def solve_homeostasis(
 
     Errors: bad parameters (`rho <= 0`, `k < 0`, `mu < 0`, `sigma_w <= 0`, `1 + n0 <= 0`, or
     `g(0) = 1 + mu (n0 - n*) H(n* - n0) <= 0`, i.e. `n0 <= n* - 1/mu`, the left side of (4.58))
-    raise a `ValueError` naming the condition (an `eqx.error_if` runtime error under `jit`/`vmap`
-    /`grad`). `n0 >= n*` (feedback off at the base, outside the right side of (4.58)) is allowed:
-    then `g(0) = 1` and `g''(0) = W''(0) < 0`. With `throw=True` (default) a failed solve
+    raise a `ValueError` naming the condition (under `jit`/`vmap`/`grad`: an `eqx.error_if`
+    runtime error with `throw=True`; with `throw=False` the solve reports
+    `result = RESULTS.invalid_parameters` with NaN outputs, and the checks add no host callback
+    to the caller's program, which JAX's persistent compilation cache could not store). `n0 >=
+    n*` (feedback off at the base, outside the right side of (4.58)) is allowed: then
+    `g(0) = 1` and `g''(0) = W''(0) < 0`. With `throw=True` (default) a failed solve
     raises a [`jaxrod.SolverError`][] naming the failed condition and where it happened (its
     `partial` is the [`jaxrod.HomeostasisSolution`][], valid up to `s_end`); with `throw=False`
     (needed under `vmap` when some solves may fail) the outcome is reported in `result` /
@@ -309,13 +313,24 @@ def solve_homeostasis(
     """
     params = tuple(_f(x) for x in (k, rho, mu, n_star, n0, sigma_w))
     _check_parameters(*params)
+    invalid = None
     if not _is_concrete(*params):
-        # Inside the user's own jit/vmap/grad: the checks become runtime errors there (the
-        # compiled core `_solve` holds no callbacks, so it stays cacheable).
-        k = params[0]
-        for failed, message in _parameter_checks(*params):
-            k = eqx.error_if(k, failed, f"solve_homeostasis: {message}")
-        params = (k,) + params[1:]
+        if throw:
+            # Inside the user's own jit/vmap/grad: the checks become runtime errors there (the
+            # compiled core `_solve` holds no callbacks, so it stays cacheable).
+            k = params[0]
+            for failed, message in _parameter_checks(*params):
+                k = eqx.error_if(k, failed, f"solve_homeostasis: {message}")
+            params = (k,) + params[1:]
+        else:
+            # Reported, not raised: no host callback in the caller's program either (so a
+            # fit's jitted residuals and Jacobian stay cacheable). The solve runs at valid
+            # stand-in parameters and its outputs are NaN.
+            invalid = jnp.zeros((), bool)
+            for failed, _ in _parameter_checks(*params):
+                invalid = invalid | jnp.any(failed)
+            params = tuple(jnp.where(invalid, stand_in, x)
+                           for x, stand_in in zip(params, _STAND_IN, strict=True))
     s0 = float(s0)
     if not 0.0 < s0 < 0.01:
         raise ValueError(f"solve_homeostasis: need 0 < s0 < 0.01, got s0 = {s0}")
@@ -334,8 +349,12 @@ def solve_homeostasis(
                 raise ValueError("solve_homeostasis: s must be non-decreasing within [0, 1]")
         else:  # in the caller's trace, as the parameter checks (`_solve` has no callbacks)
             bad = jnp.any(jnp.diff(grid) < 0.0) | (grid[0] < 0.0) | (grid[-1] > 1.0)
-            grid = eqx.error_if(grid, bad,
-                                "solve_homeostasis: s must be non-decreasing within [0, 1]")
+            if throw:
+                grid = eqx.error_if(grid, bad,
+                                    "solve_homeostasis: s must be non-decreasing within [0, 1]")
+            else:
+                invalid = bad if invalid is None else invalid | bad
+                grid = jnp.where(bad, jnp.linspace(0.0, 1.0, grid.shape[0]), grid)
     sol = _solve(
         *params,
         grid,
@@ -345,9 +364,27 @@ def solve_homeostasis(
         max_steps=int(max_steps),
         v_tol=float(v_tol),
     )
+    if invalid is not None:
+        sol = _invalidated(sol, invalid)
     if throw:
         sol = _raise_on_failure(sol)
     return sol
+
+
+# Parameters inside the domain of (4.53)-(4.57) at which a traced solve with bad parameters runs
+# (`throw=False`) before its outputs are replaced by NaN: k, rho, mu, n*, n0, sigma_W.
+_STAND_IN = (1.0, 1.0, 0.0, 0.0, 0.0, 0.16)
+
+
+def _invalidated(sol: HomeostasisSolution, invalid) -> HomeostasisSolution:
+    """`sol` with NaN outputs and `result = RESULTS.invalid_parameters` where `invalid`."""
+    nan = lambda x: jnp.where(invalid, jnp.nan, x)
+    fields = ("n", "p", "v", "g", "growth_exponent", "y1", "g0", "s_cross", "s_end")
+    sol = eqx.tree_at(lambda t: [getattr(t, f) for f in fields], sol,
+                      [nan(getattr(sol, f)) for f in fields])
+    result = RESULTS.where(invalid, RESULTS.invalid_parameters, sol.result)
+    return eqx.tree_at(lambda t: (t.result, t.successful), sol,
+                       (result, sol.successful & jnp.logical_not(invalid)))
 
 
 def _raise_on_failure(sol: HomeostasisSolution) -> HomeostasisSolution:

@@ -221,13 +221,13 @@ class _Program:
     """One stored program: the exported function of the flat array arguments, and the structure
     of its output with `_Leaf`s where the arrays go."""
 
-    def __init__(self, exported, out_skeleton, name):
+    def __init__(self, exported, out_skeleton, name, compiler_options=None):
         def run(*arrays):
             return exported.call(*arrays)
 
         # The replay is named for the function (profiles, the compilation cache's file names).
         run.__name__ = run.__qualname__ = f"stored_{name}"
-        self.call = jax.jit(run)
+        self.call = jax.jit(run, compiler_options=compiler_options)
         self.out_skeleton = out_skeleton
         flat, self.out_treedef = jax.tree_util.tree_flatten(out_skeleton)
         self.out_flat = flat
@@ -282,7 +282,11 @@ def _export(jitted, skeleton, leaves):
     return exported, box["out"]
 
 
-def cached_jit(fn=None, *, store_if=None):
+# XLA's default optimisation of the generated CPU code (`--xla_backend_optimization_level`).
+_FULL_OPTIMISATION = {"xla_backend_optimization_level": 3}
+
+
+def cached_jit(fn=None, *, store_if=None, hot=False):
     """`equinox.filter_jit(fn)`, whose traced program is also stored on disk for later processes.
 
     With the compilation cache on ([`jaxrod.internal.enable_compilation_cache`][]), a call with
@@ -297,15 +301,23 @@ def cached_jit(fn=None, *, store_if=None):
     progress meter) cannot be stored: `store_if(*args, **kwargs)`, if given, says from the
     arguments whether to try, so that such a call is traced once (as a plain jit), not twice.
     As a decorator with options: `@cached_jit(store_if=...)`.
+
+    `hot=True` marks a program that its driver runs many times per call (the continuation's
+    corrector, once per point of a branch): it is compiled with XLA's full optimisation of the
+    generated code (`xla_backend_optimization_level=3`, XLA's default) even when `XLA_FLAGS`
+    lowers it process-wide to compile faster (as the test suite does), since its run time is
+    paid thousands of times and its compilation once. (This applies to the stored programs, i.e.
+    with the compilation cache on; a plain `filter_jit` call compiles as `XLA_FLAGS` says.)
     """
     import functools
 
     if fn is None:
-        return functools.partial(cached_jit, store_if=store_if)
+        return functools.partial(cached_jit, store_if=store_if, hot=hot)
     import hashlib
     import pickle
     import tempfile
 
+    options = _FULL_OPTIMISATION if hot else None
     jitted = eqx.filter_jit(fn)
     programs: dict = {}
     name = f"{fn.__module__}.{fn.__qualname__}"
@@ -359,7 +371,7 @@ def cached_jit(fn=None, *, store_if=None):
         if keys[0] not in programs:
             folder = _programs_state["dir"]
             programs[keys[0]] = _load_or_export(folder, keys, jitted, skeleton, leaves, pickle,
-                                                tempfile)
+                                                tempfile, options)
         return programs[keys[0]]
 
     seen: dict = {}
@@ -367,7 +379,7 @@ def cached_jit(fn=None, *, store_if=None):
     return wrapper
 
 
-def _load_or_export(folder, keys, jitted, skeleton, leaves, pickle, tempfile):
+def _load_or_export(folder, keys, jitted, skeleton, leaves, pickle, tempfile, options=None):
     """The program stored under the first of `keys` found, or a new one traced and stored under
     `keys[0]` (`False`: not exportable)."""
     from jax import export
@@ -379,7 +391,7 @@ def _load_or_export(folder, keys, jitted, skeleton, leaves, pickle, tempfile):
                 with open(path, "rb") as f:
                     blob, out_skeleton = pickle.load(f)
                 return _Program(export.deserialize(bytearray(blob)), out_skeleton,
-                                jitted.__name__)
+                                jitted.__name__, options)
             except Exception:  # unreadable or stale: trace again and overwrite
                 pass
     path = os.path.join(folder, keys[0] + ".jaxprog")
@@ -396,4 +408,4 @@ def _load_or_export(folder, keys, jitted, skeleton, leaves, pickle, tempfile):
         os.replace(tmp, path)  # atomic: a concurrent process never reads half a file
     except OSError:
         pass
-    return _Program(exported, out_skeleton, jitted.__name__)
+    return _Program(exported, out_skeleton, jitted.__name__, options)

@@ -270,6 +270,29 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
             assert len(os.listdir(folder)) == 5
         assert np.array_equal(cached_jit(scale)(x, 7.0)[0], x * 7.0)
         assert len(os.listdir(folder)) == 6
+        # `hot=True`: compiled with XLA's full code optimisation whatever XLA_FLAGS says (the
+        # tests lower it process-wide); the same program without it compiles as XLA_FLAGS says.
+        from jax._src import compiler
+
+        seen = {}
+        original = compiler.backend_compile_and_load
+
+        def record(backend, module, devices, options, *rest, **kw):
+            name = str(module.operation.attributes["sym_name"]).strip('"')
+            seen[name] = dict(options.env_option_overrides)
+            return original(backend, module, devices, options, *rest, **kw)
+
+        compiler.backend_compile_and_load = record
+        try:
+            y = jnp.arange(5.0)
+            assert np.array_equal(cached_jit(scale, hot=True)(y, 2.0)[0], 2.0 * y)
+            hot_options = seen.pop("jit_stored_scale")
+            assert np.array_equal(cached_jit(scale)(y, 11.0)[0], 11.0 * y)
+            cold_options = seen.pop("jit_stored_scale")
+        finally:
+            compiler.backend_compile_and_load = original
+        assert hot_options.get("xla_backend_optimization_level") == 3
+        assert "xla_backend_optimization_level" not in cold_options
     finally:
         _programs_state.clear()
         _programs_state.update(saved)

@@ -102,7 +102,7 @@ class _Corrected(eqx.Module):
     log_abs_det: jax.Array
 
 
-@cached_jit
+@cached_jit(hot=True)  # once per trial point of a branch
 def _correct(problem, guess, solver, args):
     """One corrector solve, then, from one more factorisation of the bordered Jacobian `J` at
     the converged point: the tangent `J^{-1} e` (`e` the arclength row; it is oriented so that

@@ -324,16 +324,26 @@ def checks_as_nan():
     (e.g. diffrax's own checks that `saveat` is ordered and inside `[t0, t1]`, which jaxrod has
     already made on the host) poison their output with NaN instead of compiling a host callback,
     so the core stays cacheable. Uses equinox's `on_error="nan"` mode (the `EQX_ON_ERROR`
-    setting), restored on exit."""
+    setting), restored on exit. Equinox compiles a check once per message and shape, keyed by
+    its `on_error` argument (`"default"` for the libraries' checks); inside the block that
+    default is passed on as an explicit `"nan"`, so a check compiled here and the same check
+    compiled outside (which raises) are two cached programs, never one reused for the other."""
     try:
         import equinox._errors as errors
 
         old = errors.EQX_ON_ERROR
+        old_jit = errors.branched_error_if_impl_jit
     except (ImportError, AttributeError):  # another equinox: leave its checks as they are
         yield
         return
+
+    def as_nan(x, pred, index, msgs, *, on_error):
+        return old_jit(x, pred, index, msgs, on_error="nan" if on_error == "default" else on_error)
+
     errors.EQX_ON_ERROR = "nan"
+    errors.branched_error_if_impl_jit = as_nan
     try:
         yield
     finally:
         errors.EQX_ON_ERROR = old
+        errors.branched_error_if_impl_jit = old_jit

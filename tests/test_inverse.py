@@ -218,6 +218,37 @@ def test_least_squares_recovers_exponential_decay():
         jaxrod.least_squares(residuals, jnp.zeros(3), xtol=-1.0)
 
 
+def test_least_squares_checks_inside_the_residuals():
+    """A check that fails inside the residuals (`equinox.error_if`, as a solver's `throw=True`)
+    rejects that trial step (its residuals are NaN) instead of raising, and the fit goes on; the
+    compiled programs hold no host callback (JAX's persistent cache can store them); at `x0`
+    the check's own message is raised."""
+    from jax._src import compiler
+
+    def residuals(x):
+        x = eqx.error_if(x, x[0] > 3.0, "probe: x leaves the trusted range")
+        return jnp.exp(x) - jnp.exp(2.0)
+
+    callbacks = {}
+    original = compiler.compile_or_get_cached
+
+    def record(backend, module, devices, options, host_callbacks, *rest, **kw):
+        callbacks[str(module.operation.attributes["sym_name"])] = len(host_callbacks)
+        return original(backend, module, devices, options, host_callbacks, *rest, **kw)
+
+    compiler.compile_or_get_cached = record
+    try:
+        # From 0 the first Newton step (to 6.4, max_step = 10) leaves the range: rejected.
+        res = jaxrod.least_squares(residuals, jnp.asarray([0.0]), max_step=10.0)
+    finally:
+        compiler.compile_or_get_cached = original
+    np.testing.assert_allclose(res.x, [2.0], rtol=1e-12)
+    assert res.successful
+    assert any("lin" in name for name in callbacks) and not any(callbacks.values()), callbacks
+    with pytest.raises(eqx.EquinoxRuntimeError, match="leaves the trusted range"):
+        jaxrod.least_squares(residuals, jnp.asarray([4.0]))
+
+
 def test_cli_fit_quick_json(tmp_path, capsys):
     """`jaxrod fit homeostasis_fit --quick --json` end to end (the cheapest study): one JSON
     object on stdout with the required keys, the three parameters recovered jointly."""

@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._results import checks_as_nan
+
 __all__ = ["LeastSquaresResult", "damped_step", "least_squares", "update_damping"]
 
 #: Damping after an accepted step is divided by `DECREASE` (not below `MIN_DAMPING`), after a
@@ -98,6 +100,20 @@ class LeastSquaresResult(eqx.Module):
 _damped_step_jit = eqx.filter_jit(damped_step)
 
 
+def _checks_as_nan(fn):
+    """`fn` traced and lowered with equinox's checks as NaN poisoning (equinox's
+    `on_error="nan"`): a check that fails inside the residuals (a solver's
+    `throw=True`, or lineax's checks on the tangent solves of an implicit derivative, which
+    lineax always compiles as errors) makes the trial's residuals NaN, a rejected step, and the
+    programs hold no host callback, so JAX's persistent compilation cache can store them."""
+
+    def wrapped(*args):
+        with checks_as_nan():
+            return fn(*args)
+
+    return wrapped
+
+
 def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: float = 1e-28,
                   xtol: float = 1e-12, lam: float = 1e-3, max_step: float = 1.0,
                   jacobian: str = "fwd", progress: bool = False) -> LeastSquaresResult:
@@ -114,7 +130,11 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
     `RecursiveCheckpointAdjoint`). Parameterise `x` so that its components are of order one
     (e.g. logs of positive parameters): the damping is Marquardt's (`diag(J^T J)`) and each
     step is capped at `max_step` in the max norm. A trial step whose residuals are not finite
-    is rejected (the damping grows). Stops after `max_iter` iterations, when the loss is
+    is rejected (the damping grows), and so is one where a check inside `fun` fails (an
+    `equinox.error_if`, e.g. a solver's `throw=True`): during the fit the checks make the
+    trial's residuals NaN instead of raising, so the compiled residuals and Jacobian hold no
+    host callback and JAX's persistent compilation cache stores them; a check that fails at
+    `x0` raises with its own message. Stops after `max_iter` iterations, when the loss is
     below `tol`, when an accepted step is below `xtol` relative to `x` in the max norm
     (`max|dx| <= xtol (xtol + max|x|)`, MINPACK's test: `x` is converged to rounding, and
     further steps only move within the residuals' rounding noise), when no step lowers the loss
@@ -142,9 +162,13 @@ def least_squares(fun: Callable, x0, args=None, *, max_iter: int = 30, tol: floa
         return r, jax.vmap(lambda e: cotangent(e)[0])(jnp.eye(r.shape[0], dtype=r.dtype))
 
     f_jit = eqx.filter_jit(call)
+    lin, f_jit = _checks_as_nan(lin), _checks_as_nan(f_jit)
     r, jac = lin(x, args)
     loss = float(jnp.sum(r**2))
     if not np.isfinite(loss):
+        # Say why if a check inside `fun` failed (its message, raised by a separate program
+        # with the checks as errors); else the residuals themselves are not finite.
+        eqx.filter_jit(call)(x, args)
         raise RuntimeError("least_squares: the residuals at x0 are not finite.")
     history = [loss]
     stall, it, small = 0, 0, False

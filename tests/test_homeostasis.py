@@ -109,21 +109,22 @@ def test_bad_parameters(kwargs, match):
         # host callback, so the persistent compilation cache can store it
         def report(r, s):
             sol = solve_homeostasis(200.0, r, MU, N_STAR, N0, s=s, throw=False)
-            return sol.g, sol.result, sol.successful
+            return sol.g, sol.result._value, sol.successful
 
-        grid = jnp.linspace(0.0, 1.0, 11)
-        report_jit = eqx.filter_jit(report)
+        grid = jnp.linspace(0.0, 1.0, 401)  # the fixture's grid: `good` is compiled already
+        lowered = jax.jit(report).lower(jnp.asarray(0.0), grid)
+        assert "callback" not in lowered.as_text()
+        # (the check would see one: an equinox check compiles to a host callback)
+        assert "callback" in jax.jit(lambda x: eqx.error_if(x, x > 0, "m")).lower(1.0).as_text()
+        compiled = lowered.compile()
+        invalid = jaxrod.RESULTS.invalid_parameters._value
         for r, s, ok in ((0.0, grid, False), (35.0, grid[::-1], False), (35.0, grid, True)):
-            g, result, successful = report_jit(jnp.asarray(r), s)
+            g, result, successful = compiled(jnp.asarray(r), s)
             assert bool(successful) == ok
             assert bool(np.all(np.isfinite(np.asarray(g)))) == ok
-            assert (result == jaxrod.RESULTS.invalid_parameters) == (not ok)
-        good = solve_homeostasis(200.0, 35.0, MU, N_STAR, N0, s=grid)
-        np.testing.assert_allclose(report_jit(jnp.asarray(35.0), grid)[0], good.g, rtol=1e-10)
-        hlo = jax.jit(report).lower(jnp.asarray(0.0), grid).as_text()
-        assert "callback" not in hlo
-        traced = jax.jit(lambda r: solve_homeostasis(200.0, r, MU, N_STAR, N0, s=grid).g)
-        assert "callback" in traced.lower(jnp.asarray(0.0)).as_text()  # throw=True: the check
+            assert (int(result) == int(invalid)) == (not ok)
+        good = solve_homeostasis(200.0, 35.0, MU, N_STAR, N0, num=401)
+        np.testing.assert_allclose(compiled(jnp.asarray(35.0), grid)[0], good.g, rtol=1e-10)
     if "rho" in kwargs or "n0" in kwargs:
         with pytest.raises(ValueError, match=match):
             homeostasis_map(jnp.array([200.0]), jnp.array([p["rho"]]), mu=p["mu"], n0=p["n0"])

@@ -185,12 +185,14 @@ def test_material_positions(bimodal):
 
 
 def test_gradients_vs_finite_differences():
-    """g(0.03), the sloughing rate and n(1) w.r.t. (k, rho, mu, n*, sigma_W), AD vs central FD."""
+    """g(0.03), the sloughing rate and n(1) w.r.t. (k, rho, mu, n*, sigma_W), AD vs central FD,
+    through the located crossing n = n*. The differentiated program holds no host callback (with
+    `throw=False`), so JAX's persistent compilation cache can store it."""
     base = np.array([1000.0, 10.0, MU, N_STAR, 0.16])
     grid = jnp.array([0.0, 0.03, 1.0])  # s = 0.03 < s_cross = 0.043: feedback on
 
     def outputs(x):
-        sol = solve_homeostasis(x[0], x[1], x[2], x[3], N0, x[4], s=grid)
+        sol = solve_homeostasis(x[0], x[1], x[2], x[3], N0, x[4], s=grid, throw=False)
         return jnp.stack([sol.g[1], slough_rate(sol), sol.y1[0]])
 
     # One compiled program gives the Jacobian and (as its auxiliary output, from the same forward
@@ -198,6 +200,7 @@ def test_gradients_vs_finite_differences():
     jac_and_value = jax.jit(jax.jacrev(lambda x: (lambda y: (y, y))(outputs(x)), has_aux=True))
     f = lambda x: jac_and_value(x)[1]  # noqa: E731
     jac = np.asarray(jac_and_value(jnp.asarray(base))[0])
+    assert "callback" not in jac_and_value.lower(jnp.asarray(base)).as_text()
     for j in range(5):
         h = 1e-5 * max(abs(base[j]), 1.0) if j != 4 else 1e-6
         e = np.zeros(5)

@@ -57,7 +57,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
@@ -431,6 +430,33 @@ def _status_of(result, bad_event, y):
     return jnp.where(ok, 0, code).astype(jnp.int32)
 
 
+def _locate_crossing(s_e, y_e, args, s_lo, iterations=8):
+    """The crossing `n(s_c) = n*` inside the step that ended at `s_e` (past it, state `y_e`):
+    Newton's method on `n(s) - n*`, each iterate's state by one `Dopri8` step of the phase's
+    own (smooth) dynamics back from `s_e`, with `n' = k (s - p)`.
+
+    Written here rather than as diffrax's event root finder (optimistix's Newton with its
+    implicit adjoint), whose derivative solves with lineax, which compiles its checks on those
+    solves as host callbacks: a differentiated solve would not be cacheable. The fixed number
+    of iterations is differentiated directly; Newton converges quadratically from within one
+    integrator step, so the derivative of the last iterate is the implicit one."""
+    solver, term = diffrax.Dopri8(), diffrax.ODETerm(_phase_rhs)
+
+    def state_at(s):
+        st = solver.init(term, s_e, s, y_e, args)
+        return solver.step(term, s_e, s, y_e, args, st, made_jump=False)[0]
+
+    def newton(_, s):
+        y = state_at(s)
+        slope = args[0] * (s - y[1])
+        step = jnp.where(slope != 0.0, (y[0] - args[3]) / jnp.where(slope != 0.0, slope, 1.0),
+                         0.0)
+        return jnp.clip(s - step, s_lo, s_e)
+
+    s = jax.lax.fori_loop(0, iterations, newton, s_e)
+    return s, state_at(s)
+
+
 @cached_jit  # static: the keyword options (Python values)
 @checks_as_nan()  # diffrax's own `saveat` checks: the caller checked `s` (clipped per phase here)
 def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_tol):
@@ -445,7 +471,6 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
     g0 = _g0(mu, n_star, n0)
     vt = jnp.asarray(v_tol)
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
-    root_finder = optx.Newton(rtol=1e-14, atol=1e-14)
     common = dict(
         terms=diffrax.ODETerm(_phase_rhs),
         solver=diffrax.Dopri8(),
@@ -462,15 +487,18 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
         saveat=diffrax.SaveAt(
             subs=[diffrax.SubSaveAt(ts=jnp.clip(ts, s0, 1.0)), diffrax.SubSaveAt(t1=True)]
         ),
-        event=diffrax.Event([_crossing, _inconsistent], root_finder=root_finder),
+        event=diffrax.Event([_crossing, _inconsistent]),
         **common,
     )
     crossed = sol1.event_mask[0] & (h0 > 0.0)
     y_e1 = sol1.ys[1][-1]
     status1 = jnp.where(crossed, 0, _status_of(sol1.result, sol1.event_mask[1], y_e1))
     s_e1 = sol1.ts[1][-1]
-    s_c = jnp.where(crossed, s_e1, 1.0)
-    y_c = jnp.where(crossed, y_e1, y0)
+    args1 = (k, rho, mu, n_star, sigma_w, h0, g0, vt)
+    s_loc, y_loc = _locate_crossing(jnp.where(crossed, s_e1, 1.0),
+                                    jnp.where(crossed, y_e1, y0), args1, s0)
+    s_c = jnp.where(crossed, s_loc, 1.0)
+    y_c = jnp.where(crossed, y_loc, y0)
     # Phase 2 (a zero-length solve at s = 1 when there is no crossing).
     sol2 = diffrax.diffeqsolve(
         t0=s_c,

@@ -495,7 +495,9 @@ def _solve(k, rho, mu, n_star, n0, sigma_w, ts, *, s0, rtol, atol, max_steps, v_
     status1 = jnp.where(crossed, 0, _status_of(sol1.result, sol1.event_mask[1], y_e1))
     s_e1 = sol1.ts[1][-1]
     args1 = (k, rho, mu, n_star, sigma_w, h0, g0, vt)
-    s_loc, y_loc = _locate_crossing(jnp.where(crossed, s_e1, 1.0),
+    # Without a crossing the location runs on the series start (s0, y0), where it stays (its
+    # bracket is [s0, s0]): a finite zero-length step, so no NaN reaches a derivative.
+    s_loc, y_loc = _locate_crossing(jnp.where(crossed, s_e1, s0),
                                     jnp.where(crossed, y_e1, y0), args1, s0)
     s_c = jnp.where(crossed, s_loc, 1.0)
     y_c = jnp.where(crossed, y_loc, y0)

@@ -723,6 +723,25 @@ _DP_B4 = (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 210
 _DP_E = tuple(b - b4 for b, b4 in zip(_DP_B, _DP_B4, strict=True))
 
 
+def _dormand_prince_step(rhs, s, y, h):
+    """One Dormand-Prince 5(4) step of `y' = rhs(s, y)` from `(s, y)` with step `h`: returns
+    the fifth-order solution and the embedded error estimate `(y5, err)`.
+
+    Shared by the homeostasis integrators ([`jaxrod.homeostasis_map`][]'s points and
+    [`jaxrod.solve_homeostasis_2d`][]), which step inside their own `lax.while_loop` (they
+    clip steps to a grid and to the threshold kink, which diffrax's `diffeqsolve` does not
+    offer per step). The stages are unrolled: a `lax.fori_loop` over them traces the
+    right-hand side once instead of seven times, but its per-iteration overhead made a 2D
+    solve 3.4x slower to run (0.24 s against 0.07 s warm) for a 40 % shorter compile."""
+    ks = [rhs(s, y)]
+    for i in range(1, 7):
+        yi = y + h * sum(a * kk for a, kk in zip(_DP_A[i], ks, strict=False))
+        ks.append(rhs(s + _DP_C[i] * h, yi))
+    y5 = y + h * sum(b * kk for b, kk in zip(_DP_B, ks, strict=True))
+    err = h * sum(e * kk for e, kk in zip(_DP_E, ks, strict=True))
+    return y5, err
+
+
 def _map_point(k, rho, mu, n_star, n0, sigma_w, ts, s0, rtol, atol, v_tol, max_steps):
     """One point of the map: adaptive Dormand-Prince 5(4) from the series start, with steps
     clipped to land on the grid `ts` (no interpolation) and the stopping rules of
@@ -758,12 +777,7 @@ def _map_point(k, rho, mu, n_star, n0, sigma_w, ts, s0, rtol, atol, v_tol, max_s
         gap = target - s
         clipped = h >= gap
         he = jnp.where(clipped, gap, h)
-        ks = [rhs(s, y, sw)]
-        for i in range(1, 7):
-            yi = y + he * sum(a * kk for a, kk in zip(_DP_A[i], ks, strict=False))
-            ks.append(rhs(s + _DP_C[i] * he, yi, sw))
-        y5 = y + he * sum(b * kk for b, kk in zip(_DP_B, ks, strict=True))
-        err = he * sum(e * kk for e, kk in zip(_DP_E, ks, strict=True))
+        y5, err = _dormand_prince_step(lambda t, x: rhs(t, x, sw), s, y, he)
         scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y5))
         errn = jnp.sqrt(jnp.mean((err / scale) ** 2))
         finite = jnp.all(jnp.isfinite(y5)) & jnp.isfinite(errn)

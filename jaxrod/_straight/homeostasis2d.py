@@ -74,6 +74,7 @@ from `(v/alpha)' = -g/alpha`) and `homeostasis2d_map`, a `(k, rho)` sweep.
 """
 
 import functools
+import math
 
 import equinox as eqx
 import jax
@@ -87,10 +88,7 @@ from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._misc import as_float as _f, is_concrete as _is_concrete, map_batches
 from .._results import RESULTS, raise_if_failed
 from .homeostasis import (
-    _DP_A,
-    _DP_B,
-    _DP_C,
-    _DP_E,
+    _dormand_prince_step,
     _parameter_checks,
     _result_of,
     homeostasis_growth,
@@ -174,20 +172,22 @@ def _taylor_coefficients(params, m0, order):
     y0 = _base_state(params, m0)
     jac = jax.jacfwd(lambda y: homeostasis2d_rhs(0.0 * n0, y, params, sw))(y0)
     eye = jnp.eye(_SIZE, dtype=y0.dtype)
-    coeffs = [y0]
-    fact = 1.0
-    for kk in range(1, order + 1):
-        fact *= kk
-        # derivative convention of jet: x(t) = x0 + sum_j d_j t^j / j!
-        dser = [coeffs[j] * float(np.prod(np.arange(1, j + 1))) for j in range(1, kk)]
-        dser.append(jnp.zeros_like(y0))
-        sser = [jnp.ones_like(n0)] + [jnp.zeros_like(n0)] * (kk - 1)
+    # derivative convention of jet: x(t) = x0 + sum_j d_j t^j / j!
+    factorials = jnp.asarray([math.factorial(j) for j in range(order + 1)], y0.dtype)
+    sser = [jnp.ones_like(n0)] + [jnp.zeros_like(n0)] * (order - 1)
+
+    def add_order(kk, coeffs):
+        # One jet of the full order, traced once: its term kk - 1 (the s^kk coefficient of
+        # F) depends only on the series terms below kk, the rows still zero do not enter it.
+        dser = [coeffs[j] * factorials[j] for j in range(1, order + 1)]
         _, out = jet(
             lambda s, y: homeostasis2d_rhs(s, y, params, sw), (0.0 * n0, y0), (sser, dser)
         )
-        r_k = out[kk - 1] / fact
-        coeffs.append(jnp.linalg.solve(kk * eye - jac, r_k))
-    return jnp.stack(coeffs)
+        r_k = jnp.stack(out)[kk - 1] / factorials[kk]
+        return coeffs.at[kk].set(jnp.linalg.solve(kk.astype(y0.dtype) * eye - jac, r_k))
+
+    coeffs = jnp.zeros((order + 1, _SIZE), y0.dtype).at[0].set(y0)
+    return jax.lax.fori_loop(1, order + 1, add_order, coeffs)
 
 
 def homeostasis2d_series(s, params, m0, order=4):
@@ -297,12 +297,7 @@ def _integrate(params, m0, ts, *, s0, order, rtol, atol, max_steps, v_tol):
         gap = target - s
         clipped = h >= gap
         he = jax.lax.stop_gradient(jnp.where(clipped, gap, h))
-        ks = [rhs(s, y, sw)]
-        for i in range(1, 7):
-            yi = y + he * sum(a * kk for a, kk in zip(_DP_A[i], ks, strict=False))
-            ks.append(rhs(s + _DP_C[i] * he, yi, sw))
-        y5 = y + he * sum(b * kk for b, kk in zip(_DP_B, ks, strict=True))
-        err = he * sum(e * kk for e, kk in zip(_DP_E, ks, strict=True))
+        y5, err = _dormand_prince_step(lambda t, x: rhs(t, x, sw), s, y, he)
         scale = atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y5))
         errn = jax.lax.stop_gradient(jnp.sqrt(jnp.mean((err / scale) ** 2)))
         finite = jnp.all(jnp.isfinite(y5)) & jnp.isfinite(errn)

@@ -515,7 +515,7 @@ def _evolve(
         raise ValueError("a model with `switch` must define `located_stop` too (it may "
                          "return a negative constant)")
     if predict:
-        stop_fn = lambda t, y, args, **kw: args.terminate(t, y[0], y[1][0])  # noqa: E731
+        stop_fn = lambda t, y, args, **kw: _method(args, "terminate", t, y[0], y[1][0])  # noqa: E731
         event = diffrax.Event(stop_fn)
         if located:
             y_fallback = _stop(y0)
@@ -532,7 +532,7 @@ def _evolve(
             def switch_fn(t, y, args, **kw):
                 # On the carried equilibrium (the integrator's dense output between steps).
                 ok, y = finite_y(y)
-                return jnp.where(ok, args.switch(t, y[0], y[1][0], y[1][1]), -1.0)
+                return jnp.where(ok, _method(args, "switch", t, y[0], y[1][0], y[1][1]), -1.0)
 
             def stop_unless_switching(t, y, args, **kw):
                 # A step that crosses the switch may also end past a stop condition (the
@@ -541,7 +541,7 @@ def _evolve(
 
             def release_fn(t, y, args, **kw):
                 ok, y = finite_y(y)
-                return jnp.where(ok, args.located_stop(t, y[0], y[1][0], y[1][1]), -1.0)
+                return jnp.where(ok, _method(args, "located_stop", t, y[0], y[1][0], y[1][1]), -1.0)
 
             event = diffrax.Event([stop_unless_switching, switch_fn, release_fn],
                                   optx.Newton(rtol=1e-10, atol=1e-10),
@@ -631,6 +631,15 @@ def _evolve(
         final_values=final_values,
         final_parameters=final_parameters,
     )
+
+
+@eqx.filter_jit
+def _method(model, name, *args):
+    """`getattr(model, name)(*args)` as a nested `jit`: diffrax traces an event function
+    several times (at every step's end, in the root find, under its tangent); the nested
+    call traces the model's function once per structure and reuses the jaxpr (XLA inlines
+    it, so the program is the same)."""
+    return getattr(model, name)(*args)
 
 
 def _nan_where(x, mask):

@@ -379,11 +379,9 @@ def reblock(mech: HalfRodMechanics, sol: Solution, s1, s2, lam_a, phase):
     middle = at(lo[1] + (hi[1] - lo[1]) * mesh)
     xc = mech.contact_x
     middle = middle.at[:, X].set(xc).at[:, THETA].set(-0.5 * jnp.pi)
-    if phase == REGION:
-        pc = -mech.singular_nx(xc)
-        middle = middle.at[:, NX].set(pc).at[:, M].set(0.0)
-    else:
-        middle = middle.at[:, NX].set(right[0, NX])
+    # (`phase` may be traced: both carry-overs are formed and one is selected)
+    region = middle.at[:, NX].set(-mech.singular_nx(xc)).at[:, M].set(0.0)
+    middle = jnp.where(phase == REGION, region, middle.at[:, NX].set(right[0, NX]))
     left = left.at[-1, X].set(xc).at[-1, THETA].set(-0.5 * jnp.pi)
     right = right.at[0, X].set(xc).at[0, THETA].set(-0.5 * jnp.pi)
     area = sol.values[:, AREA:]

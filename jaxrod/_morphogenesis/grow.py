@@ -258,25 +258,32 @@ def _contact_series(model, evo):
 
 
 @eqx.filter_jit
-def _switch(current, t_sw, state, values, parameters, *, to_region, area):
-    """The hand-over at a located switch (one compiled program per kind, not dozens of eager
+def _switch(current, t_sw, state, values, parameters, to_region, area):
+    """The hand-over at a located switch (one compiled program, not dozens of eager
     operations): the equilibrium at `t_sw` in the old formulation, re-cut at the contact point
     ([`reblock`][jaxrod._morphogenesis.contact.reblock]) and solved in the new one. Returns the
-    next phase's model (started from that solution) and both solutions on the whole domain."""
+    next phase's model (started from that solution) and both solutions on the whole domain.
+
+    The kind of switch is data: `to_region` (point -> region, else free -> point) and `area`
+    (hold the enclosed area from first contact) are `0.0`/`1.0` arrays, so every switch of
+    every run is one compiled program (both hand-overs are computed, one is selected)."""
     mesh = current.mesh
+    region = to_region > 0.5
     mech = current.mechanics(t_sw, state)
     sol = solve_bvp(mech, LobattoIIIA(), Guess(mesh, values, parameters), throw=False)
-    if to_region:
-        sc, lam_a, kind = sol.parameters[0], sol.parameters[2], REGION
-        nxt = eqx.tree_at(lambda m: m.phase, current, _f(2.0))
-    else:
-        (sc, _), lam_a, kind = mech.neck(sol), _f(0.0), POINT
-        nxt = eqx.tree_at(lambda m: (m.phase, m.area_on), current, (_f(1.0), _f(0.0)))
-    guess = reblock(mech, sol, sc, sc, lam_a, kind)
+    neck, _ = mech.neck(sol)
+    sc = jnp.where(region, sol.parameters[0], neck)
+    lam_a = jnp.where(region, sol.parameters[2], _f(0.0))
+    # (strongly typed constants: a weakly typed field would make the next phase's simulation
+    # a second compiled program)
+    nxt = eqx.tree_at(lambda m: (m.phase, m.area_on), current,
+                      (jnp.where(region, _f(2.0), _f(1.0)),
+                       jnp.where(region, current.area_on, _f(0.0))))
+    guess = reblock(mech, sol, sc, sc, lam_a, jnp.where(region, REGION, POINT))
     after = solve_bvp(nxt.mechanics(t_sw, state), LobattoIIIA(), guess, throw=False)
-    if not to_region:
-        nxt = eqx.tree_at(lambda m: (m.area_on, m.area_target), nxt,
-                          (_f(1.0 if area else 0.0), after.values[-1, AREA]))
+    nxt = eqx.tree_at(lambda m: (m.area_on, m.area_target), nxt,
+                      (jnp.where(region, nxt.area_on, area),
+                       jnp.where(region, nxt.area_target, after.values[-1, AREA])))
     full_after = nxt.mechanics(t_sw, state).full_solution(after)
     nxt = eqx.tree_at(lambda m: m.start, nxt, Guess(mesh, after.values, after.parameters))
     return nxt, mech.full_solution(sol), full_after
@@ -388,8 +395,8 @@ def _grow_contact(model, t1, saves, *, t0, state0, solver, rtol, atol, dt0, max_
             break
         t_sw = evo.t_final
         nxt, before, after = _switch(current, t_sw, evo.final_state, evo.final_values,
-                                     evo.final_parameters, to_region=phase == 1,
-                                     area=contact == "area")
+                                     evo.final_parameters, _f(1.0 if phase == 1 else 0.0),
+                                     _f(1.0 if contact == "area" else 0.0))
         switches.append((t_sw, before, after))
         t_start, state, current = t_sw, evo.final_state, nxt
     # Join the phases: each save time from the phase run that covers it.

@@ -515,7 +515,9 @@ def _evolve(
         raise ValueError("a model with `switch` must define `located_stop` too (it may "
                          "return a negative constant)")
     if predict:
-        stop_fn = lambda t, y, args, **kw: _method(args, "terminate", t, y[0], y[1][0])  # noqa: E731
+        def stop_fn(t, y, args, **kw):
+            return _method(args, "terminate", t, y[0], y[1][0])
+
         event = diffrax.Event(stop_fn)
         if located:
             y_fallback = _stop(y0)

@@ -102,6 +102,20 @@ NOTEBOOK_GROUPS = {
 }
 
 
+MAX_WORKERS = 4  # beyond this the largest xdist group (contact_docs) is the whole wall time
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto`: one worker per core this process may run on (its CPU affinity, which a
+    container's CPU limit sets; not the host's core count), at most `MAX_WORKERS`.
+    `PYTEST_XDIST_AUTO_NUM_WORKERS` overrides it."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # xdist's own provider reads it
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(MAX_WORKERS, cores or 1))
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     for late, anchor in RUN_AFTER.items():

@@ -5,7 +5,7 @@ compilation by program name; run as a script, it summarises the records.
 Record (each xdist worker writes `<dir>/<worker>.json`)::
 
     PYTHONPATH=benchmarks SUITE_PROFILE_DIR=/tmp/prof JAXROD_CACHE_DIR=/tmp/fresh-cache \\
-        pytest -q -n 2 --dist loadgroup -p suite_profile
+        pytest -q -n auto --dist loadgroup -p suite_profile
 
 (a fresh cache directory, as CI has). Summarise::
 

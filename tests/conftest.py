@@ -21,7 +21,8 @@ it:
   dynamic stability test) runs ~80x slower than single-threaded.
 - Shared compiled structures: `helpers.py` builds every Chapter 2 rod the same way, the session
   fixtures below compute the expensive shared objects once, and `XDIST_GROUPS` sends the files
-  that share them to one worker (`pytest -n 2 --dist loadgroup`, as `.ci/run` does).
+  that share them to one worker (`pytest -n auto --dist loadgroup`, as `.ci/run` does; `-n auto`
+  is one worker per core this process may use, at most `MAX_WORKERS`).
 """
 
 import os

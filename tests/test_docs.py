@@ -244,3 +244,27 @@ def test_notebook_execution_for_docs(hooks, tmp_path):
     stamp = (tmp_path / "out" / "notebooks" / "tiny.sha256").stat().st_mtime
     hooks._execute_notebook(src, tmp_path / "out")  # cached: not executed again
     assert (tmp_path / "out" / "notebooks" / "tiny.sha256").stat().st_mtime == stamp
+
+
+def test_ci_runs_the_readme_test_command():
+    """`.ci/run` runs the README's test command (and `docs/getting-started.md` shows the same
+    one): the install with the test and docs extras, ruff, and the same pytest options (CI adds
+    only `--durations`)."""
+    import re
+    import shlex
+
+    def pytest_options(line):
+        words = shlex.split(line[line.index("pytest -q"):])
+        return [w for w in words if not w.startswith("--durations")]
+
+    readme = (ROOT / "README.md").read_text()
+    (command,) = [line for line in readme.splitlines()
+                  if line.startswith("pip install") and "pytest -q" in line]
+    guide = (ROOT / "docs" / "getting-started.md").read_text()
+    assert command in guide
+    ci = (ROOT / ".ci" / "run").read_text()
+    (ci_pytest,) = [line for line in ci.splitlines() if line.startswith("pytest -q")]
+    assert pytest_options(ci_pytest) == pytest_options(command)
+    install = re.search(r'pip install "(\.\[[^\]]*\])"', command).group(1)
+    assert f'pip install --quiet --no-compile "{install}"' in ci
+    assert "ruff check ." in ci

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._bvp.linear import BlockBanded
 from .._bvp.solution import Solution
 from .._cache import cached_jit
 from .rod import NX, NY, AbstractPlanarRod, X, Y
@@ -42,11 +43,13 @@ def dynamic_stability(
     The eigenproblem is discretised by the implicit midpoint rule on `num_intervals` uniform
     intervals (second order, and linear in `sigma^2`, so it is a generalised eigenproblem
     `J v = sigma^2 M v`), with `df/dz` from `jax.jacfwd` of the rod's own vector field (so any
-    heterogeneity is included), and solved densely as the eigenvalues `mu = 1/sigma^2` of
-    `J^{-1} M` (infinite `sigma^2`, from the rows without inertia, become `mu = 0`; as `M` is
-    non-zero only in the `x`, `y` columns, the eigenvalues are those of `J^{-1} M` restricted to
-    the `x`, `y` rows and columns). This is a dense O((N n)^3) check for a single solution, not
-    part of the solver's banded path.
+    heterogeneity is included), and solved as the eigenvalues `mu = 1/sigma^2` of `J^{-1} M`
+    (infinite `sigma^2`, from the rows without inertia, become `mu = 0`; as `M` is non-zero only
+    in the `x`, `y` columns, the eigenvalues are those of `J^{-1} M` restricted to the `x`, `y`
+    rows and columns). `J` is block-bidiagonal with the boundary rows last, so `J^{-1}` is
+    applied by the BVP engine's block-banded solver ([`jaxrod.BlockBanded`][]); the eigenvalues
+    of the remaining dense `2 (N + 1)`-square matrix cost O(N^3), about 3 ms at the default
+    `N = 100` on one core.
 
     Near a bifurcation the smallest `|sigma^2|` is small (it vanishes there) and the O(h^2)
     error of the midpoint rule can flip its sign. With `extrapolate` (default) the eigenvalues
@@ -74,17 +77,42 @@ def dynamic_stability(
 
 
 @cached_jit
-def _linearisation(rod, sol, um):
-    """`df/dz` and the local growth at the midpoints `um`, and the boundary Jacobians (one
-    compiled program, not op-by-op dispatch: this runs at every point of a branch)."""
-    q = jnp.zeros((0,))
-    zm = sol.evaluate(um)
-    a = jax.vmap(jax.jacfwd(lambda z, u: rod.vector_field(u, z, q, None)))(zm, um)
-    gamma = jax.vmap(rod.local_growth)(um * rod.length)
-    z0 = sol.evaluate(jnp.asarray(0.0))
-    z1 = sol.evaluate(jnp.asarray(1.0))
+def _reduced_inertia_operator(rod, sol, mesh):
+    """`P^T J^{-1} M_c` of `_eigenvalues` on `mesh`, in one compiled program (this runs at every
+    point of a branch): `df/dz` at the midpoints by `jax.jacfwd` of the rod's vector field, the
+    boundary Jacobians, and `J^{-1}` applied to the `2 (N + 1)` columns of `M_c` by the
+    block-banded solver of the BVP engine (one factorisation, the columns as one batched
+    solve): `J` is block-bidiagonal with the boundary rows last, exactly the structure
+    [`jaxrod.BlockBanded`][] factorises, so the dense `O((N n)^3)` solve is not needed."""
+    n = sol.values.shape[1]
+    q = jnp.zeros((0,), mesh.dtype)
+    h = mesh[1:] - mesh[:-1]
+    um = 0.5 * (mesh[:-1] + mesh[1:])
+    a = jax.vmap(jax.jacfwd(lambda z, u: rod.vector_field(u, z, q, None)))(sol.evaluate(um), um)
+    z0 = sol.evaluate(jnp.asarray(0.0, mesh.dtype))
+    z1 = sol.evaluate(jnp.asarray(1.0, mesh.dtype))
     ba, bb = jax.jacfwd(rod.boundary_residual, argnums=(0, 1))(z0, z1, q, None)
-    return a, gamma, ba, bb
+    half = 0.5 * h[:, None, None]
+    eye = jnp.eye(n, dtype=mesh.dtype)
+    solver = BlockBanded()
+    state = solver.factorise(-eye - half * a, eye - half * a, ba, bb)
+    # Column (node l, component X or Y) of M_c: the inertia -gamma L on the n_x (n_y) row of
+    # the two intervals touching node l, times the midpoint rule's h_i / 2.
+    num = um.shape[0]
+    weight = -0.5 * h * jax.vmap(rod.local_growth)(um * rod.length) * rod.length
+    nodes = jnp.arange(num + 1)
+    spread = (jax.nn.one_hot(nodes - 1, num, dtype=mesh.dtype)
+              + jax.nn.one_hot(nodes, num, dtype=mesh.dtype)) * weight  # (N + 1, N)
+    rows = jnp.zeros((2, n), mesh.dtype).at[0, NX].set(1.0).at[1, NY].set(1.0)
+    rhs = (spread[:, None, :, None] * rows[None, :, None, :]).reshape(2 * (num + 1), num, n)
+
+    def apply_inverse(r):
+        return solver.compute(state, (r, jnp.zeros((n,), mesh.dtype)), {})[0]
+
+    columns = jax.vmap(apply_inverse)(rhs)[:, :, jnp.asarray([X, Y])]  # (2 (N + 1), N + 1, 2)
+    # Row j is J^{-1} M_c[:, j] restricted to the x, y unknowns: this is C^T, with C's
+    # eigenvalues.
+    return columns.reshape(2 * (num + 1), 2 * (num + 1))
 
 
 def _eigenvalues(rod, sol, num_intervals):
@@ -93,31 +121,12 @@ def _eigenvalues(rod, sol, num_intervals):
     `M` is nonzero only in the columns of `x` and `y` (the inertia terms), `M = M_c P^T` with
     `P` selecting those `2 (N + 1)` columns, so the nonzero eigenvalues of `J^{-1} M` are those
     of the `2 (N + 1)`-square `P^T J^{-1} M_c` (`AB` and `BA` share their nonzero eigenvalues):
-    a third of the size, 1/27 of the dense eigenvalue work.
+    a third of the size, 1/27 of the dense eigenvalue work. `J^{-1} M_c` comes from the
+    block-banded factorisation of `J` (`_reduced_inertia_operator`); the eigenvalues of the
+    small dense matrix are numpy's.
     """
-    n = sol.values.shape[1]
-    mesh = np.linspace(0.0, 1.0, num_intervals + 1)
-    h = np.diff(mesh)
-    um = 0.5 * (mesh[:-1] + mesh[1:])
-    a, gamma, ba, bb = (np.asarray(v) for v in _linearisation(rod, sol, jnp.asarray(um)))
-    length = float(rod.length)
-    g = np.zeros((num_intervals, n, n))
-    g[:, NX, X] = -gamma * length
-    g[:, NY, Y] = -gamma * length
-    size = (num_intervals + 1) * n
-    jmat = np.zeros((size, size))
-    mmat = np.zeros((size, size))
-    eye = np.eye(n)
-    for i in range(num_intervals):
-        rows = slice(i * n, (i + 1) * n)
-        half = 0.5 * h[i]
-        jmat[rows, i * n : (i + 1) * n] = -eye - half * a[i]
-        jmat[rows, (i + 1) * n : (i + 2) * n] = eye - half * a[i]
-        mmat[rows, i * n : (i + 2) * n] = np.tile(half * g[i], (1, 2))
-    jmat[num_intervals * n :, :n] = np.asarray(ba)
-    jmat[num_intervals * n :, num_intervals * n :] = np.asarray(bb)
-    cols = (np.arange(num_intervals + 1)[:, None] * n + np.asarray([X, Y])[None, :]).ravel()
-    mu = np.linalg.eigvals(np.linalg.solve(jmat, mmat[:, cols])[cols])
+    mesh = jnp.linspace(0.0, 1.0, num_intervals + 1)
+    mu = np.linalg.eigvals(np.asarray(_reduced_inertia_operator(rod, sol, mesh)))
     finite = np.abs(mu) > 1e-12 * max(1.0, np.max(np.abs(mu)))
     sigma2 = 1.0 / mu[finite]
     real = np.abs(sigma2.imag) <= 1e-6 * np.maximum(1.0, np.abs(sigma2.real))

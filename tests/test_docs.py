@@ -7,7 +7,7 @@
   fixed displacement (the author's sign), checked against the closed-form solution of its ODE.
 - Executed notebook copies show the figures the notebooks save.
 - `docs/gallery/make_gallery.py --quick` runs end to end: every thesis figure of Chapters 2-4 has
-  an entry with a status, an image where implemented, and the discrepancies of issue 15 come out
+  an entry with a status, an image where implemented, and the discrepancies with the thesis come out
   as stated (Chapter 2 stability by the dynamic test, Fig. 4.17's bimodality, the viscoelastic
   sign, Fig. 3.15's sigma_b claim).
 

@@ -1563,7 +1563,7 @@ def fig_4_17():
 
 
 # ---------------------------------------------------------------------------------------------
-# Discrepancies (issue 15 item 3)
+# Discrepancies with the thesis
 # ---------------------------------------------------------------------------------------------
 
 
@@ -1812,14 +1812,14 @@ def discrepancy_text(records, stability):
     text += rows + [""]
     text += [
         ("**Confirmed:** the k = 0.15 primary branch is stable just above gamma\\*, loses "
-         f"stability between its secondary branch points (gamma = {fmt(bp15[:2])}; the issue "
-         "quotes 2.2786 and 2.666) and regains it after: the thesis's \"supercritical branches "
+         f"stability between its secondary branch points (gamma = {fmt(bp15[:2])}) and "
+         "regains it after: the thesis's \"supercritical branches "
          "are stable\" does not hold here." if confirmed and len(bp15) >= 2
          else "**Not confirmed** for k = 0.15 at this resolution."),
         "",
         ("**Confirmed:** the k = 0.625 branch, stable after its fold at 4.3133, loses "
-         f"stability again at the secondary branch point at gamma = {fmt(bp625[:1])} (the issue "
-         "quotes about 4.439; one unstable mode, with a small negative sigma^2) and regains it "
+         f"stability again at the secondary branch point at gamma = {fmt(bp625[:1])} (one "
+         "unstable mode, with a small negative sigma^2) and regains it "
          f"near the next one (gamma = {fmt(bp625[1:2])}), so it is unstable for max|y| between "
          "about 1.18 and 1.37, where the thesis shows it stable. With only 40 intervals the "
          "dynamic test misses this (its smallest eigenvalue, about -6e-4, comes out positive)."

@@ -30,7 +30,7 @@ on the enclosed part of the rod (B.24)-(B.25).
 `f_x = q (x^-2 - (1 - x)^-2)` pushing the rod away from `x = 0` and `x = 1`, singular at the
 clamp, where `x = 0`. Two readings are available (`repulsion_per`):
 
-- `"reference"` (default; (3.32) as the issue states it: a force per unit *reference*
+- `"reference"` (default; our reading of (3.32), whose OCR is garbled: a force per unit *reference*
   length): `n_x' = gamma T_x - f_x`. With `gamma_c, gamma_c', gamma_c''` the stretch and its
   derivatives at the clamp `S0 = 1 - L_mu`, `a = 1 / gamma_c`, `b = gamma_c' / gamma_c^3` and
   `(1/x)' = -gamma cos theta / x^2`, `(log x)' = gamma cos theta / x`, the singular part

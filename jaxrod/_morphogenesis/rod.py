@@ -160,7 +160,7 @@ class GrowingRod2D(AbstractQuasiStaticModel):
     - `repulsion`: the strength `q >= 0` of the horizontal repulsion (3.32) by neighbouring
       crypts (default `None`: none).
     - `repulsion_per`: how the repulsion's `f_x` is measured (static): `"reference"`
-      (default, the issue's and (3.32)'s reading: a force per unit reference length,
+      (default, our reading of (3.32), whose OCR is garbled: a force per unit reference length,
       `n_x' = gamma T_x - f_x`) or `"current"` (per unit current length, like the
       foundation's force: `n_x' = gamma (T_x - f_x)`). Both integrate the clamp singularity
       exactly ([`jaxrod.HalfRodMechanics`][]).

@@ -40,7 +40,7 @@ smooth. Valid while `L(t)` spans many material grid points (`SloughComparison.po
 distance of the stress profile from the homeostasis at that `n(0)` drops from 0.94 (`t = 2`) to
 0.14-0.32, but not further; after `t ~ 12` (`L < 0.015`) `n(0)` drifts towards
 `n* - 1/mu = -0.6`, where the base growth `g(0)` vanishes and no homeostasis exists. This
-drift is a resolution effect (issue 16): the same model in the Eulerian frame
+drift is a resolution effect: the same model in the Eulerian frame
 (`jaxrod._straight.eulerian_slough`, which closes in `p(s, t)` and does not shrink) converges
 to the homeostasis with `n(1) = 0` (`n0* = -0.5505`, relaxation time 0.82), and refining this
 simulation (64 intervals, 481 points) follows it (`n(0) = -0.54625` at `t = 4` against

@@ -106,14 +106,37 @@ NOTEBOOK_GROUPS = {
 MAX_WORKERS = 4  # beyond this the largest xdist group (contact_docs) is the whole wall time
 
 
+def _cpu_quota():
+    """The cgroup CPU quota in cores (`docker --cpus`), or `None` if there is none."""
+    for path, parse in (
+        ("/sys/fs/cgroup/cpu.max", lambda t: t.split()),  # cgroup v2: "quota period"
+        ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us", None),  # cgroup v1
+    ):
+        try:
+            text = Path(path).read_text()
+            if parse is not None:
+                quota, period = parse(text)
+            else:
+                quota = text.strip()
+                period = Path("/sys/fs/cgroup/cpu/cpu.cfs_period_us").read_text().strip()
+            if quota not in ("max", "-1") and float(period) > 0:
+                return max(1, int(-(-float(quota) // float(period))))
+        except (OSError, ValueError):
+            continue
+    return None
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_xdist_auto_num_workers(config):
-    """`-n auto`: one worker per core this process may run on (its CPU affinity, which a
-    container's CPU limit sets; not the host's core count), at most `MAX_WORKERS`.
+    """`-n auto`: one worker per core this process may run on (its CPU affinity, and a
+    container's CPU quota if it has one; not the host's core count), at most `MAX_WORKERS`.
     `PYTEST_XDIST_AUTO_NUM_WORKERS` overrides it."""
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
         return None  # xdist's own provider reads it
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    quota = _cpu_quota()
+    if quota is not None:
+        cores = min(cores or quota, quota)
     return max(1, min(MAX_WORKERS, cores or 1))
 
 

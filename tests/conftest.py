@@ -25,6 +25,7 @@ it:
   is one worker per core this process may use, at most `MAX_WORKERS`).
 """
 
+import math
 import os
 from pathlib import Path
 
@@ -108,19 +109,16 @@ MAX_WORKERS = 4  # beyond this the largest xdist group (contact_docs) is the who
 
 def _cpu_quota():
     """The cgroup CPU quota in cores (`docker --cpus`), or `None` if there is none."""
-    for path, parse in (
-        ("/sys/fs/cgroup/cpu.max", lambda t: t.split()),  # cgroup v2: "quota period"
-        ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us", None),  # cgroup v1
-    ):
+    v1 = "/sys/fs/cgroup/cpu/cpu.cfs_"
+    readers = (
+        lambda: Path("/sys/fs/cgroup/cpu.max").read_text().split(),  # v2: "quota period"
+        lambda: [Path(v1 + name).read_text().strip() for name in ("quota_us", "period_us")],
+    )
+    for read in readers:
         try:
-            text = Path(path).read_text()
-            if parse is not None:
-                quota, period = parse(text)
-            else:
-                quota = text.strip()
-                period = Path("/sys/fs/cgroup/cpu/cpu.cfs_period_us").read_text().strip()
+            quota, period = read()
             if quota not in ("max", "-1") and float(period) > 0:
-                return max(1, int(-(-float(quota) // float(period))))
+                return max(1, math.ceil(float(quota) / float(period)))
         except (OSError, ValueError):
             continue
     return None

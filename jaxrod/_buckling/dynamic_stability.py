@@ -48,8 +48,8 @@ def dynamic_stability(
     in the `x`, `y` columns, the eigenvalues are those of `J^{-1} M` restricted to the `x`, `y`
     rows and columns). `J` is block-bidiagonal with the boundary rows last, so `J^{-1}` is
     applied by the BVP engine's block-banded solver ([`jaxrod.BlockBanded`][]); the eigenvalues
-    of the remaining dense `2 (N + 1)`-square matrix cost O(N^3), about 3 ms at the default
-    `N = 100` on one core.
+    of the remaining dense `2 (N + 1)`-square matrix cost O(N^3) and most of the check (one core:
+    about 6 ms of the 9.5 ms a call takes at the default `N = 100` with extrapolation).
 
     Near a bifurcation the smallest `|sigma^2|` is small (it vanishes there) and the O(h^2)
     error of the midpoint rule can flip its sign. With `extrapolate` (default) the eigenvalues

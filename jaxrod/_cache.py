@@ -282,8 +282,10 @@ def _export(jitted, skeleton, leaves):
     return exported, box["out"]
 
 
-# XLA's default optimisation of the generated CPU code (`--xla_backend_optimization_level`).
-_FULL_OPTIMISATION = {"xla_backend_optimization_level": 3}
+# XLA's default optimisation of the generated CPU code (`--xla_backend_optimization_level`,
+# with LLVM's expensive passes).
+_FULL_OPTIMISATION = {"xla_backend_optimization_level": 3,
+                      "xla_llvm_disable_expensive_passes": False}
 
 
 def cached_jit(fn=None, *, store_if=None, hot=False):
@@ -304,10 +306,11 @@ def cached_jit(fn=None, *, store_if=None, hot=False):
 
     `hot=True` marks a program that its driver runs many times per call (the continuation's
     corrector, once per point of a branch): it is compiled with XLA's full optimisation of the
-    generated code (`xla_backend_optimization_level=3`, XLA's default) even when `XLA_FLAGS`
-    lowers it process-wide to compile faster (as the test suite does), since its run time is
-    paid thousands of times and its compilation once. (This applies to the stored programs, i.e.
-    with the compilation cache on; a plain `filter_jit` call compiles as `XLA_FLAGS` says.)
+    generated code (`xla_backend_optimization_level=3` with LLVM's expensive passes, XLA's
+    default) even when `XLA_FLAGS` lowers it process-wide to compile faster (as the test suite
+    does), since its run time is paid thousands of times and its compilation once. (This
+    applies to the stored programs, i.e. with the compilation cache on; a plain `filter_jit`
+    call compiles as `XLA_FLAGS` says.)
     """
     import functools
 

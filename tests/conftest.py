@@ -8,10 +8,12 @@ precision loss. Python scalars stay weakly typed and are unaffected.
 The test problems are tiny, so the suite's time is almost all XLA compilation. Three things cut
 it:
 
-- Compiling for the CPU without LLVM optimisation and with the classic (non-MLIR) fusion
-  emitters makes a typical jaxrod solve compile 2-4x faster; the numerics are the same IEEE
-  arithmetic. Set `JAXROD_TEST_FAST_COMPILE=0` to compile with XLA's defaults instead. Flags
-  already in `XLA_FLAGS` come later and so take precedence.
+- Compiling for the CPU without LLVM optimisation (nor LLVM's expensive passes, which
+  `--xla_backend_optimization_level=0` alone still runs: what `jax_disable_most_optimizations`
+  also turns off) and with the classic (non-MLIR) fusion emitters makes a typical jaxrod solve
+  compile 2-4x faster; the numerics are the same IEEE arithmetic. Set
+  `JAXROD_TEST_FAST_COMPILE=0` to compile with XLA's defaults instead. Flags already in
+  `XLA_FLAGS` come later and so take precedence.
 - JAX's persistent compilation cache ([`jaxrod.internal.enable_compilation_cache`][]) in
   `$JAXROD_CACHE_DIR`, default `.pytest_cache/jax` under the repository: the two xdist workers
   and the notebook kernel and CLI subprocesses (which inherit the variable) reuse each
@@ -30,7 +32,8 @@ import os
 from pathlib import Path
 
 if os.environ.get("JAXROD_TEST_FAST_COMPILE", "1") != "0":
-    fast = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+    fast = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+            "--xla_cpu_use_fusion_emitters=false")
     os.environ["XLA_FLAGS"] = f"{fast} {os.environ.get('XLA_FLAGS', '')}".strip()
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -83,12 +86,7 @@ XDIST_GROUPS = {
     "test_crypt.py": "contact_docs",
     "test_docs.py": "contact_docs",
     "test_docs_site.py": "contact_docs",
-    # The installed `jaxrod fit homeostasis_fit --quick` repeats test_inverse.py's CLI run.
-    "test_cli_fit_installed.py": "test_inverse",
 }
-# A file that repeats another's computations in a subprocess runs after it (moved there in the
-# collection order, which a group's tests keep): the subprocess finds its compiled programs.
-RUN_AFTER = {"test_cli_fit_installed.py": "test_inverse.py"}
 # A notebook that repeats a test file's computations at reduced size (the same structures and
 # shapes) runs after that file, on its worker (a group's tests run in collection order, and
 # `test_notebooks.py` comes after these files): run in that worker (`test_notebooks.py`), it
@@ -101,7 +99,17 @@ NOTEBOOK_GROUPS = {
     "05_inverse.ipynb": "test_inverse",  # the mesh and fit of test_inverse.py
     "06_crypt.ipynb": "contact_docs",  # test_crypt.py's contact runs, the gallery's crypt
     "07_homeostasis_2d.ipynb": "test_homeostasis2d",  # its 21-point grid
+    "03_morphogenesis.ipynb": "notebook_03",  # alone, a group so that HEAVIEST_FIRST can name it
 }
+# The groups that take longest, longest first (worker-seconds of a fresh-cache run on the
+# 2-core machine: contact_docs ~430, chapter4 ~170, test_homeostasis2d ~160, chapter3 ~155,
+# chapter2 ~150, test_bvp ~45, test_inverse ~40, notebook 03 ~35, test_cli_fit_installed ~30;
+# every other group under 20). xdist hands a worker its next group when it is almost done with
+# the last, in the order the groups first appear; collected in this order, the short groups
+# are left for the end and the workers finish together (longest-processing-time-first list
+# scheduling). xdist's own default order, by number of tests, is turned off (`pytest_configure`).
+HEAVIEST_FIRST = ("contact_docs", "chapter4", "test_homeostasis2d", "chapter3", "chapter2",
+                  "test_bvp", "test_inverse", "notebook_03", "test_cli_fit_installed")
 
 
 MAX_WORKERS = 4  # beyond this the largest xdist group (contact_docs) is the whole wall time
@@ -138,23 +146,27 @@ def pytest_xdist_auto_num_workers(config):
     return max(1, min(MAX_WORKERS, cores or 1))
 
 
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False  # keep the collection order (`HEAVIEST_FIRST`)
+
+
+def _group(item):
+    if item.path.name == "test_notebooks.py":
+        path = getattr(getattr(item, "callspec", None), "params", {}).get("path")
+        return NOTEBOOK_GROUPS.get(getattr(path, "name", None))
+    return XDIST_GROUPS.get(item.path.name, item.path.stem)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    for late, anchor in RUN_AFTER.items():
-        moved = [item for item in items if item.path.name == late]
-        kept = [item for item in items if item.path.name != late]
-        last = max((i for i, item in enumerate(kept) if item.path.name == anchor), default=None)
-        if moved and last is not None:
-            items[:] = kept[: last + 1] + moved + kept[last + 1 :]
-    for item in items:
-        name = item.path.name
-        if name == "test_notebooks.py":
-            path = getattr(getattr(item, "callspec", None), "params", {}).get("path")
-            group = NOTEBOOK_GROUPS.get(getattr(path, "name", None))
-            if group is not None:
-                item.add_marker(pytest.mark.xdist_group(group))
-        else:
-            item.add_marker(pytest.mark.xdist_group(XDIST_GROUPS.get(name, item.path.stem)))
+    groups = {item: _group(item) for item in items}
+    for item, group in groups.items():
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    rank = {group: i for i, group in enumerate(HEAVIEST_FIRST)}
+    # stable: a group's tests keep their order (a notebook after the files it repeats)
+    items.sort(key=lambda item: rank.get(groups[item], len(rank)))
 
 
 # Session fixtures: the expensive Chapter 2 objects, computed once per worker.

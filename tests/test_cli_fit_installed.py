@@ -56,8 +56,9 @@ def test_wheel_ships_the_studies(wheel):
 def test_installed_fit_runs_from_any_directory(wheel, tmp_path):
     """Install the wheel into a bare folder and, with that folder (not the checkout) first on
     the path and an empty working directory, find `recover_foundation` inside the installed
-    package and run `python -m jaxrod fit homeostasis_fit --quick --json` (the cheapest study,
-    as in `tests/test_inverse.py`) end to end."""
+    package and run `python -m jaxrod fit homeostasis_fit --quick --json` (the cheapest study)
+    end to end: one JSON object on stdout with the required keys, the three parameters
+    recovered jointly, the report and its figure written to `--out`."""
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
                     "--target", str(site), str(wheel)], check=True, timeout=300)
@@ -87,6 +88,9 @@ def test_installed_fit_runs_from_any_directory(wheel, tmp_path):
     report = json.loads(run.stdout.strip().splitlines()[-1])
     assert report["study"] == "homeostasis_fit"
     assert report["shape_rmse"] < 1e-8 and report["profile_rel_error"] < 1e-8
+    for key in ("mu", "n_star", "sigma_w"):  # the three parameters recovered jointly
+        assert report["parameter_rel_error"][key] < 1e-6
+    assert report["jacobian_condition"] < 50
     assert (out / "homeostasis_fit.json").exists() and (out / "homeostasis_fit.png").exists()
     assert not any(work.iterdir())  # nothing written to the working directory
 

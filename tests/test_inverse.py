@@ -249,21 +249,10 @@ def test_least_squares_checks_inside_the_residuals():
         jaxrod.least_squares(residuals, jnp.asarray([4.0]))
 
 
-def test_cli_fit_quick_json(tmp_path, capsys):
-    """`jaxrod fit homeostasis_fit --quick --json` end to end (the cheapest study): one JSON
-    object on stdout with the required keys, the three parameters recovered jointly."""
-    import json
-
+def test_cli_fit_rejects_an_unknown_study():
+    """`jaxrod fit` names the studies it has (the run of one, `homeostasis_fit --quick --json`,
+    is `tests/test_cli_fit_installed.py`'s, from an installed wheel)."""
     from jaxrod.internal import main
 
-    assert main(["fit", "homeostasis_fit", "--quick", "--json", "--out", str(tmp_path)]) == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert report["study"] == "homeostasis_fit"
-    assert report["shape_rmse"] < 1e-8 and report["profile_rel_error"] < 1e-8
-    for key in ("mu", "n_star", "sigma_w"):
-        assert report["parameter_rel_error"][key] < 1e-6
-    assert report["jacobian_condition"] < 50
-    assert (tmp_path / "homeostasis_fit.json").exists()
-    assert (tmp_path / "homeostasis_fit.png").exists()
     with pytest.raises(SystemExit):
         main(["fit", "no_such_study"])

@@ -103,7 +103,7 @@ def nonuniform_slopes(x, y):
 def grid_slopes(grid, flat):
     """Node slopes of node values `flat` (leading axis: nodes) on any increasing `grid`: the
     slopes of the three-point quadratics (second order everywhere, one-sided at the ends). On
-    a uniform grid these are [`uniform_slopes`][jaxrod._interpolation.uniform_slopes]
+    a uniform grid these are the uniform-grid slopes `uniform_slopes`
     (central differences inside)."""
     shape = (-1,) + (1,) * (flat.ndim - 1)
     h = jnp.reshape(jnp.diff(grid), shape)
@@ -121,7 +121,7 @@ def grid_slopes(grid, flat):
 def smooth_interp(x, grid: Float[Array, " points"], values: Float[Array, "points ..."]):
     """C^1 interpolation of `values` on the (uniform or graded) `grid` at `x`: the cubic
     Hermite interpolant with finite-difference slopes
-    ([`grid_slopes`][jaxrod._interpolation.grid_slopes], second order at the ends),
+    ([`grid_slopes`][jaxrod.internal.grid_slopes], second order at the ends),
     third-order accurate.
 
     Linear interpolation would put kinks in the mechanics wherever a collocation point of a

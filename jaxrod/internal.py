@@ -8,6 +8,8 @@ algebra of the collocation Jacobians and the progress meter of long runs. For in
 profiling the engine: `map_batches` (tiled `vmap` over the devices), and the collocation
 discretisation's pieces `collocation_residual`, `collocation_jacobian_blocks` and
 `collocation_factorise` (residual, Jacobian blocks and factorisation at a mesh and node values).
+For fields on a state grid (the Chapter 3 and 4 rods' slow fields): `smooth_interp`,
+`grid_slopes` and `cumulative_integral`.
 """
 
 from ._bvp.block_banded import (
@@ -27,6 +29,11 @@ from ._cache import (
 from ._cli.main import build_parser as build_parser, main as main
 from ._continuation.homotopy import homotopy_steps as homotopy_steps, warm_solve as warm_solve
 from ._evolution.quasistatic import StderrProgressMeter as StderrProgressMeter
+from ._interpolation import (
+    cumulative_integral as cumulative_integral,
+    grid_slopes as grid_slopes,
+    smooth_interp as smooth_interp,
+)
 from ._inverse.least_squares import damped_step as damped_step
 from ._inverse.losses import curve as curve, mirror as mirror
 from ._misc import map_batches as map_batches

@@ -446,8 +446,6 @@ def test_collocation_jacobian_blocks_match_autodiff():
     """LobattoIIIA's closed-form Jacobian blocks (from the field's Jacobians at the nodes and the
     midpoints) equal forward-mode autodiff of its interval residual, with and without unknown
     parameters (parameters differing from node to node, as in a Newton iterate)."""
-    from jaxrod._bvp._solver.base import AbstractBVPSolver
-
     def field(u, z, q, args):
         return jnp.stack([z[1] * (1 + u), -q[0] * jnp.sin(z[0]) + q[1] * z[1] ** 2 + args])
 
@@ -461,7 +459,7 @@ def test_collocation_jacobian_blocks_match_autodiff():
             lambda za, zb, q, args: jnp.stack([za[0], zb[0]]),
         )
         closed = COLLOCATION.interval_jacobians(m, 0.7, mesh, z, q)
-        auto = AbstractBVPSolver.interval_jacobians(COLLOCATION, m, 0.7, mesh, z, q)
+        auto = jaxrod.AbstractBVPSolver.interval_jacobians(COLLOCATION, m, 0.7, mesh, z, q)
         for c, a in zip(closed, auto, strict=True):
             assert c.shape == a.shape
             scale = 1 + float(jnp.max(jnp.abs(a), initial=0))

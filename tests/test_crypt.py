@@ -19,9 +19,11 @@ import numpy as np
 import pytest
 
 import jaxrod as jr
-from jaxrod._morphogenesis.contact import BLOCK, M, X
 
 N = 8
+# The contact solutions' node values: three blocks of (x, y, theta, n_x, n_y, m), then the
+# area multiplier (`GrowingRod2D(contact=...)`).
+BLOCK, X, M = 6, 0, 5
 f64 = lambda x: jnp.asarray(x, jnp.float64)
 TOL = dict(rtol=f64(1e-7), atol=f64(1e-9))
 T1 = 5.0
@@ -286,7 +288,7 @@ def test_graded_grid_helpers():
     quadratics, the cumulative integral exact for quadratics, Simpson's rule on unequal pairs
     exact for quadratics, the grid symmetric about 1/2 with its ends exactly at 0 and 1, and
     grading 0 the uniform grid."""
-    from jaxrod._interpolation import cumulative_integral, grid_slopes, smooth_interp
+    from jaxrod.internal import cumulative_integral, grid_slopes, smooth_interp
 
     model = jr.GrowingRod2D(num_intervals=8, grading=6.0)
     g = model.grid
@@ -318,7 +320,7 @@ def test_repulsion_singularity_integrated_exactly(per):
     or `gamma (T_x - f_x)` (current length) between points near the clamp and near the axis,
     by Gauss-Legendre quadrature on the collocation solution; and the transformed right-hand
     side is continuous at the clamp (its limit there, `x = 0`, is the value)."""
-    from jaxrod._interpolation import smooth_interp
+    from jaxrod.internal import smooth_interp
 
     q = 10.0
     model = rod("point", q, repulsion_per=per)

@@ -13,8 +13,8 @@ import pytest
 import scipy.linalg
 from test_block_banded import dense_matrix, random_system
 
+from jaxrod import BlockBanded, BlockBandedOperator
 from jaxrod._bvp import linear
-from jaxrod._bvp.linear import BlockBanded, BlockBandedOperator
 
 SHAPES = [(1, 3), (2, 2), (3, 1), (5, 4), (12, 2), (33, 6)]
 BACKENDS = ["native", "jax"]

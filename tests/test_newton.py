@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import jaxrod
+from jaxrod import BlockBanded
 from jaxrod._bvp import newton
-from jaxrod._bvp.linear import BlockBanded
 
 BRATU = jaxrod.BVP(
     lambda u, z, q, lam: jnp.stack([z[1], -lam * jnp.exp(z[0])]),
@@ -99,10 +99,15 @@ def test_implicit_adjoint_linear_solver_is_used():
 
 def test_kernel_forms_the_collocation_blocks():
     """The native kernel forms the Lobatto IIIA Jacobian blocks itself from the field's
-    Jacobians (`factorise_jacobian`): the same factorisation as the blocks formed in JAX, without
-    unknown parameters (Bratu, one problem) and with one (batched, two lanes); and the Newton
-    correction in one launch (`newton_correction`) agrees with the pure-JAX composition."""
-    from jaxrod._bvp.discretise import factorise_jacobian, jacobian_operator, residual
+    Jacobians (`jaxrod.internal.collocation_factorise`): the same factorisation as the blocks
+    formed in JAX, without unknown parameters (Bratu, one problem) and with one (batched, two
+    lanes); and the Newton correction in one launch (`newton_correction`) agrees with the
+    pure-JAX composition."""
+    from jaxrod.internal import (
+        collocation_factorise,
+        collocation_jacobian_blocks,
+        collocation_residual,
+    )
 
     # y'' = -q exp(y) + u, y(0) = y(1) = 0, y'(0) = 1 with q unknown (p = 1).
     with_q = jaxrod.BVP(
@@ -113,10 +118,11 @@ def test_kernel_forms_the_collocation_blocks():
     native, pure = BlockBanded("native"), BlockBanded("jax")
 
     def both(model, args, x):
-        kernel = factorise_jacobian(SOLVER, model, args, MESH, x, 2, native)
-        operator = jacobian_operator(SOLVER, model, args, MESH, x, 2)
+        kernel = collocation_factorise(SOLVER, model, args, MESH, x, 2, linear_solver=native)
+        operator = jaxrod.BlockBandedOperator(
+            *collocation_jacobian_blocks(SOLVER, model, args, MESH, x, 2))
         formed, jstate = native.init(operator, {}), pure.init(operator, {})
-        r, rb = residual(SOLVER, model, args, MESH, x, 2)
+        r, rb = collocation_residual(SOLVER, model, args, MESH, x, 2)
         corrections = [
             s.newton_correction(st, r, rb, x, 2 * x, 1e-6, 1e-8)
             for s, st in ((native, kernel), (native, formed), (pure, jstate))

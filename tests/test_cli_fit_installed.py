@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 
 import jaxrod
-from jaxrod._bvp import _native as jaxrod_native
-from jaxrod._cli import fit as cli_fit
+from jaxrod._bvp import _native as jaxrod_native  # white-box: where the kernel library is
+from jaxrod._cli import fit as cli_fit  # white-box: the studies the wheel ships
 
 ROOT = Path(__file__).resolve().parent.parent  # the repository (jaxrod may be installed)
 STUDY_FILES = {f"jaxrod/_studies/{name}.py" for name in cli_fit.STUDIES}

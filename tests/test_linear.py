@@ -14,7 +14,7 @@ import scipy.linalg
 from test_block_banded import dense_matrix, random_system
 
 from jaxrod import BlockBanded, BlockBandedOperator
-from jaxrod._bvp import linear
+from jaxrod._bvp import linear  # white-box: the kernel's entry points, the loader's fallback
 
 SHAPES = [(1, 3), (2, 2), (3, 1), (5, 4), (12, 2), (33, 6)]
 BACKENDS = ["native", "jax"]

@@ -13,7 +13,7 @@ import pytest
 
 import jaxrod
 from jaxrod import BlockBanded
-from jaxrod._bvp import newton
+from jaxrod._bvp import newton  # white-box: the iteration, its chord threshold monkeypatched
 
 BRATU = jaxrod.BVP(
     lambda u, z, q, lam: jnp.stack([z[1], -lam * jnp.exp(z[0])]),

@@ -201,6 +201,7 @@ def test_cached_jit_stores_only_what_it_can_key(tmp_path):
     """`cached_jit` stores a program keyed by jaxrod code and static values, replays it with
     the same results as `equinox.filter_jit`, and leaves user code (a lambda as a static
     argument), traced arguments and a disabled cache to plain `filter_jit`."""
+    # white-box: the stored-program mechanism and its process state
     from jaxrod._cache import _programs_state, cached_jit, enable_compilation_cache
 
     def scale(x, factor, fn=None):

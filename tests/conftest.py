@@ -8,12 +8,12 @@ precision loss. Python scalars stay weakly typed and are unaffected.
 The test problems are tiny, so the suite's time is almost all XLA compilation. Three things cut
 it:
 
-- Compiling for the CPU without LLVM optimisation (nor LLVM's expensive passes, which
-  `--xla_backend_optimization_level=0` alone still runs: what `jax_disable_most_optimizations`
-  also turns off) and with the classic (non-MLIR) fusion emitters makes a typical jaxrod solve
-  compile 2-4x faster; the numerics are the same IEEE arithmetic. Set
-  `JAXROD_TEST_FAST_COMPILE=0` to compile with XLA's defaults instead. Flags already in
-  `XLA_FLAGS` come later and so take precedence.
+- Compiling for the CPU without LLVM optimisation and with the classic (non-MLIR) fusion
+  emitters makes a typical jaxrod solve compile 2-4x faster; the numerics are the same IEEE
+  arithmetic. LLVM's expensive passes, which `--xla_backend_optimization_level=0` alone still
+  runs, are off too (as `jax_disable_most_optimizations` does): a few percent less compile time
+  (3.27 s against 3.48 s for a Chapter 3 evolution). Set `JAXROD_TEST_FAST_COMPILE=0` to compile
+  with XLA's defaults instead. Flags already in `XLA_FLAGS` come later and so take precedence.
 - JAX's persistent compilation cache ([`jaxrod.internal.enable_compilation_cache`][]) in
   `$JAXROD_CACHE_DIR`, default `.pytest_cache/jax` under the repository: the two xdist workers
   and the notebook kernel and CLI subprocesses (which inherit the variable) reuse each

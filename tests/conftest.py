@@ -5,7 +5,7 @@ Strict promotion makes any implicit mixing of dtypes inside jaxrod (say an int32
 float64 one) an error, so accidental promotions show up in the tests rather than as silent
 precision loss. Python scalars stay weakly typed and are unaffected.
 
-The test problems are tiny, so the suite's time is almost all XLA compilation. Three things cut
+The test problems are tiny, so the suite's time is almost all XLA compilation. These things cut
 it:
 
 - Compiling for the CPU without LLVM optimisation and with the classic (non-MLIR) fusion
@@ -25,6 +25,8 @@ it:
   fixtures below compute the expensive shared objects once, and `XDIST_GROUPS` sends the files
   that share them to one worker (`pytest -n auto --dist loadgroup`, as `.ci/run` does; `-n auto`
   is one worker per core this process may use, at most `MAX_WORKERS`).
+- Longest groups first (`HEAVIEST_FIRST`): the workers finish together instead of one idling
+  while the other runs a long group handed out last.
 """
 
 import math

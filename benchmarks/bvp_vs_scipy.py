@@ -7,19 +7,30 @@ uniform mesh of N = 200 intervals -- and solve the rod at gamma = 2.4.
 
 Accuracy. Each solver's error is measured against a reference solved by jaxrod on a refined
 uniform mesh (3200 intervals; 1600 with --quick; the two differ by 7e-11 in max|y|, so the
-3200-interval reference is good to ~5e-12 by Richardson), as the error in the amplitude max|y| (the
-headline `jaxrod_error` / `scipy_error`) and, for information, in the whole y(u) profile
-(sup-norm over 20001 points of each solver's cubic Hermite interpolant). Both solvers use the same
-discretisation (4th-order Lobatto IIIA collocation), so scipy reaches jaxrod's accuracy on the
-same 201 nodes once its tolerance (which also sets its Newton stopping test) is tight enough.
-scipy's `tol` is calibrated in this run: it is the loosest of a list of tolerances whose max|y|
-error is not worse than jaxrod's (1% slack for round-off), in two set-ups:
+3200-interval reference is good to ~5e-12 by Richardson), as the error in the whole y(u) profile
+(the headline `jaxrod_profile_error` / `scipy_profile_error`: sup-norm over 20001 points of each
+solver's own interpolant, cubic Hermite, quintic for MIRK6) and, for information, in the
+amplitude max|y| (`jaxrod_error` / `scipy_error`). The amplitude is not the measure the solvers
+are matched on: on this rod its error changes sign near N = 200 (Lobatto IIIA: -3.1e-7 at 150
+intervals, +2.5e-9 at 200, -5.0e-8 at 300, while the nodal error is 5.2e-7 at 200), so at 200 it
+is a cancellation ~100x below the discretisation error, and a solver matched on it is matched on
+luck. Lobatto IIIA on 201 nodes is the discretisation scipy uses, so scipy reaches jaxrod's
+accuracy on the same nodes once its tolerance (which also sets its Newton stopping test) is tight
+enough. scipy's `tol` is calibrated in this run: it is the loosest of a list of tolerances whose
+y(u) error is not worse than jaxrod's (1% slack for round-off), in two set-ups:
 
 - "same mesh" (the headline `speedup_vs_scipy`): scipy on the same 201 nodes with mesh refinement
   off (`max_nodes = 201`; scipy then reports status 1, "wanted more nodes", and returns the Newton
   solution on the given mesh). Same discretisation, same measured accuracy.
 - "adaptive": scipy free to refine its mesh (`max_nodes = 100000`), as it is usually used; the
   loosest tolerance not worse than jaxrod ends up much more accurate than jaxrod.
+
+jaxrod's sixth-order `MIRK6` is timed at equal accuracy too: on the smallest uniform mesh (from 40
+intervals in steps of 5) whose y(u) error is not worse than Lobatto IIIA's on 201 nodes (its
+guess likewise the converged gamma = 2.35 state on that mesh). The headline `speedup_vs_scipy` is
+scipy's same-mesh time over the faster of the two jaxrod solvers at that accuracy
+(`headline_solver`); `speedup_vs_scipy_same_scheme` is Lobatto IIIA's, the same discretisation on
+the same nodes as scipy (what the engine alone gives).
 
 scipy gets the analytic Jacobians `fun_jac` and `bc_jac` (vectorised numpy), its fastest
 configuration; the same-mesh time with finite-difference Jacobians is reported as well.
@@ -112,6 +123,8 @@ SLACK = 1.01
 BATCH_BUDGET_S = 30.0
 SCIPY_TOLS = (1e-3, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 1e-8, 1e-10)
 DENSE = np.linspace(0.0, 1.0, 20001)
+# MIRK6's meshes: from MIRK_START intervals up in steps of MIRK_STEP until it is as accurate.
+MIRK_START, MIRK_STEP, MIRK_MAX = 40, 5, 120
 
 
 # --------------------------------------------------------------------------------------------
@@ -125,8 +138,12 @@ DENSE = np.linspace(0.0, 1.0, 20001)
 
 
 def jaxrod_measures(sol):
-    """(max|y|, y on the dense grid) of a jaxrod Solution."""
-    amp = hermite_max_abs(sol.mesh, sol.values[:, 1], sol.derivatives[:, 1])
+    """(max|y|, y on the dense grid) of a jaxrod Solution, from its own interpolant (cubic
+    Hermite; quintic for MIRK6, whose amplitude is then `jaxrod.max_deflection`)."""
+    if sol.second_derivatives is None:
+        amp = hermite_max_abs(sol.mesh, sol.values[:, 1], sol.derivatives[:, 1])
+    else:
+        amp = float(jaxrod.max_deflection(sol))
     prof = np.asarray(sol.evaluate(jnp.asarray(DENSE)))[:, 1]
     return amp, prof
 
@@ -421,6 +438,34 @@ def main():
     if abs(public_amp - jax_amp) > 1e-12:
         raise RuntimeError(f"max|y| measures disagree: {public_amp} vs {jax_amp}")
 
+    # 3b. MIRK6 on the smallest mesh (MIRK_START, +MIRK_STEP, ...) as accurate in y(u).
+    mirk_solver = jaxrod.MIRK6(rtol=NEWTON_TOL, atol=NEWTON_TOL)
+
+    def mirk_solve(model, g):
+        return jaxrod.solve_bvp(model, mirk_solver, g, throw=False)
+
+    mirk_rows = []
+    for mirk_n in range(MIRK_START, MIRK_MAX + 1, MIRK_STEP):
+        mirk_mesh = jnp.linspace(0.0, 1.0, mirk_n + 1)
+        mirk_pre = jaxrod.solve_bvp(
+            rod.with_growth(GUESS_GROWTH), jaxrod.MIRK6(),
+            jaxrod.Guess(mirk_mesh, buckled.evaluate(mirk_mesh)), throw=False,
+        )
+        mirk_guess = jaxrod.Guess(mirk_mesh, mirk_pre.values)
+        mirk_sol = mirk_solve(rod, mirk_guess)
+        if not (bool(mirk_pre.successful) and bool(mirk_sol.successful)):
+            raise RuntimeError(f"MIRK6 did not converge on {mirk_n} intervals")
+        mirk_amp, mirk_prof = jaxrod_measures(mirk_sol)
+        mirk_prof_err = float(np.max(np.abs(mirk_prof - ref_prof)))
+        mirk_rows.append((mirk_n, mirk_prof_err))
+        if mirk_prof_err <= SLACK * jax_prof_err:
+            break
+    else:
+        raise RuntimeError(f"MIRK6 did not reach Lobatto IIIA's accuracy on {MIRK_MAX} intervals")
+    mirk_err = abs(mirk_amp - ref_amp)
+    print("MIRK6 meshes (y(u) error): " + ", ".join(f"{n}: {e:.3e}" for n, e in mirk_rows)
+          + f" -> {mirk_n} intervals")
+
     # 4. scipy, calibrated to jaxrod's accuracy, warm (numpy has nothing to compile).
     fun, fun_jac, bc, bc_jac = make_scipy_problem(LENGTH, STIFFNESS, GROWTH, scaled=True)
     x0 = np.asarray(mesh)
@@ -438,20 +483,20 @@ def main():
             res = run_scipy(tol, max_nodes)
             amp, prof = scipy_measures(res)
             err = abs(amp - ref_amp)
+            prof_err = float(np.max(np.abs(prof - ref_prof)))
             ok_status = res.status == 0 or (name == "same mesh" and res.status == 1)
-            good = ok_status and err <= SLACK * jax_err
-            calib_rows.append((name, tol, res.status, res.x.shape[0], err, good))
+            good = ok_status and prof_err <= SLACK * jax_prof_err
+            calib_rows.append((name, tol, res.status, res.x.shape[0], prof_err, err, good))
             if good:
-                chosen[name] = dict(tol=tol, res=res, err=err,
-                                    prof_err=float(np.max(np.abs(prof - ref_prof))))
+                chosen[name] = dict(tol=tol, res=res, err=err, prof_err=prof_err)
                 break
         if name not in chosen:
             raise RuntimeError(f"scipy ({name}) did not reach jaxrod's accuracy at any tol")
-    print("\nscipy tol calibration (max|y| error; accepted = not worse than jaxrod's "
-          f"{jax_err:.3e} x {SLACK}):")
-    for name, tol, status, nodes, err, good in calib_rows:
-        print(f"  {name:9s} tol={tol:<7.0e} status={status} nodes={nodes:<6d} err={err:.3e}"
-              f"{'  <- chosen' if good else ''}")
+    print("\nscipy tol calibration (y(u) error; accepted = not worse than jaxrod's "
+          f"{jax_prof_err:.3e} x {SLACK}):")
+    for name, tol, status, nodes, prof_err, err, good in calib_rows:
+        print(f"  {name:9s} tol={tol:<7.0e} status={status} nodes={nodes:<6d} "
+              f"y(u) err={prof_err:.3e}  max|y| err={err:.3e}{'  <- chosen' if good else ''}")
     for name, c in chosen.items():
         tol, max_nodes = c["tol"], setups[name]
         c["t"], _, _ = time_py(lambda: run_scipy(tol, max_nodes), scipy_repeats)
@@ -460,13 +505,15 @@ def main():
     # solve_bvp's eager host-side checks and their device-to-host synchronisations.
     jitted = jax.jit(jax_solve)
     jax.block_until_ready(jitted(rod, guess))
-    jax_times, jit_times, scipy_times = [], [], []
+    jax_times, jit_times, mirk_times, scipy_times = [], [], [], []
     tol_same = chosen["same mesh"]["tol"]
-    # The two jaxrod variants swap places every repeat: whichever runs right after scipy finds
-    # its working set evicted from the caches, so a fixed order would charge that to one of them.
-    variants = [(lambda: jax_solve(rod, guess), jax_times), (lambda: jitted(rod, guess), jit_times)]
-    for i in range(2 * max(jax_repeats, scipy_repeats)):
-        for call, times in variants[:: 1 if i % 2 == 0 else -1]:
+    # The jaxrod variants rotate every repeat: whichever runs right after scipy finds its
+    # working set evicted from the caches, so a fixed order would charge that to one of them.
+    variants = [(lambda: jax_solve(rod, guess), jax_times), (lambda: jitted(rod, guess), jit_times),
+                (lambda: mirk_solve(rod, mirk_guess), mirk_times)]
+    for i in range(3 * max(jax_repeats, scipy_repeats)):
+        shift = i % len(variants)
+        for call, times in variants[shift:] + variants[:shift]:
             t0 = time.perf_counter()
             jax.block_until_ready(call())
             times.append(time.perf_counter() - t0)
@@ -475,6 +522,7 @@ def main():
         scipy_times.append(time.perf_counter() - t0)
     jax_t = statistics.median(jax_times)
     jit_t = statistics.median(jit_times)
+    mirk_t = statistics.median(mirk_times)
     chosen["same mesh"]["t"] = statistics.median(scipy_times)
     tol_sm = chosen["same mesh"]["tol"]
     fd_t, _, fd_res = time_py(
@@ -549,8 +597,10 @@ def main():
 
     # 6. Report.
     sm, ad = chosen["same mesh"], chosen["adaptive"]
-    speedup = sm["t"] / jax_t
-    speedup_ad = ad["t"] / jax_t
+    best_t, headline_solver = min((jax_t, "LobattoIIIA"), (mirk_t, "MIRK6"))
+    speedup = sm["t"] / best_t
+    speedup_same = sm["t"] / jax_t
+    speedup_ad = ad["t"] / best_t
     print(f"\nBuckled rod L0={LENGTH:g}, k={STIFFNESS:g}, gamma={GROWTH:g}; guess from gamma="
           f"{GUESS_GROWTH:g}; N={INTERVALS} intervals, 6 unknowns per node")
     print(f"reference: {ref_intervals} intervals, max|y| = {ref_amp:.12f}")
@@ -558,14 +608,18 @@ def main():
     print(hdr)
     print(f"  {'jaxrod LobattoIIIA':34s} {1e3 * jax_t:9.2f} {INTERVALS + 1:6d} {jax_err:11.3e} "
           f"{jax_prof_err:10.3e}   ({int(sol.num_steps)} Newton steps)")
+    print(f"  {'jaxrod MIRK6':34s} {1e3 * mirk_t:9.2f} {mirk_n + 1:6d} {mirk_err:11.3e} "
+          f"{mirk_prof_err:10.3e}   ({int(mirk_sol.num_steps)} Newton steps)")
     for name, c in chosen.items():
         label = f"scipy {name}, tol={c['tol']:.0e}"
         print(f"  {label:34s} {1e3 * c['t']:9.2f} {c['res'].x.shape[0]:6d} {c['err']:11.3e} "
               f"{c['prof_err']:10.3e}   (status {c['res'].status}, {c['res'].niter} iterations)")
     label = "scipy same mesh, FD jacobian"
     print(f"  {label:34s} {1e3 * fd_t:9.2f} {fd_res.x.shape[0]:6d} {fd_err:11.3e}")
-    print(f"speedup vs scipy, same mesh (headline): {speedup:.2f}x   "
+    print(f"speedup vs scipy at equal y(u) accuracy (headline, jaxrod {headline_solver}): "
+          f"{speedup:.2f}x   "
           f"[target >= {TARGET_SPEEDUP:g}x: {'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}]")
+    print(f"speedup vs scipy, same scheme on the same mesh (LobattoIIIA): {speedup_same:.2f}x")
     print(f"speedup vs scipy, adaptive:             {speedup_ad:.2f}x")
     print(f"jaxrod inside a caller's jit: {1e3 * jit_t:.2f} ms -> {sm['t'] / jit_t:.2f}x scipy")
     print(f"batched: {batch} solves (k in [0.14, 0.16]) in {1e3 * batch_t:.1f} ms warm "
@@ -594,6 +648,8 @@ def main():
     print(f"total {total:.0f} s; load average at start {load_start}, at end {load_end}")
     out = {
         "speedup_vs_scipy": speedup,
+        "headline_solver": headline_solver,
+        "speedup_vs_scipy_same_scheme": speedup_same,
         "batched_solves_per_s": throughput,
         "jaxrod_error": jax_err,
         "scipy_error": sm["err"],
@@ -608,6 +664,11 @@ def main():
         "scipy_adaptive_error": ad["err"],
         "scipy_fd_jac_ms": 1e3 * fd_t,
         "jaxrod_profile_error": jax_prof_err,
+        "mirk6_ms": 1e3 * mirk_t,
+        "mirk6_intervals": mirk_n,
+        "mirk6_profile_error": mirk_prof_err,
+        "mirk6_error": mirk_err,
+        "mirk6_newton_steps": int(mirk_sol.num_steps),
         "scipy_profile_error": sm["prof_err"],
         "reference_intervals": ref_intervals,
         "jaxrod_newton_steps": int(sol.num_steps),

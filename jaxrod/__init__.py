@@ -69,6 +69,7 @@ from ._buckling.rod import (  # noqa: E402
 )
 from ._bvp._solver.base import AbstractBVPSolver as AbstractBVPSolver  # noqa: E402
 from ._bvp._solver.collocation import LobattoIIIA as LobattoIIIA  # noqa: E402
+from ._bvp._solver.mirk import MIRK6 as MIRK6  # noqa: E402
 from ._bvp._solver.shooting import MultipleShooting as MultipleShooting  # noqa: E402
 from ._bvp.adaptive import solve_bvp_adaptive as solve_bvp_adaptive  # noqa: E402
 from ._bvp.linear import (  # noqa: E402

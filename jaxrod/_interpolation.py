@@ -1,4 +1,5 @@
-"""Piecewise cubic Hermite interpolation: the one home of every C^1 interpolant in jaxrod.
+"""Piecewise Hermite interpolation: the one home of every C^1 interpolant in jaxrod (cubic, and
+quintic for the sixth-order solutions of [`jaxrod.MIRK6`][]).
 
 Used for BVP solutions (node values and derivatives, [`jaxrod.Solution`][]), for the slow fields
 on the state grid of the Chapter 3 and Chapter 4 rods (finite-difference slopes), and for the
@@ -22,6 +23,9 @@ __all__ = [
     "hermite_derivative_basis",
     "hermite_evaluate",
     "hermite_scalar",
+    "quintic_basis",
+    "quintic_cell",
+    "quintic_evaluate",
     "nonuniform_slopes",
     "smooth_interp",
     "uniform_slopes",
@@ -54,6 +58,43 @@ def hermite_evaluate(mesh, values, derivatives, u):
     node `derivatives` on `mesh` at `u` (scalar or array); returns `u.shape + (components,)`.
     Outside the mesh the end cells' cubics are extended."""
     u = jnp.asarray(u, mesh.dtype)
+    idx, t, h = _cells(mesh, u)
+    h00, h10, h01, h11 = hermite_basis(t)
+    out = (
+        h00 * values[idx]
+        + h10 * h * derivatives[idx]
+        + h01 * values[idx + 1]
+        + h11 * h * derivatives[idx + 1]
+    )
+    return out.reshape(u.shape + (values.shape[1],))
+
+
+def quintic_basis(t):
+    """The quintic Hermite basis at `t in [0, 1]`: `(p0, p1, p2, q0, q1, q2)`, the weights of the
+    left node's value, slope times `h` and second derivative times `h^2`, then the right
+    node's."""
+    t2, t3 = t * t, t * t * t
+    s = 1 - t
+    s3 = s * s * s
+    p0 = s3 * (1 + 3 * t + 6 * t2)
+    p1 = s3 * t * (1 + 3 * t)
+    p2 = 0.5 * s3 * t2
+    q0 = t3 * (10 - 15 * t + 6 * t2)
+    q1 = t3 * (-4 + 7 * t - 3 * t2)
+    q2 = 0.5 * t3 * s * s
+    return p0, p1, p2, q0, q1, q2
+
+
+def quintic_cell(t, y0, y1, d0, d1, g0, g1):
+    """The quintic on one cell at local coordinate `t`, with end values `y0, y1`, end slopes
+    `d0, d1` times the cell length and end second derivatives `g0, g1` times its square."""
+    p0, p1, p2, q0, q1, q2 = quintic_basis(t)
+    return p0 * y0 + p1 * d0 + p2 * g0 + q0 * y1 + q1 * d1 + q2 * g1
+
+
+def _cells(mesh, u):
+    """The cell index, local coordinate `t` (`(points, 1)`) and length `h` (`(points, 1)`) of
+    each point of `u` (flattened); outside the mesh, the end cells."""
     flat = jnp.ravel(u)
     # A comparison against every node compiles to a few fused elementwise ops, where the default
     # binary search is a while loop per call site (dozens of them in a simulation's program).
@@ -64,14 +105,20 @@ def hermite_evaluate(mesh, values, derivatives, u):
     h = u1 - u0
     safe_h = jnp.where(h > 0, h, 1.0)
     t = jnp.where(h > 0, (flat - u0) / safe_h, 0.0)[:, None]
-    h = h[:, None]
-    h00, h10, h01, h11 = hermite_basis(t)
-    out = (
-        h00 * values[idx]
-        + h10 * h * derivatives[idx]
-        + h01 * values[idx + 1]
-        + h11 * h * derivatives[idx + 1]
-    )
+    return idx, t, h[:, None]
+
+
+@jax.jit
+def quintic_evaluate(mesh, values, derivatives, second_derivatives, u):
+    """Evaluate the piecewise quintic Hermite interpolant of `values` (`(nodes, components)`)
+    with node `derivatives` and `second_derivatives` on `mesh` at `u` (scalar or array);
+    returns `u.shape + (components,)`. Its error is O(h^6) where the node data are exact to
+    that order. Outside the mesh the end cells' quintics are extended."""
+    u = jnp.asarray(u, mesh.dtype)
+    idx, t, h = _cells(mesh, u)
+    out = quintic_cell(t, values[idx], values[idx + 1], h * derivatives[idx],
+                       h * derivatives[idx + 1], h * h * second_derivatives[idx],
+                       h * h * second_derivatives[idx + 1])
     return out.reshape(u.shape + (values.shape[1],))
 
 

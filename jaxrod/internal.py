@@ -9,7 +9,9 @@ profiling the engine: `map_batches` (tiled `vmap` over the devices), and the col
 discretisation's pieces `collocation_residual`, `collocation_jacobian_blocks` and
 `collocation_factorise` (residual, Jacobian blocks and factorisation at a mesh and node values).
 For fields on a state grid (the Chapter 3 and 4 rods' slow fields): `smooth_interp`,
-`grid_slopes` and `cumulative_integral`.
+`grid_slopes` and `cumulative_integral`. The interpolants of BVP solutions, from node values and
+derivatives: `hermite_evaluate` (cubic) and `quintic_evaluate` (with second derivatives, the one of
+[`jaxrod.MIRK6`][] solutions).
 """
 
 from ._bvp.block_banded import (
@@ -32,6 +34,8 @@ from ._evolution.quasistatic import StderrProgressMeter as StderrProgressMeter
 from ._interpolation import (
     cumulative_integral as cumulative_integral,
     grid_slopes as grid_slopes,
+    hermite_evaluate as hermite_evaluate,
+    quintic_evaluate as quintic_evaluate,
     smooth_interp as smooth_interp,
 )
 from ._inverse.least_squares import damped_step as damped_step

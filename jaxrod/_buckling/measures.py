@@ -8,7 +8,7 @@ import numpy as np
 from .._bvp.solution import Solution
 from .._cache import cached_jit
 from .._custom_types import Array, Float
-from .._interpolation import hermite_cell
+from .._interpolation import hermite_cell, quintic_cell
 from .rod import NX, NY, THETA, AbstractPlanarRod
 
 
@@ -103,13 +103,15 @@ def _net_axial_stress(rod, sol):
 
 @cached_jit
 def max_abs_component(sol: Solution, index: int):
-    """`max_u |z_index(u)|` of the Hermite interpolant, located to O(h^4).
+    """`max_u |z_index(u)|` of the solution's interpolant (cubic Hermite, or quintic for a
+    [`jaxrod.MIRK6`][] solution), located to the interpolant's order.
 
-    The largest nodal value is refined by Newton iterations on the interpolating cubic's
-    derivative in the two neighbouring intervals.
+    The largest nodal value is refined by Newton iterations on the interpolant's derivative in
+    the two neighbouring intervals.
     """
     vals = sol.values[:, index]
     ders = sol.derivatives[:, index]
+    seconds = None if sol.second_derivatives is None else sol.second_derivatives[:, index]
     mesh = sol.mesh
     i = jnp.argmax(jnp.abs(vals))
 
@@ -119,6 +121,9 @@ def max_abs_component(sol: Solution, index: int):
         y0, y1, d0, d1 = vals[j], vals[j + 1], ders[j] * h, ders[j + 1] * h
 
         def cubic(t):
+            if seconds is not None:
+                return quintic_cell(t, y0, y1, d0, d1, seconds[j] * h * h,
+                                    seconds[j + 1] * h * h)
             return hermite_cell(t, y0, y1, d0, d1)[0]
 
         d1f = jax.grad(cubic)

@@ -25,11 +25,14 @@ def _pad(mesh: np.ndarray, values: np.ndarray, bucket: int):
 
 
 def _trim(sol: Solution, nodes: int) -> Solution:
-    return eqx.tree_at(
+    out = eqx.tree_at(
         lambda s: (s.mesh, s.values, s.derivatives, s.defect),
         sol,
         (sol.mesh[:nodes], sol.values[:nodes], sol.derivatives[:nodes], sol.defect[: nodes - 1]),
     )
+    if sol.second_derivatives is None:
+        return out
+    return eqx.tree_at(lambda s: s.second_derivatives, out, sol.second_derivatives[:nodes])
 
 
 def solve_bvp_adaptive(

@@ -58,19 +58,24 @@ def jacobian_operator(solver, model, args, mesh, x, n) -> BlockBandedOperator:
 
 
 def factorise_jacobian(solver, model, args, mesh, x, n, linear_solver):
-    """The `linear_solver` state of the Jacobian of `residual` at `x`. For collocation solvers
-    that expose their parts (`hermite_simpson_parts`) and the native kernel, the kernel forms
-    the blocks itself (one launch, no block products in XLA); otherwise the blocks are formed
-    (`jacobian_operator`) and factorised."""
-    parts = getattr(solver, "hermite_simpson_parts", None)
+    """The `linear_solver` state of the Jacobian of `residual` at `x`. For solvers that expose
+    their parts (`hermite_simpson_parts` of Lobatto IIIA, `mirk6_parts` of MIRK6) and the native
+    kernel, the kernel forms the blocks itself (one launch, no block products in XLA);
+    otherwise the blocks are formed (`jacobian_operator`) and factorised."""
     native = isinstance(linear_solver, BlockBanded) and (
         resolve_backend(linear_solver.backend) == "native"
     )
+    parts = getattr(solver, "hermite_simpson_parts", None)
     if parts is not None and native:
         ca, cb = boundary_blocks(model, args, x, n)
         return linear_solver.factorise_hermite_simpson(
             *parts(model, args, mesh, x[:, :n], x[:, n:]), ca, cb
         )
+    parts = getattr(solver, "mirk6_parts", None)
+    if parts is not None and native:
+        ca, cb = boundary_blocks(model, args, x, n)
+        return linear_solver.factorise_mirk6(*parts(model, args, mesh, x[:, :n], x[:, n:]),
+                                             ca, cb)
     return linear_solver.init(jacobian_operator(solver, model, args, mesh, x, n), {})
 
 

@@ -144,6 +144,29 @@ def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> Nativ
     return NativeFactorisation(*out)
 
 
+def native_factorise_mirk6(h, js, ks, ca, cb) -> NativeFactorisation:
+    """Factorise the Jacobian of the sixth-order MIRK scheme ([`jaxrod.MIRK6`][]) with the
+    native kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the
+    vector field's Jacobians at the five stages (left end, right end, `u0 + h/4`,
+    `u0 + 3h/4`, midpoint), `js` five `(N, n, n)` and `ks` five `(N, n, p)` (the formulas of
+    `MIRK6.interval_jacobians`), with the boundary blocks `ca`, `cb`. One launch; batches under
+    `vmap`."""
+    _require_native()
+    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
+    num, n, p = js[0].shape[0], js[0].shape[1], ks[0].shape[2]
+    m = n + p
+    shapes = (
+        jax.ShapeDtypeStruct((_data_size(num, m),), jnp.float64),
+        jax.ShapeDtypeStruct((_ints_size(num, m),), jnp.int32),
+        jax.ShapeDtypeStruct((), jnp.float64),
+        jax.ShapeDtypeStruct((), jnp.float64),
+    )
+    out = jax.ffi.ffi_call("jaxrod_mirk6_factorise", shapes, vmap_method="expand_dims")(
+        *(f64(v) for v in (h, *js, *ks, ca, cb))
+    )
+    return NativeFactorisation(*out)
+
+
 def native_slogdet(a, b, ca, cb) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """`(sign, log|det|)` of the block system by the native kernel, storing no factorisation."""
     _require_native()
@@ -408,6 +431,14 @@ class BlockBanded(lx.AbstractLinearSolver):
             raise ValueError("factorise_hermite_simpson needs the native backend")
         fact = native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb)
         return BlockBandedState(fact, False, "native")
+
+    def factorise_mirk6(self, h, js, ks, ca, cb) -> BlockBandedState:
+        """The state for the Jacobian of the sixth-order MIRK scheme given by its parts (see
+        `native_factorise_mirk6`; native backend only: otherwise form the blocks and use
+        `factorise`)."""
+        if resolve_backend(self.backend) != "native":
+            raise ValueError("factorise_mirk6 needs the native backend")
+        return BlockBandedState(native_factorise_mirk6(h, js, ks, ca, cb), False, "native")
 
     def slogdet(self, operator: BlockBandedOperator):
         """`(sign, log|det|)` of the operator without storing its factorisation."""

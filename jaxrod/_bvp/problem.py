@@ -165,8 +165,13 @@ class InteriorSplit(AbstractBVP):
         values = jnp.concatenate([sol.values[:, :n], sol.values[1:, n:]])
         derivs = jnp.concatenate([sol.derivatives[:, :n] / uc,
                                   sol.derivatives[1:, n:] / (1 - uc)])
-        return eqx.tree_at(
+        out = eqx.tree_at(
             lambda s: (s.mesh, s.values, s.derivatives, s.defect),
             sol,
             (mesh, values, derivs, jnp.concatenate([sol.defect, sol.defect])),
         )
+        if sol.second_derivatives is None:
+            return out
+        second = jnp.concatenate([sol.second_derivatives[:, :n] / uc**2,
+                                  sol.second_derivatives[1:, n:] / (1 - uc) ** 2])
+        return eqx.tree_at(lambda s: s.second_derivatives, out, second)

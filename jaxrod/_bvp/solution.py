@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, Bool, Float, Int, Mesh, NodeValues, ParameterVector
-from .._interpolation import hermite_evaluate
+from .._interpolation import hermite_evaluate, quintic_evaluate
 from .._results import RESULTS
 
 __all__ = ["RESULTS", "Guess", "Solution", "hermite_evaluate"]
@@ -58,6 +58,9 @@ class Solution(eqx.Module):
     - `residual_norm`: max-norm of the discrete residual at the returned iterate.
     - `defect`: the per-interval relative defect of the interpolant (the error estimate used for
       mesh refinement), shape `(N,)`; `max_defect` is its maximum.
+    - `second_derivatives`: `d^2 z / du^2` at the nodes, from solvers of sixth order
+      ([`jaxrod.MIRK6`][]), whose interpolant is then the quintic Hermite one (`None` for the
+      fourth-order solvers, whose interpolant is the cubic Hermite one).
 
     A `Solution` can be passed back to [`jaxrod.solve_bvp`][] as the next guess (warm start).
     """
@@ -70,6 +73,7 @@ class Solution(eqx.Module):
     num_steps: Int[Array, ""]
     residual_norm: Float[Array, ""]
     defect: Float[Array, " intervals"]
+    second_derivatives: NodeValues | None = None
 
     @property
     def successful(self) -> Bool[Array, "..."]:
@@ -94,12 +98,20 @@ class Solution(eqx.Module):
     def components(self, columns: slice) -> "Solution":
         """The solution restricted to some state components (e.g. one block of a stacked
         problem), keeping mesh, result and statistics."""
-        return eqx.tree_at(
+        out = eqx.tree_at(
             lambda s: (s.values, s.derivatives, s.parameters),
             self,
             (self.values[:, columns], self.derivatives[:, columns], self.parameters[:0]),
         )
+        if self.second_derivatives is None:
+            return out
+        return eqx.tree_at(lambda s: s.second_derivatives, out,
+                           self.second_derivatives[:, columns])
 
     def evaluate(self, u):
-        """The state at `u` (scalar or array) from the cubic Hermite interpolant, O(h^4)."""
+        """The state at `u` (scalar or array) from the solution's interpolant: the cubic Hermite
+        one, O(h^4), or with `second_derivatives` the quintic Hermite one, O(h^6)."""
+        if self.second_derivatives is not None:
+            return quintic_evaluate(self.mesh, self.values, self.derivatives,
+                                    self.second_derivatives, u)
         return hermite_evaluate(self.mesh, self.values, self.derivatives, u)

@@ -256,10 +256,11 @@ def _solve_bvp_core(model, solver, guess, args, *, adjoint, factorisation=False)
                                adjoint=adjoint)
         result = _as_result(code)
     z, q = x[:, :n], x[0, n:]
-    derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
+    derivs, second = solver.node_derivatives(model, args, mesh, z, q)
     # Diagnostics (not differentiated): the field is evaluated once more, for both.
+    extra = {} if second is None else {"second_derivatives": jax.lax.stop_gradient(second)}
     res_norm, defect = solver.residual_norm_and_defect(
-        model, args, mesh, *jax.lax.stop_gradient((z, derivs, q)))
+        model, args, mesh, *jax.lax.stop_gradient((z, derivs, q)), **extra)
     result = RESULTS.where(
         (result == RESULTS.successful) & ~jnp.isfinite(res_norm), RESULTS.nonfinite, result
     )
@@ -272,5 +273,6 @@ def _solve_bvp_core(model, solver, guess, args, *, adjoint, factorisation=False)
         num_steps=steps,
         residual_norm=res_norm,
         defect=defect,
+        second_derivatives=second,
     )
     return (sol, fact) if factorisation else sol

@@ -312,9 +312,11 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
                    n=n)
     z, p = x[:, :n], x[0, n:]
     mech = model.mechanics(t, state)
-    derivs = jax.vmap(lambda u, zz: mech.vector_field(u, zz, p, None))(sol.mesh, z)
+    derivs, second = bvp_solver.node_derivatives(mech, None, sol.mesh, z, p)
     out = eqx.tree_at(lambda s_: (s_.values, s_.derivatives, s_.parameters), sol,
                       (z, derivs, p))
+    if second is not None:
+        out = eqx.tree_at(lambda s_: s_.second_derivatives, out, second)
     return out, state, ok, fact
 
 
@@ -600,6 +602,9 @@ def _evolve(
         lambda m: (m.values, m.derivatives, m.parameters), mech,
         tuple(_nan_where(x, ~solved) for x in (mech.values, mech.derivatives, mech.parameters)),
     )
+    if mech.second_derivatives is not None:
+        mech = eqx.tree_at(lambda m: m.second_derivatives, mech,
+                           _nan_where(mech.second_derivatives, ~solved))
 
     def finite_where_valid(x):
         ok = jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=1)

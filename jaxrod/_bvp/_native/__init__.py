@@ -26,6 +26,7 @@ TARGETS = {
     "jaxrod_bb_solve_t": "JaxrodBlockBandedSolveTransposed",
     "jaxrod_bb_newton_solve": "JaxrodBlockBandedNewtonSolve",
     "jaxrod_hs_factorise": "JaxrodHermiteSimpsonFactorise",
+    "jaxrod_mirk6_factorise": "JaxrodMirk6Factorise",
 }
 _OFF = ("0", "off", "false", "no", "none")
 

@@ -950,6 +950,168 @@ ffi::Error HsFactoriseImpl(F64 h, F64 j0, F64 j1, F64 jm, F64 k0, F64 k1, F64 km
   return ffi::Error::Success();
 }
 
+// The Jacobian blocks of the sixth-order MIRK scheme of Cash & Singhal (`jaxrod.MIRK6`) formed
+// here from the vector field's Jacobians at its five stages (the interval ends, u0 + h/4,
+// u0 + 3h/4 and the midpoint), then factorised as `FactoriseImpl` does. With J_r = df/dz and
+// K_r = df/dq at stage r, dK_r = J_r dy_r (+ K_r for q) through the stages
+//   y3 = (27 z0 + 5 z1)/32 + h (9 K1 - 3 K2)/64,   y4 = (5 z0 + 27 z1)/32 + h (3 K1 - 9 K2)/64,
+//   y5 = (z0 + z1)/2 + h (-5 K1 + 5 K2 + 16 K3 - 16 K4)/24,
+// and the residual z1 - z0 - h (7 K1 + 7 K2 + 32 K3 + 32 K4 + 12 K5)/90 (`MIRK6.interval_jacobians`
+// computes the same blocks in JAX).
+template <int NN>
+void mirk6_blocks(int64_t num, int64_t n_dyn, int64_t p, const double* h, const double* j0,
+                  const double* j1, const double* j3, const double* j4, const double* j5,
+                  const double* k0, const double* k1, const double* k3, const double* k4,
+                  const double* k5, double* a, double* b, std::vector<double>& scratch) {
+  constexpr double v3 = 5.0 / 32, v4 = 27.0 / 32;
+  constexpr double x31 = 9.0 / 64, x32 = -3.0 / 64, x41 = 3.0 / 64, x42 = -9.0 / 64;
+  constexpr double x51 = -5.0 / 24, x52 = 5.0 / 24, x53 = 2.0 / 3, x54 = -2.0 / 3;
+  constexpr double b1 = 7.0 / 90, b2 = 7.0 / 90, b3 = 16.0 / 45, b4 = 16.0 / 45, b5 = 2.0 / 15;
+  const int64_t n = NN > 0 ? NN : n_dyn;
+  const int64_t m = n + p, nn = n * n, np = n * p, mm = m * m;
+  // d30, d31, d40, d41, e0, e1 (n x n), then d3q, d4q, eq (n x p).
+  scratch.resize(static_cast<size_t>(6 * nn + 3 * np + 1));
+  double* d30 = scratch.data();
+  double* d31 = d30 + nn;
+  double* d40 = d31 + nn;
+  double* d41 = d40 + nn;
+  double* e0 = d41 + nn;
+  double* e1 = e0 + nn;
+  double* d3q = e1 + nn;
+  double* d4q = d3q + np;
+  double* eq = d4q + np;
+  // out = alpha * X + beta * (Y Z), X and out n x c, Y n x n, Z n x c.
+  auto combine = [n](int64_t c, double* out, double alpha, const double* x, double beta,
+                     const double* y, const double* z) {
+    for (int64_t i = 0; i < n; ++i) {
+      double* row = out + i * c;
+      for (int64_t col = 0; col < c; ++col) row[col] = alpha * x[i * c + col];
+      for (int64_t l = 0; l < n; ++l) {
+        const double yil = beta * y[i * n + l];
+        for (int64_t col = 0; col < c; ++col) row[col] += yil * z[l * c + col];
+      }
+    }
+  };
+  for (int64_t k = 0; k < num; ++k) {
+    const double hk = h[k];
+    const double* J0 = j0 + k * nn;
+    const double* J1 = j1 + k * nn;
+    const double* J3 = j3 + k * nn;
+    const double* J4 = j4 + k * nn;
+    const double* J5 = j5 + k * nn;
+    double* ak = a + k * mm;
+    double* bk = b + k * mm;
+    for (int64_t i = 0; i < mm; ++i) ak[i] = bk[i] = 0.0;
+    combine(n, d30, 1 - v3, J3, hk * x31, J3, J0);
+    combine(n, d31, v3, J3, hk * x32, J3, J1);
+    combine(n, d40, 1 - v4, J4, hk * x41, J4, J0);
+    combine(n, d41, v4, J4, hk * x42, J4, J1);
+    // e = dy5/dz0 and dy5/dz1 without their J5 factor; d5 = J5 e is folded into the blocks.
+    for (int64_t i = 0; i < nn; ++i) {
+      const double eye = (i % (n + 1) == 0) ? 0.5 : 0.0;
+      e0[i] = eye + hk * (x51 * J0[i] + x53 * d30[i] + x54 * d40[i]);
+      e1[i] = eye + hk * (x52 * J1[i] + x53 * d31[i] + x54 * d41[i]);
+    }
+    for (int64_t i = 0; i < n; ++i) {
+      for (int64_t c = 0; c < n; ++c) {
+        const int64_t ic = i * n + c;
+        const double eye = (i == c) ? 1.0 : 0.0;
+        ak[i * m + c] = -eye - hk * (b1 * J0[ic] + b3 * d30[ic] + b4 * d40[ic]);
+        bk[i * m + c] = eye - hk * (b2 * J1[ic] + b3 * d31[ic] + b4 * d41[ic]);
+      }
+      for (int64_t l = 0; l < n; ++l) {
+        const double w = -hk * b5 * J5[i * n + l];
+        for (int64_t c = 0; c < n; ++c) {
+          ak[i * m + c] += w * e0[l * n + c];
+          bk[i * m + c] += w * e1[l * n + c];
+        }
+      }
+    }
+    if (p > 0) {
+      const double* K0 = k0 + k * np;
+      const double* K1 = k1 + k * np;
+      const double* K3 = k3 + k * np;
+      const double* K4 = k4 + k * np;
+      const double* K5 = k5 + k * np;
+      // eq first holds x31 K0 + x32 K1, then x41 K0 + x42 K1.
+      for (int64_t i = 0; i < np; ++i) eq[i] = x31 * K0[i] + x32 * K1[i];
+      combine(p, d3q, 1.0, K3, hk, J3, eq);
+      for (int64_t i = 0; i < np; ++i) eq[i] = x41 * K0[i] + x42 * K1[i];
+      combine(p, d4q, 1.0, K4, hk, J4, eq);
+      for (int64_t i = 0; i < np; ++i)
+        eq[i] = hk * (x51 * K0[i] + x52 * K1[i] + x53 * d3q[i] + x54 * d4q[i]);
+      for (int64_t i = 0; i < n; ++i)
+        for (int64_t c = 0; c < p; ++c) {
+          double d5 = K5[i * p + c];
+          for (int64_t l = 0; l < n; ++l) d5 += J5[i * n + l] * eq[l * p + c];
+          const int64_t ic = i * p + c;
+          ak[i * m + n + c] =
+              -hk * (b1 * K0[ic] + b2 * K1[ic] + b3 * d3q[ic] + b4 * d4q[ic] + b5 * d5);
+        }
+      for (int64_t i = 0; i < p; ++i) {
+        ak[(n + i) * m + n + i] = -1.0;
+        bk[(n + i) * m + n + i] = 1.0;
+      }
+    }
+  }
+}
+
+using Mirk6BlocksFn = decltype(&mirk6_blocks<0>);
+#define JAXROD_CASE_mirk6_blocks(K) \
+  case K:                           \
+    return &mirk6_blocks<K>;
+JAXROD_PICK(pick_mirk6_blocks, Mirk6BlocksFn, mirk6_blocks)
+
+ffi::Error Mirk6FactoriseImpl(F64 h, F64 j0, F64 j1, F64 j3, F64 j4, F64 j5, F64 k0, F64 k1,
+                              F64 k3, F64 k4, F64 k5, F64 ca, F64 cb, RF64 data, RI32 ints,
+                              RF64 logdet, RF64 sign) {
+  std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
+  auto dj = j0.dimensions(), dk = k0.dimensions(), dc = ca.dimensions();
+  if (dj.size() < 3 || dk.size() < 3 || dc.size() < 2 || h.dimensions().size() < 1)
+    return bad("MIRK6 parts must have shapes h (N,), J (N, n, n), K (N, n, p)");
+  const int64_t num = dj[dj.size() - 3], n = dj[dj.size() - 1], p = dk[dk.size() - 1];
+  const int64_t m = dc[dc.size() - 1];
+  if (num < 1 || n < 1 || m != n + p || dk[dk.size() - 3] != num || dk[dk.size() - 2] != n)
+    return bad("MIRK6 parts and boundary blocks do not match");
+  auto dd = data->dimensions();
+  auto di = ints->dimensions();
+  if (dd[dd.size() - 1] != data_size(num, m) || di[di.size() - 1] != ints_size(num, m))
+    return bad("factorisation buffers have the wrong size");
+  F64* js[5] = {&j0, &j1, &j3, &j4, &j5};
+  F64* ks[5] = {&k0, &k1, &k3, &k4, &k5};
+  Operand oh, oj[5], ok[5], oca, ocb;
+  bool fine = make_operand(h.dimensions(), 1, batch, oh) && make_operand(dc, 2, batch, oca) &&
+              make_operand(cb.dimensions(), 2, batch, ocb);
+  for (int r = 0; r < 5; ++r)
+    fine = fine && make_operand(js[r]->dimensions(), 3, batch, oj[r]) &&
+           make_operand(ks[r]->dimensions(), 3, batch, ok[r]);
+  if (!fine) return bad("operand batch shapes do not broadcast");
+  const FactorFn factor = pick_factor(m);
+  const Mirk6BlocksFn blocks = pick_mirk6_blocks(n);
+  const int64_t dsize = data_size(num, m), isize = ints_size(num, m);
+  // Scratch kept between calls (a Newton solve factorises several times).
+  thread_local std::vector<double> a, b, work, scratch;
+  thread_local std::vector<int32_t> iwork;
+  a.resize(static_cast<size_t>(num * m * m));
+  b.resize(a.size());
+  const int64_t total = count(batch);
+  for (int64_t q = 0; q < total; ++q) {
+    const double* jp[5];
+    const double* kp[5];
+    for (int r = 0; r < 5; ++r) {
+      jp[r] = js[r]->typed_data() + offset(oj[r], batch, q);
+      kp[r] = p > 0 ? ks[r]->typed_data() + offset(ok[r], batch, q) : nullptr;
+    }
+    blocks(num, n, p, h.typed_data() + offset(oh, batch, q), jp[0], jp[1], jp[2], jp[3], jp[4],
+           kp[0], kp[1], kp[2], kp[3], kp[4], a.data(), b.data(), scratch);
+    factor(num, m, a.data(), b.data(), ca.typed_data() + offset(oca, batch, q),
+           cb.typed_data() + offset(ocb, batch, q), data->typed_data() + q * dsize,
+           ints->typed_data() + q * isize, logdet->typed_data() + q, sign->typed_data() + q,
+           true, work, iwork);
+  }
+  return ffi::Error::Success();
+}
+
 ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {
   std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
   return factorise_batch(a, b, ca, cb, nullptr, nullptr, logdet->typed_data(),
@@ -1106,6 +1268,26 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodBlockBandedNewtonSolve, NewtonSolveImpl,
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodHermiteSimpsonFactorise, HsFactoriseImpl,
                               ffi::Ffi::Bind()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Ret<F64>()
+                                  .Ret<I32>()
+                                  .Ret<F64>()
+                                  .Ret<F64>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxrodMirk6Factorise, Mirk6FactoriseImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
+                                  .Arg<F64>()
                                   .Arg<F64>()
                                   .Arg<F64>()
                                   .Arg<F64>()

@@ -6,7 +6,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..._custom_types import Args, Float, Mesh, NodeValues, ParameterVector, Scalar, StateVector
+from ..._custom_types import (
+    Args,
+    Float,
+    Mesh,
+    NodeValues,
+    ParameterVector,
+    Scalar,
+    StateVector,
+)
 from ..problem import AbstractBVP
 
 
@@ -70,6 +78,15 @@ class AbstractBVPSolver(eqx.Module):
             mesh[:-1], mesh[1:], z[:-1], z[1:], q[:-1]
         )
 
+    def node_derivatives(self, model: AbstractBVP, args: Args, mesh: Mesh, z: NodeValues,
+                         q: ParameterVector):
+        """What the solution's interpolant is built from besides the node values: `(dz/du,
+        None)` at the nodes, the vector field, for the cubic Hermite interpolant. A solver of
+        higher order returns `(dz/du, d^2z/du^2)` for the quintic Hermite interpolant
+        ([`jaxrod.Solution`][])."""
+        derivs = jax.vmap(lambda u, zz: model.vector_field(u, zz, q, args))(mesh, z)
+        return derivs, None
+
     def residual_norm_and_defect(
         self,
         model: AbstractBVP,
@@ -82,7 +99,9 @@ class AbstractBVPSolver(eqx.Module):
         """`(max |residual|, defect)` at a discrete solution: the largest interval or boundary
         residual and the per-interval error estimate, given the node `derivatives` (the vector
         field at the nodes). A discretisation may override this to evaluate the vector field
-        for both in one batch (one copy of it in the compiled program)."""
+        for both in one batch (one copy of it in the compiled program). A solver whose
+        `node_derivatives` returns second derivatives is also passed them, as the keyword
+        `second_derivatives`."""
         qn = jnp.broadcast_to(q, (values.shape[0],) + q.shape)
         r = self.interval_residuals(model, args, mesh, values, qn)
         rb = model.boundary_residual(values[0], values[-1], q, args)

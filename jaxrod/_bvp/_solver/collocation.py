@@ -11,7 +11,7 @@ from .base import AbstractBVPSolver
 _DEFECT_POINTS = (0.5 - 21**0.5 / 14, 0.5 + 21**0.5 / 14)
 
 
-def _matmul(a, b):
+def matmul(a, b):
     """Batched small matrix product `a @ b` written as a sum of outer products (only
     elementwise operations, one loop fusion), which XLA:CPU vectorises over the batch where a
     batched `dot` or a reduction runs one small matrix at a time."""
@@ -33,12 +33,12 @@ def _simpson_residual(h, z0, z1, f0, fm, f1):
     return z1 - z0 - h * (f0 + 4 * fm + f1) / 6
 
 
-def _field(model, args, u, z, q):
+def field(model, args, u, z, q):
     """The vector field at the points `(u[i], z[i], q[i])`."""
     return jax.vmap(lambda uu, zz, qq: model.vector_field(uu, zz, qq, args))(u, z, q)
 
 
-def _field_and_jacobians(model, args, u, z, q):
+def field_and_jacobians(model, args, u, z, q):
     """The vector field and its Jacobians in `z` and `q` at the points `(u[i], z[i], q[i])`."""
 
     def one(uu, zz, qq):
@@ -50,6 +50,34 @@ def _field_and_jacobians(model, args, u, z, q):
         return value, jz, jq
 
     return jax.vmap(one)(u, z, q)
+
+
+def end_fields(model, args, mesh, z, q):
+    """The vector field at both ends of every interval, each with the interval's parameters
+    `q[i]` (as `interval_residual`): `(f0, f1)`, shapes `(N, n)`. Without parameters (p = 0) the
+    two ends of neighbouring intervals are the same point, so the field is evaluated once per
+    node."""
+    num = mesh.shape[0] - 1
+    if q.shape[1] == 0:
+        f = field(model, args, mesh, z, q)
+        return f[:-1], f[1:]
+    u = jnp.concatenate([mesh[:-1], mesh[1:]])
+    f = field(model, args, u, jnp.concatenate([z[:-1], z[1:]]),
+               jnp.concatenate([q[:-1], q[:-1]]))
+    return f[:num], f[num:]
+
+
+def end_fields_and_jacobians(model, args, mesh, z, q):
+    """As [`end_fields`][], with the field's Jacobians in `z` and `q`:
+    `((f0, J0, K0), (f1, J1, K1))`."""
+    num = mesh.shape[0] - 1
+    if q.shape[1] == 0:
+        out = field_and_jacobians(model, args, mesh, z, q)
+        return tuple(v[:-1] for v in out), tuple(v[1:] for v in out)
+    u = jnp.concatenate([mesh[:-1], mesh[1:]])
+    zz = jnp.concatenate([z[:-1], z[1:]])
+    out = field_and_jacobians(model, args, u, zz, jnp.concatenate([q[:-1], q[:-1]]))
+    return tuple(v[:num] for v in out), tuple(v[num:] for v in out)
 
 
 class LobattoIIIA(AbstractBVPSolver):
@@ -86,36 +114,10 @@ class LobattoIIIA(AbstractBVPSolver):
         the compiled program holds two copies of the vector field instead of three, and a
         residual costs `2N + 1` field evaluations instead of `3N`."""
         h = (mesh[1:] - mesh[:-1])[:, None]
-        f0, f1 = self._end_fields(model, args, mesh, z, q)
+        f0, f1 = end_fields(model, args, mesh, z, q)
         zm = _midpoint(h, z[:-1], z[1:], f0, f1)
-        fm = _field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
+        fm = field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
         return _simpson_residual(h, z[:-1], z[1:], f0, fm, f1)
-
-    def _end_fields(self, model, args, mesh, z, q):
-        """The vector field at both ends of every interval, with the interval's parameters
-        `q[i]`; once per node without parameters (see `_ends`)."""
-        num = mesh.shape[0] - 1
-        if q.shape[1] == 0:
-            f = _field(model, args, mesh, z, q)
-            return f[:-1], f[1:]
-        u = jnp.concatenate([mesh[:-1], mesh[1:]])
-        f = _field(model, args, u, jnp.concatenate([z[:-1], z[1:]]),
-                   jnp.concatenate([q[:-1], q[:-1]]))
-        return f[:num], f[num:]
-
-    def _ends(self, model, args, mesh, z, q):
-        """The vector field and its Jacobians in `z` and `q` at both ends of every interval,
-        each with the interval's parameters `q[i]` (as `interval_residual`). Without parameters
-        (p = 0) the two ends of neighbouring intervals are the same point, so they are
-        evaluated once per node."""
-        num = mesh.shape[0] - 1
-        if q.shape[1] == 0:
-            out = _field_and_jacobians(model, args, mesh, z, q)
-            return tuple(v[:-1] for v in out), tuple(v[1:] for v in out)
-        u = jnp.concatenate([mesh[:-1], mesh[1:]])
-        zz = jnp.concatenate([z[:-1], z[1:]])
-        out = _field_and_jacobians(model, args, u, zz, jnp.concatenate([q[:-1], q[:-1]]))
-        return tuple(v[:num] for v in out), tuple(v[num:] for v in out)
 
     def hermite_simpson_parts(self, model, args, mesh, z, q):
         """What the Jacobian blocks are formed from: the interval lengths `h` `(N,)` and the
@@ -124,9 +126,9 @@ class LobattoIIIA(AbstractBVPSolver):
         `(h, J0, J1, Jm, K0, K1, Km)`. The native kernel forms and factorises the blocks from
         these in one launch (`BlockBanded.factorise_hermite_simpson`)."""
         h1 = (mesh[1:] - mesh[:-1])[:, None]
-        (f0, j0, k0), (f1, j1, k1) = self._ends(model, args, mesh, z, q)
+        (f0, j0, k0), (f1, j1, k1) = end_fields_and_jacobians(model, args, mesh, z, q)
         zm = _midpoint(h1, z[:-1], z[1:], f0, f1)
-        _, jm, km = _field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
+        _, jm, km = field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
         return h1[:, 0], j0, j1, jm, k0, k1, km
 
     def interval_jacobians(self, model, args, mesh, z, q):
@@ -143,14 +145,14 @@ class LobattoIIIA(AbstractBVPSolver):
         dzm0 = 0.5 * eye + h * j0 / 8
         dzm1 = 0.5 * eye - h * j1 / 8
         dzmq = h * (k0 - k1) / 8
-        jz0 = -eye - h * (j0 + 4 * _matmul(jm, dzm0)) / 6
-        jz1 = eye - h * (j1 + 4 * _matmul(jm, dzm1)) / 6
-        jq = -h * (k0 + 4 * (km + _matmul(jm, dzmq)) + k1) / 6
+        jz0 = -eye - h * (j0 + 4 * matmul(jm, dzm0)) / 6
+        jz1 = eye - h * (j1 + 4 * matmul(jm, dzm1)) / 6
+        jq = -h * (k0 + 4 * (km + matmul(jm, dzmq)) + k1) / 6
         return jz0, jz1, jq
 
     def defect(self, model, args, mesh, values, derivatives, q):
         u, s, ds = _defect_points(mesh, values, derivatives)
-        f = _field(model, args, u, s, jnp.broadcast_to(q, (u.shape[0],) + q.shape))
+        f = field(model, args, u, s, jnp.broadcast_to(q, (u.shape[0],) + q.shape))
         return _defect(mesh, ds, f)
 
     def residual_norm_and_defect(self, model, args, mesh, values, derivatives, q):
@@ -162,7 +164,7 @@ class LobattoIIIA(AbstractBVPSolver):
         zm = _midpoint(h, z0, z1, f0, f1)
         u_d, s_d, ds_d = _defect_points(mesh, values, derivatives)
         u = jnp.concatenate([mesh[:-1] + 0.5 * h[:, 0], u_d])
-        f = _field(model, args, u, jnp.concatenate([zm, s_d]),
+        f = field(model, args, u, jnp.concatenate([zm, s_d]),
                    jnp.broadcast_to(q, (u.shape[0],) + q.shape))
         r = _simpson_residual(h, z0, z1, f0, f[:num], f1)
         rb = model.boundary_residual(values[0], values[-1], q, args)

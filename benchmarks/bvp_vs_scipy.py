@@ -35,12 +35,15 @@ the same nodes as scipy (what the engine alone gives).
 scipy gets the analytic Jacobians `fun_jac` and `bc_jac` (vectorised numpy), its fastest
 configuration; the same-mesh time with finite-difference Jacobians is reported as well.
 
-Newton tolerance. The timed jaxrod solves use `LobattoIIIA(rtol=1e-9, atol=1e-9)` (`NEWTON_TOL`)
-instead of the default `1e-10`: the discretisation error on 201 nodes is 2.5e-9 in max|y|, and
-the tighter default only moves that error in its third digit (2.54e-9 at 1e-10, 2.56e-9 at 1e-9)
-while costing one more chord step (9 steps instead of 8). Both solvers are compared at the error
+Newton tolerance. The timed jaxrod solves use `rtol = atol = 1e-8` (`NEWTON_TOL`) instead of the
+default `1e-10`: the discretisation error is 6e-7 in y(u) (both solvers), and the Newton error
+this leaves, 4e-9 at the nodes (measured against a solve to 1e-13), moves it only in its third
+digit (Lobatto IIIA: 6.17e-7 at 1e-9, 6.15e-7 at 1e-8; MIRK6 on 50 intervals: 5.94e-7, 5.90e-7)
+while saving two chord steps (6 steps instead of 8). Both solvers are compared at the error
 jaxrod actually reaches with this tolerance (scipy's `tol` is calibrated against it, see above);
-the reference solve keeps the default tolerance.
+the reference solve keeps the default tolerance. (Until the matching moved to y(u) this was
+1e-9, set against the amplitude's error, whose 2.5e-9 on 201 nodes is the cancellation
+described above.)
 
 Timing. Warm solves only: jaxrod after a first call that compiles, with `jax.block_until_ready`,
 median over repeats; scipy median over repeats, interleaved with jaxrod's repeats (the machine
@@ -115,7 +118,7 @@ TARGET_THROUGHPUT = 1500.0
 TARGET_COMPILE_S = 5.0
 TARGET_BUCKLE_S = 5.0
 TARGET_BRANCH_S = 15.0
-NEWTON_TOL = 1e-9
+NEWTON_TOL = 1e-8
 # The library default of `map_batches` (what jaxrod's batched drivers use).
 TILE = inspect.signature(map_batches).parameters["batch_size"].default
 # "Not worse than jaxrod" allows this relative slack (round-off in the error of either solver).

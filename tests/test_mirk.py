@@ -142,38 +142,41 @@ def test_mirk6_jacobian_blocks_match_autodiff_and_the_native_kernel():
     def field(u, z, q, args):
         return jnp.stack([z[1] * (1 + u), -q[0] * jnp.sin(z[0]) + q[1] * z[1] ** 2 + args])
 
+    with_q = jaxrod.BVP(field, lambda za, zb, q, a: jnp.stack([za[0], zb[0], za[1], zb[1]]))
+    without_q = jaxrod.BVP(lambda u, z, q, a: field(u, z, jnp.array([1.3, 0.4]), a),
+                           lambda za, zb, q, a: jnp.stack([za[0], zb[0]]))
     mesh = jnp.linspace(0.0, 1.0, 12) ** 1.5
     key1, key2, key3 = jax.random.split(jax.random.PRNGKey(5), 3)
     z = jax.random.normal(key1, (12, 2))
     native = jaxrod.BlockBanded("native")
-    checked = 0
-    for q in (jax.random.normal(key2, (12, 2)), jnp.zeros((12, 0))):
+
+    def compare(model, q):
+        # One compiled program per case (eagerly, the many small operations take seconds).
         p = q.shape[1]
-        if p:
-            model = jaxrod.BVP(field, lambda za, zb, q, a: jnp.stack([za[0], zb[0], za[1], zb[1]]))
-        else:
-            model = jaxrod.BVP(lambda u, z, q, a: field(u, z, jnp.array([1.3, 0.4]), a),
-                               lambda za, zb, q, a: jnp.stack([za[0], zb[0]]))
         closed = MIRK.interval_jacobians(model, 0.7, mesh, z, q)
         auto = jaxrod.AbstractBVPSolver.interval_jacobians(MIRK, model, 0.7, mesh, z, q)
-        for c, a in zip(closed, auto, strict=True):
-            scale = 1 + float(jnp.max(jnp.abs(a), initial=0))
-            np.testing.assert_allclose(c, a, rtol=0, atol=1e-14 * scale)
-        np.testing.assert_allclose(
-            MIRK.interval_residuals(model, 0.7, mesh, z, q),
-            jaxrod.AbstractBVPSolver.interval_residuals(MIRK, model, 0.7, mesh, z, q),
-            rtol=0, atol=1e-14)
+        batched = MIRK.interval_residuals(model, 0.7, mesh, z, q)
+        single = jaxrod.AbstractBVPSolver.interval_residuals(MIRK, model, 0.7, mesh, z, q)
         x = jnp.concatenate([z, q], axis=1)
         formed = native.factorise(*jaxrod.internal.collocation_jacobian_blocks(
             MIRK, model, 0.7, mesh, x, 2))
         kernel = jaxrod.internal.collocation_factorise(MIRK, model, 0.7, mesh, x, 2)
         rhs = jax.random.normal(key3, (11, 2 + p)), jnp.arange(2.0 + p)
-        np.testing.assert_allclose(jaxrod.internal.solve(kernel, *rhs),
-                                   jaxrod.internal.solve(formed, *rhs), rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(kernel.log_abs_det, formed.log_abs_det, rtol=1e-13)
-        assert kernel.sign_det == formed.sign_det
-        checked += 1
-    assert checked == 2
+        solves = jaxrod.internal.solve(kernel, *rhs), jaxrod.internal.solve(formed, *rhs)
+        dets = ((kernel.log_abs_det, kernel.sign_det), (formed.log_abs_det, formed.sign_det))
+        return closed, auto, (batched, single), solves, dets
+
+    for model, q in ((with_q, jax.random.normal(key2, (12, 2))), (without_q, jnp.zeros((12, 0)))):
+        closed, auto, (batched, single), solves, dets = jax.jit(compare, static_argnums=0)(
+            model, q)
+        for c, a in zip(closed, auto, strict=True):
+            scale = 1 + float(jnp.max(jnp.abs(a), initial=0))
+            np.testing.assert_allclose(c, a, rtol=0, atol=1e-14 * scale)
+        assert float(jnp.max(jnp.abs(closed[0]))) > 0.5  # not vacuous
+        np.testing.assert_allclose(batched, single, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(solves[0], solves[1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(dets[0][0], dets[1][0], rtol=1e-13)
+        assert dets[0][1] == dets[1][1]
 
 
 def _objective(coef, lam):

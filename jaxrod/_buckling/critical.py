@@ -10,7 +10,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import Guess, Solution
+from .._bvp.solution import Guess, Solution, with_nodes
 from .._bvp.solve import solve_bvp
 from .._cache import cached_jit
 from .._results import RESULTS, check_inputs, is_traced, raise_if
@@ -67,7 +67,7 @@ def flat_state(
     values = jnp.zeros((mesh.shape[0], 6)).at[:, X].set(red.values[:, 0])
     values = values.at[:, NX].set(red.values[:, 1])
     derivs = jax.vmap(lambda u, z: rod.vector_field(u, z, _EMPTY, None))(mesh, values)
-    return eqx.tree_at(lambda s: (s.values, s.derivatives), red, (values, derivs))
+    return with_nodes(red, values, derivs)
 
 
 class CriticalGrowthProblem(AbstractBVP):

@@ -115,3 +115,12 @@ class Solution(eqx.Module):
             return quintic_evaluate(self.mesh, self.values, self.derivatives,
                                     self.second_derivatives, u)
         return hermite_evaluate(self.mesh, self.values, self.derivatives, u)
+
+
+def with_nodes(sol: Solution, values, derivatives, second_derivatives=None) -> Solution:
+    """`sol` with new node values and derivatives (and second derivatives, or none: the cubic
+    interpolant), the mesh, parameters, result and statistics kept."""
+    return Solution(mesh=sol.mesh, values=values, derivatives=derivatives,
+                    parameters=sol.parameters, result=sol.result, num_steps=sol.num_steps,
+                    residual_norm=sol.residual_norm, defect=sol.defect,
+                    second_derivatives=second_derivatives)

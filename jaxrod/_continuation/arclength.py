@@ -14,7 +14,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve as _banded_solve
 from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import Guess, Solution
+from .._bvp.solution import Guess, Solution, with_nodes
 from .._bvp.solve import solve_bvp
 from .._cache import cached_jit
 from .._geometry import self_intersection
@@ -239,10 +239,11 @@ def _inner(mesh, az, al, bz, bl):
 
 
 def _point(sol, n):
+    second = None if sol.second_derivatives is None else sol.second_derivatives[:, :n]
     return Solution(
         mesh=sol.mesh, values=sol.values[:, :n], derivatives=sol.derivatives[:, :n],
         parameters=sol.parameters[1:], result=sol.result, num_steps=sol.num_steps,
-        residual_norm=sol.residual_norm, defect=sol.defect,
+        residual_norm=sol.residual_norm, defect=sol.defect, second_derivatives=second,
     )
 
 
@@ -556,7 +557,7 @@ def continue_branch(
             at = eqx.tree_at(where, model, _f64(lam_p))
             derivatives = jax.vmap(lambda u, zz: at.vector_field(u, zz, near.parameters, args))(
                 near.mesh, values)
-            sol = eqx.tree_at(lambda p: (p.values, p.derivatives), near, (values, derivatives))
+            sol = with_nodes(near, values, derivatives)
             scale = np.sqrt(_norm2(mesh, tz, tl))
             tz, tl = tz / scale, tl / scale
         special.append(SpecialPoint(

@@ -79,9 +79,11 @@ class MIRK6(AbstractBVPSolver):
     `z'' = df/du + (df/dz) f` at the nodes ([`jaxrod.Solution`][]`.second_derivatives`), and
     its interpolant is the quintic Hermite one, O(h^6) everywhere: on a smooth problem it
     reaches the accuracy of [`jaxrod.LobattoIIIA`][] on about a quarter of the intervals (the
-    Chapter 2 rod of `benchmarks/bvp_vs_scipy.py`: 45 intervals against 200 for a 6e-7 error
-    in `y(u)`), and a Newton step, whose cost grows with the number of intervals, is that much
-    cheaper. Each interval costs four field evaluations instead of two.
+    buckled Chapter 2 rod of `benchmarks/bvp_vs_scipy.py`: 50 intervals against 200 for a
+    6e-7 error in `y(u)`, solved in about 0.7x the time), and the gap grows as the tolerance
+    tightens. Each interval costs four evaluations of the field (and of its Jacobian in a
+    Newton step) instead of two, and the blocks take six small matrix products instead of two
+    (formed in the native kernel on CPU, `mirk6_parts`).
 
     The error estimate `defect` is the relative residual `|S' - f| / (1 + |f|)` of the quintic
     interpolant at the two points `t = 1/2 +- sqrt(3)/6` of each interval, O(h^5);

@@ -231,3 +231,30 @@ def test_mirk6_adaptive_meets_the_tolerance():
     err = np.max(np.abs(np.asarray(sol.evaluate(u)) - bratu_exact(u, LAM)))
     print(f"adaptive MIRK6: {sol.mesh.shape[0]} nodes, error {err:.2e}")
     assert err < 1e-9 and sol.mesh.shape[0] < 64
+
+
+def test_mirk6_solutions_remapped_by_the_drivers_stay_consistent():
+    """Solutions that jaxrod rebuilds from a MIRK6 solve keep a consistent interpolant: an
+    `InteriorSplit` solution mapped back by `unsplit` (second derivatives rescaled by the chain
+    rule) evaluates to the closed form at sixth-order accuracy, and the flat state of a rod
+    (rebuilt from a reduced problem, so its interpolant is the cubic one) equals Lobatto IIIA's."""
+    split = jaxrod.InteriorSplit(Bratu(ONES), f64(0.3))
+    mesh = jnp.linspace(0.0, 1.0, 9)
+    guess = jaxrod.Guess(mesh, jnp.zeros((9, 4)))
+    sol = split.unsplit(jaxrod.solve_bvp(split, MIRK, guess, f64(LAM)))
+    assert sol.second_derivatives.shape == sol.values.shape == (17, 2)
+    u = np.linspace(0.0, 1.0, 201)
+    err = np.max(np.abs(np.asarray(sol.evaluate(u)) - bratu_exact(u, LAM)))
+    cubic = jaxrod.internal.hermite_evaluate(sol.mesh, sol.values, sol.derivatives, u)
+    cubic_err = np.max(np.abs(np.asarray(cubic) - bratu_exact(u, LAM)))
+    print(f"unsplit MIRK6: quintic error {err:.2e}, cubic {cubic_err:.2e}")
+    assert err < 1e-8 and err < cubic_err / 30
+    # The second derivative at the split point is y'' = -lam exp(y) from either side.
+    np.testing.assert_allclose(sol.second_derivatives[:, 0],
+                               -LAM * np.exp(np.asarray(sol.values[:, 0])), atol=1e-9)
+    rod = jaxrod.ExtensibleRod(length=20.0, foundation_stiffness=0.15, growth=1.5,
+                               stiffness=jaxrod.Multiplicative(1.0, 0.3))
+    flat6 = jaxrod.flat_state(rod, mesh=jnp.linspace(0.0, 1.0, 33), solver=MIRK)
+    flat4 = jaxrod.flat_state(rod, mesh=jnp.linspace(0.0, 1.0, 257))
+    assert flat6.second_derivatives is None
+    np.testing.assert_allclose(flat6.evaluate(u), flat4.evaluate(u), rtol=0, atol=1e-6)

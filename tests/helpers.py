@@ -14,6 +14,8 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import brentq
 
 import jaxrod
 
@@ -25,6 +27,15 @@ SUPERCRITICAL_K = 0.15  # Fig. 2.1(b): supercritical pitchfork
 
 def f64(x):
     return jnp.asarray(x, dtype=jnp.float64)
+
+
+def bratu_exact(u, lam):
+    """The lower-branch solution `(y, y')` of Bratu's problem `y'' = -lam exp(y)`,
+    `y(0) = y(1) = 0`: `y = -2 log(cosh((u - 1/2) theta/2) / cosh(theta/4))` with
+    `theta = sqrt(2 lam) cosh(theta/4)`, `theta < 4.79`."""
+    th = brentq(lambda t: t - np.sqrt(2 * lam) * np.cosh(t / 4), 0.0, 4.79)
+    y = -2 * np.log(np.cosh((u - 0.5) * th / 2) / np.cosh(th / 4))
+    return np.stack([y, -th * np.tanh((u - 0.5) * th / 2)], axis=-1)
 
 
 def rod(k, *, length=L0, growth=1.0, imperfection=0.0):

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.optimize import brentq
+from helpers import bratu_exact
 
 import jaxrod
 
@@ -49,13 +49,6 @@ class CoefBratu(jaxrod.AbstractBVP):
 
     def boundary_residual(self, za, zb, q, args):
         return jnp.stack([za[0], zb[0]])
-
-
-def bratu_exact(u, lam):
-    """Lower-branch Bratu solution (y, y'); theta = sqrt(2 lam) cosh(theta / 4), theta < 4.79."""
-    th = brentq(lambda t: t - np.sqrt(2 * lam) * np.cosh(t / 4), 0.0, 4.79)
-    y = -2 * np.log(np.cosh((u - 0.5) * th / 2) / np.cosh(th / 4))
-    return np.stack([y, -th * np.tanh((u - 0.5) * th / 2)], axis=-1)
 
 
 def f64(x):

@@ -122,15 +122,12 @@ def native_factorise(
     return NativeFactorisation(*out)
 
 
-def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> NativeFactorisation:
-    """Factorise the Jacobian of Hermite-Simpson (Lobatto IIIA) collocation with the native
-    kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the vector
-    field's Jacobians at the left ends, right ends and midpoints, `J = df/dz` `(N, n, n)` and
-    `K = df/dq` `(N, n, p)` (the formulas of `LobattoIIIA.interval_jacobians`), with the
-    boundary blocks `ca`, `cb` `(n + p, n + p)`. One launch; batches under `vmap`."""
+def _factorise_from_parts(target, h, js, ks, ca, cb) -> NativeFactorisation:
+    """The native factorisation of a scheme's Jacobian formed by the kernel `target` from the
+    interval lengths `h` `(N,)`, the field's Jacobians `js` `(N, n, n)` and `ks` `(N, n, p)` at
+    the scheme's stages, and the boundary blocks."""
     _require_native()
-    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
-    num, n, p = j0.shape[0], j0.shape[1], k0.shape[2]
+    num, n, p = js[0].shape[0], js[0].shape[1], ks[0].shape[2]
     m = n + p
     shapes = (
         jax.ShapeDtypeStruct((_data_size(num, m),), jnp.float64),
@@ -138,10 +135,19 @@ def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> Nativ
         jax.ShapeDtypeStruct((), jnp.float64),
         jax.ShapeDtypeStruct((), jnp.float64),
     )
-    out = jax.ffi.ffi_call("jaxrod_hs_factorise", shapes, vmap_method="expand_dims")(
-        *(f64(v) for v in (h, j0, j1, jm, k0, k1, km, ca, cb))
+    out = jax.ffi.ffi_call(target, shapes, vmap_method="expand_dims")(
+        *(jnp.asarray(v, jnp.float64) for v in (h, *js, *ks, ca, cb))
     )
     return NativeFactorisation(*out)
+
+
+def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> NativeFactorisation:
+    """Factorise the Jacobian of Hermite-Simpson (Lobatto IIIA) collocation with the native
+    kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the vector
+    field's Jacobians at the left ends, right ends and midpoints, `J = df/dz` `(N, n, n)` and
+    `K = df/dq` `(N, n, p)` (the formulas of `LobattoIIIA.interval_jacobians`), with the
+    boundary blocks `ca`, `cb` `(n + p, n + p)`. One launch; batches under `vmap`."""
+    return _factorise_from_parts("jaxrod_hs_factorise", h, (j0, j1, jm), (k0, k1, km), ca, cb)
 
 
 def native_factorise_mirk6(h, js, ks, ca, cb) -> NativeFactorisation:
@@ -151,20 +157,7 @@ def native_factorise_mirk6(h, js, ks, ca, cb) -> NativeFactorisation:
     `u0 + 3h/4`, midpoint), `js` five `(N, n, n)` and `ks` five `(N, n, p)` (the formulas of
     `MIRK6.interval_jacobians`), with the boundary blocks `ca`, `cb`. One launch; batches under
     `vmap`."""
-    _require_native()
-    f64 = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731
-    num, n, p = js[0].shape[0], js[0].shape[1], ks[0].shape[2]
-    m = n + p
-    shapes = (
-        jax.ShapeDtypeStruct((_data_size(num, m),), jnp.float64),
-        jax.ShapeDtypeStruct((_ints_size(num, m),), jnp.int32),
-        jax.ShapeDtypeStruct((), jnp.float64),
-        jax.ShapeDtypeStruct((), jnp.float64),
-    )
-    out = jax.ffi.ffi_call("jaxrod_mirk6_factorise", shapes, vmap_method="expand_dims")(
-        *(f64(v) for v in (h, *js, *ks, ca, cb))
-    )
-    return NativeFactorisation(*out)
+    return _factorise_from_parts("jaxrod_mirk6_factorise", h, js, ks, ca, cb)
 
 
 def native_slogdet(a, b, ca, cb) -> tuple[Float[Array, ""], Float[Array, ""]]:

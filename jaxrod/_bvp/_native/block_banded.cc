@@ -829,6 +829,16 @@ ffi::Error FactoriseImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 data, RI32 ints, RF6
                          logdet->typed_data(), sign->typed_data(), batch, true);
 }
 
+// The rows `q_{i+1} - q_i = 0` that carry the p unknown parameters from node to node: -I and I in
+// the parameter corner of the blocks A and B (m = n + p, zero elsewhere in those rows).
+void parameter_rows(int64_t n, int64_t p, double* a, double* b) {
+  const int64_t m = n + p;
+  for (int64_t i = 0; i < p; ++i) {
+    a[(n + i) * m + n + i] = -1.0;
+    b[(n + i) * m + n + i] = 1.0;
+  }
+}
+
 // The Jacobian blocks of Hermite-Simpson (Lobatto IIIA) collocation formed here from the vector
 // field's Jacobians at the interval ends and midpoints, then factorised as `FactoriseImpl` does.
 // With J = df/dz (n x n), K = df/dq (n x p) and m = n + p, on an interval of length h:
@@ -890,10 +900,7 @@ void hermite_simpson_blocks(int64_t num, int64_t n_dyn, int64_t p, const double*
           ak[i * m + n + c] =
               -c6 * (K0[i * p + c] + 4.0 * (Km[i * p + c] + c8 * s) + K1[i * p + c]);
         }
-      for (int64_t i = 0; i < p; ++i) {
-        ak[(n + i) * m + n + i] = -1.0;
-        bk[(n + i) * m + n + i] = 1.0;
-      }
+      parameter_rows(n, p, ak, bk);
     }
   }
 }
@@ -904,50 +911,67 @@ using HsBlocksFn = decltype(&hermite_simpson_blocks<0>);
     return &hermite_simpson_blocks<K>;
 JAXROD_PICK(pick_hs_blocks, HsBlocksFn, hermite_simpson_blocks)
 
-ffi::Error HsFactoriseImpl(F64 h, F64 j0, F64 j1, F64 jm, F64 k0, F64 k1, F64 km, F64 ca,
-                           F64 cb, RF64 data, RI32 ints, RF64 logdet, RF64 sign) {
+// The Jacobian blocks formed from their parts -- the interval lengths h (N,) and the vector
+// field's Jacobians J (N, n, n) and K (N, n, p) at the scheme's stages, `js` and `ks` in the order
+// `form` takes them -- then factorised as `FactoriseImpl` does. `form(num, n, p, h, js, ks, a, b)`
+// forms the blocks of one problem; shared by the Hermite-Simpson and the MIRK6 entry points.
+template <class Form>
+ffi::Error factorise_from_parts(const char* scheme, F64& h, const std::vector<F64*>& js,
+                                const std::vector<F64*>& ks, F64& ca, F64& cb, RF64& data,
+                                RI32& ints, RF64& logdet, RF64& sign, Form form) {
   std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
-  auto dj = j0.dimensions(), dk = k0.dimensions(), dc = ca.dimensions();
+  auto dj = js[0]->dimensions(), dk = ks[0]->dimensions(), dc = ca.dimensions();
   if (dj.size() < 3 || dk.size() < 3 || dc.size() < 2 || h.dimensions().size() < 1)
-    return bad("Hermite-Simpson parts must have shapes h (N,), J (N, n, n), K (N, n, p)");
+    return bad(std::string(scheme) + " parts must have shapes h (N,), J (N, n, n), K (N, n, p)");
   const int64_t num = dj[dj.size() - 3], n = dj[dj.size() - 1], p = dk[dk.size() - 1];
   const int64_t m = dc[dc.size() - 1];
   if (num < 1 || n < 1 || m != n + p || dk[dk.size() - 3] != num || dk[dk.size() - 2] != n)
-    return bad("Hermite-Simpson parts and boundary blocks do not match");
+    return bad(std::string(scheme) + " parts and boundary blocks do not match");
   auto dd = data->dimensions();
   auto di = ints->dimensions();
   if (dd[dd.size() - 1] != data_size(num, m) || di[di.size() - 1] != ints_size(num, m))
     return bad("factorisation buffers have the wrong size");
-  Operand oh, oj0, oj1, ojm, ok0, ok1, okm, oca, ocb;
-  if (!make_operand(h.dimensions(), 1, batch, oh) || !make_operand(dj, 3, batch, oj0) ||
-      !make_operand(j1.dimensions(), 3, batch, oj1) ||
-      !make_operand(jm.dimensions(), 3, batch, ojm) || !make_operand(dk, 3, batch, ok0) ||
-      !make_operand(k1.dimensions(), 3, batch, ok1) ||
-      !make_operand(km.dimensions(), 3, batch, okm) || !make_operand(dc, 2, batch, oca) ||
-      !make_operand(cb.dimensions(), 2, batch, ocb))
-    return bad("operand batch shapes do not broadcast");
+  const size_t stages = js.size();
+  Operand oh, oca, ocb;
+  std::vector<Operand> oj(stages), ok(stages);
+  bool fine = make_operand(h.dimensions(), 1, batch, oh) && make_operand(dc, 2, batch, oca) &&
+              make_operand(cb.dimensions(), 2, batch, ocb);
+  for (size_t r = 0; r < stages; ++r)
+    fine = fine && make_operand(js[r]->dimensions(), 3, batch, oj[r]) &&
+           make_operand(ks[r]->dimensions(), 3, batch, ok[r]);
+  if (!fine) return bad("operand batch shapes do not broadcast");
   const FactorFn factor = pick_factor(m);
-  const HsBlocksFn blocks = pick_hs_blocks(n);
   const int64_t dsize = data_size(num, m), isize = ints_size(num, m);
   // Scratch kept between calls (a Newton solve factorises several times).
   thread_local std::vector<double> a, b, work;
   thread_local std::vector<int32_t> iwork;
   a.resize(static_cast<size_t>(num * m * m));
   b.resize(a.size());
+  std::vector<const double*> jp(stages), kp(stages);
   const int64_t total = count(batch);
   for (int64_t q = 0; q < total; ++q) {
-    const double* kz = p > 0 ? k0.typed_data() + offset(ok0, batch, q) : nullptr;
-    const double* k1z = p > 0 ? k1.typed_data() + offset(ok1, batch, q) : nullptr;
-    const double* kmz = p > 0 ? km.typed_data() + offset(okm, batch, q) : nullptr;
-    blocks(num, n, p, h.typed_data() + offset(oh, batch, q),
-           j0.typed_data() + offset(oj0, batch, q), j1.typed_data() + offset(oj1, batch, q),
-           jm.typed_data() + offset(ojm, batch, q), kz, k1z, kmz, a.data(), b.data());
+    for (size_t r = 0; r < stages; ++r) {
+      jp[r] = js[r]->typed_data() + offset(oj[r], batch, q);
+      kp[r] = p > 0 ? ks[r]->typed_data() + offset(ok[r], batch, q) : nullptr;
+    }
+    form(num, n, p, h.typed_data() + offset(oh, batch, q), jp.data(), kp.data(), a.data(),
+         b.data());
     factor(num, m, a.data(), b.data(), ca.typed_data() + offset(oca, batch, q),
            cb.typed_data() + offset(ocb, batch, q), data->typed_data() + q * dsize,
            ints->typed_data() + q * isize, logdet->typed_data() + q, sign->typed_data() + q,
            true, work, iwork);
   }
   return ffi::Error::Success();
+}
+
+ffi::Error HsFactoriseImpl(F64 h, F64 j0, F64 j1, F64 jm, F64 k0, F64 k1, F64 km, F64 ca,
+                           F64 cb, RF64 data, RI32 ints, RF64 logdet, RF64 sign) {
+  auto form = [](int64_t num, int64_t n, int64_t p, const double* hh, const double* const* j,
+                 const double* const* k, double* a, double* b) {
+    pick_hs_blocks(n)(num, n, p, hh, j[0], j[1], j[2], k[0], k[1], k[2], a, b);
+  };
+  return factorise_from_parts("Hermite-Simpson", h, {&j0, &j1, &jm}, {&k0, &k1, &km}, ca, cb,
+                              data, ints, logdet, sign, form);
 }
 
 // The Jacobian blocks of the sixth-order MIRK scheme of Cash & Singhal (`jaxrod.MIRK6`) formed
@@ -1048,10 +1072,7 @@ void mirk6_blocks(int64_t num, int64_t n_dyn, int64_t p, const double* h, const 
           ak[i * m + n + c] =
               -hk * (b1 * K0[ic] + b2 * K1[ic] + b3 * d3q[ic] + b4 * d4q[ic] + b5 * d5);
         }
-      for (int64_t i = 0; i < p; ++i) {
-        ak[(n + i) * m + n + i] = -1.0;
-        bk[(n + i) * m + n + i] = 1.0;
-      }
+      parameter_rows(n, p, ak, bk);
     }
   }
 }
@@ -1065,51 +1086,14 @@ JAXROD_PICK(pick_mirk6_blocks, Mirk6BlocksFn, mirk6_blocks)
 ffi::Error Mirk6FactoriseImpl(F64 h, F64 j0, F64 j1, F64 j3, F64 j4, F64 j5, F64 k0, F64 k1,
                               F64 k3, F64 k4, F64 k5, F64 ca, F64 cb, RF64 data, RI32 ints,
                               RF64 logdet, RF64 sign) {
-  std::vector<int64_t> batch = batch_of(logdet->dimensions(), 0);
-  auto dj = j0.dimensions(), dk = k0.dimensions(), dc = ca.dimensions();
-  if (dj.size() < 3 || dk.size() < 3 || dc.size() < 2 || h.dimensions().size() < 1)
-    return bad("MIRK6 parts must have shapes h (N,), J (N, n, n), K (N, n, p)");
-  const int64_t num = dj[dj.size() - 3], n = dj[dj.size() - 1], p = dk[dk.size() - 1];
-  const int64_t m = dc[dc.size() - 1];
-  if (num < 1 || n < 1 || m != n + p || dk[dk.size() - 3] != num || dk[dk.size() - 2] != n)
-    return bad("MIRK6 parts and boundary blocks do not match");
-  auto dd = data->dimensions();
-  auto di = ints->dimensions();
-  if (dd[dd.size() - 1] != data_size(num, m) || di[di.size() - 1] != ints_size(num, m))
-    return bad("factorisation buffers have the wrong size");
-  F64* js[5] = {&j0, &j1, &j3, &j4, &j5};
-  F64* ks[5] = {&k0, &k1, &k3, &k4, &k5};
-  Operand oh, oj[5], ok[5], oca, ocb;
-  bool fine = make_operand(h.dimensions(), 1, batch, oh) && make_operand(dc, 2, batch, oca) &&
-              make_operand(cb.dimensions(), 2, batch, ocb);
-  for (int r = 0; r < 5; ++r)
-    fine = fine && make_operand(js[r]->dimensions(), 3, batch, oj[r]) &&
-           make_operand(ks[r]->dimensions(), 3, batch, ok[r]);
-  if (!fine) return bad("operand batch shapes do not broadcast");
-  const FactorFn factor = pick_factor(m);
-  const Mirk6BlocksFn blocks = pick_mirk6_blocks(n);
-  const int64_t dsize = data_size(num, m), isize = ints_size(num, m);
-  // Scratch kept between calls (a Newton solve factorises several times).
-  thread_local std::vector<double> a, b, work, scratch;
-  thread_local std::vector<int32_t> iwork;
-  a.resize(static_cast<size_t>(num * m * m));
-  b.resize(a.size());
-  const int64_t total = count(batch);
-  for (int64_t q = 0; q < total; ++q) {
-    const double* jp[5];
-    const double* kp[5];
-    for (int r = 0; r < 5; ++r) {
-      jp[r] = js[r]->typed_data() + offset(oj[r], batch, q);
-      kp[r] = p > 0 ? ks[r]->typed_data() + offset(ok[r], batch, q) : nullptr;
-    }
-    blocks(num, n, p, h.typed_data() + offset(oh, batch, q), jp[0], jp[1], jp[2], jp[3], jp[4],
-           kp[0], kp[1], kp[2], kp[3], kp[4], a.data(), b.data(), scratch);
-    factor(num, m, a.data(), b.data(), ca.typed_data() + offset(oca, batch, q),
-           cb.typed_data() + offset(ocb, batch, q), data->typed_data() + q * dsize,
-           ints->typed_data() + q * isize, logdet->typed_data() + q, sign->typed_data() + q,
-           true, work, iwork);
-  }
-  return ffi::Error::Success();
+  auto form = [](int64_t num, int64_t n, int64_t p, const double* hh, const double* const* j,
+                 const double* const* k, double* a, double* b) {
+    thread_local std::vector<double> scratch;
+    pick_mirk6_blocks(n)(num, n, p, hh, j[0], j[1], j[2], j[3], j[4], k[0], k[1], k[2], k[3],
+                         k[4], a, b, scratch);
+  };
+  return factorise_from_parts("MIRK6", h, {&j0, &j1, &j3, &j4, &j5}, {&k0, &k1, &k3, &k4, &k5},
+                              ca, cb, data, ints, logdet, sign, form);
 }
 
 ffi::Error SlogdetImpl(F64 a, F64 b, F64 ca, F64 cb, RF64 logdet, RF64 sign) {

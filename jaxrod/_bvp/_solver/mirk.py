@@ -7,8 +7,7 @@ from ..._interpolation import quintic_basis
 from .base import AbstractBVPSolver
 from .collocation import end_fields, end_fields_and_jacobians, field, field_and_jacobians, matmul
 
-# The five-stage sixth-order MIRK scheme of Cash & Singhal (1982), as in Cash & Mazzia's
-# BVP_SOLVER tables: stage r sits at u0 + c_r h with
+# The five-stage sixth-order MIRK scheme of Cash & Singhal (1982): stage r sits at u0 + c_r h with
 #   y_r = (1 - v_r) z0 + v_r z1 + h sum_j x_rj K_j,   K_r = f(u0 + c_r h, y_r),
 # and the residual is z1 - z0 - h sum_r b_r K_r. Stages 1 and 2 are the interval's ends.
 _C3, _C4, _C5 = 0.25, 0.75, 0.5
@@ -20,8 +19,8 @@ _B1 = _B2 = 7 / 90
 _B3 = _B4 = 16 / 45
 _B5 = 2 / 15
 # Where the defect is measured: the extrema of the derivative of the quintic Hermite
-# interpolant's leading error term t^3 (1 - t)^3.
-_DEFECT_POINTS = (0.5 - 3**0.5 / 6, 0.5 + 3**0.5 / 6)
+# interpolant's leading error term t^3 (1 - t)^3, t = 1/2 +- 1/(2 sqrt 5).
+_DEFECT_POINTS = (0.5 - 0.5 / 5**0.5, 0.5 + 0.5 / 5**0.5)
 
 
 def _stages34(h, z0, z1, f0, f1):
@@ -61,7 +60,6 @@ def _stage_jacobians(model, args, mesh, z, q):
     return h1, js, ks
 
 
-
 class MIRK6(AbstractBVPSolver):
     """Five-stage mono-implicit Runge-Kutta scheme of order 6 (Cash & Singhal).
 
@@ -86,11 +84,12 @@ class MIRK6(AbstractBVPSolver):
     (formed in the native kernel on CPU, `mirk6_parts`).
 
     The error estimate `defect` is the relative residual `|S' - f| / (1 + |f|)` of the quintic
-    interpolant at the two points `t = 1/2 +- sqrt(3)/6` of each interval, O(h^5);
+    interpolant at the two points `t = 1/2 +- 1/(2 sqrt 5)` of each interval (where the
+    derivative of its leading error term peaks), O(h^5);
     [`jaxrod.solve_bvp_adaptive`][] refines on it.
 
     Reference: J. R. Cash and A. Singhal, "Mono-implicit Runge-Kutta formulae for the numerical
-    integration of stiff differential systems", IMA J. Numer. Anal. 2 (1982) 211-227.
+    integration of stiff differential systems", IMA J. Numer. Anal. 2 (1982).
 
     **Fields:** `rtol = 1e-10`, `atol = 1e-10`, `max_steps = 50` (Newton).
     """

@@ -129,7 +129,7 @@ def test_mirk6_eigenvalue_with_unknown_parameter():
 def test_mirk6_jacobian_blocks_match_autodiff_and_the_native_kernel():
     """The closed-form blocks equal forward-mode autodiff of `interval_residual`, the batched
     residual equals the interval-by-interval one, and the native kernel's own block formation
-    (`mirk6_parts`) gives the factorisation of those blocks (same solves, same determinant),
+    (`stage_jacobians`) gives the factorisation of those blocks (same solves, same determinant),
     with and without unknown parameters."""
 
     def field(u, z, q, args):

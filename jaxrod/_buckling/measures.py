@@ -120,13 +120,13 @@ def max_abs_component(sol: Solution, index: int):
         h = mesh[j + 1] - mesh[j]
         y0, y1, d0, d1 = vals[j], vals[j + 1], ders[j] * h, ders[j + 1] * h
 
-        def cubic(t):
+        def interpolant(t):
             if seconds is not None:
                 return quintic_cell(t, y0, y1, d0, d1, seconds[j] * h * h,
                                     seconds[j + 1] * h * h)
             return hermite_cell(t, y0, y1, d0, d1)[0]
 
-        d1f = jax.grad(cubic)
+        d1f = jax.grad(interpolant)
         d2f = jax.grad(d1f)
 
         def step(t, _):
@@ -136,7 +136,7 @@ def max_abs_component(sol: Solution, index: int):
             return t, None
 
         t, _ = jax.lax.scan(step, jnp.asarray(0.5), None, length=30)
-        candidates = jnp.abs(jnp.stack([cubic(t), y0, y1]))
+        candidates = jnp.abs(jnp.stack([interpolant(t), y0, y1]))
         return jnp.max(jnp.where(h > 0, candidates, jnp.abs(y0)))
 
     return jnp.maximum(refine(i - 1), refine(i))

@@ -33,7 +33,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at, residual
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import Guess, Solution, with_nodes
+from .._bvp.solution import Guess, Solution, map_second, with_nodes
 from .._cache import cached_jit
 from .._custom_types import ScalarLike
 from .._misc import map_batches
@@ -292,8 +292,8 @@ def _unit_peak(mode):
     """Scale a mode Solution to `max |y| = 1` with a positive peak deflection."""
     i = jnp.argmax(jnp.abs(mode.values[:, Y]))
     scale = jnp.sign(mode.values[i, Y]) / max_deflection(mode)
-    second = None if mode.second_derivatives is None else mode.second_derivatives * scale
-    return with_nodes(mode, mode.values * scale, mode.derivatives * scale, second)
+    return with_nodes(mode, mode.values * scale, mode.derivatives * scale,
+                      map_second(lambda d: d * scale, mode.second_derivatives))
 
 
 def _flat_sensitivity(rod, growth, mesh, solver, where=None):

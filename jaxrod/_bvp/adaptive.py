@@ -8,7 +8,7 @@ from .._results import RESULTS, SolverError
 from ._solver.base import AbstractBVPSolver
 from ._solver.collocation import LobattoIIIA
 from .problem import AbstractBVP
-from .solution import Guess, Solution
+from .solution import Guess, Solution, map_second, replace_nodes
 from .solve import solve_bvp
 
 _BUCKET = 64
@@ -25,14 +25,12 @@ def _pad(mesh: np.ndarray, values: np.ndarray, bucket: int):
 
 
 def _trim(sol: Solution, nodes: int) -> Solution:
-    out = eqx.tree_at(
-        lambda s: (s.mesh, s.values, s.derivatives, s.defect),
+    return replace_nodes(
         sol,
-        (sol.mesh[:nodes], sol.values[:nodes], sol.derivatives[:nodes], sol.defect[: nodes - 1]),
+        lambda s: (s.mesh, s.values, s.derivatives, s.defect, s.second_derivatives),
+        (sol.mesh[:nodes], sol.values[:nodes], sol.derivatives[:nodes], sol.defect[: nodes - 1],
+         map_second(lambda d: d[:nodes], sol.second_derivatives)),
     )
-    if sol.second_derivatives is None:
-        return out
-    return eqx.tree_at(lambda s: s.second_derivatives, out, sol.second_derivatives[:nodes])
 
 
 def solve_bvp_adaptive(

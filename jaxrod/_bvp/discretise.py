@@ -58,24 +58,17 @@ def jacobian_operator(solver, model, args, mesh, x, n) -> BlockBandedOperator:
 
 
 def factorise_jacobian(solver, model, args, mesh, x, n, linear_solver):
-    """The `linear_solver` state of the Jacobian of `residual` at `x`. For solvers that expose
-    their parts (`hermite_simpson_parts` of Lobatto IIIA, `mirk6_parts` of MIRK6) and the native
-    kernel, the kernel forms the blocks itself (one launch, no block products in XLA);
-    otherwise the blocks are formed (`jacobian_operator`) and factorised."""
-    native = isinstance(linear_solver, BlockBanded) and (
+    """The `linear_solver` state of the Jacobian of `residual` at `x`. For a solver whose blocks
+    the native kernel forms itself (`native_scheme`: Lobatto IIIA, MIRK6) with the native
+    backend, the kernel forms them from the solver's `stage_jacobians` (one launch, no block
+    products in XLA); otherwise the blocks are formed (`jacobian_operator`) and factorised."""
+    scheme = getattr(solver, "native_scheme", None)
+    if scheme is not None and isinstance(linear_solver, BlockBanded) and (
         resolve_backend(linear_solver.backend) == "native"
-    )
-    parts = getattr(solver, "hermite_simpson_parts", None)
-    if parts is not None and native:
+    ):
         ca, cb = boundary_blocks(model, args, x, n)
-        return linear_solver.factorise_hermite_simpson(
-            *parts(model, args, mesh, x[:, :n], x[:, n:]), ca, cb
-        )
-    parts = getattr(solver, "mirk6_parts", None)
-    if parts is not None and native:
-        ca, cb = boundary_blocks(model, args, x, n)
-        return linear_solver.factorise_mirk6(*parts(model, args, mesh, x[:, :n], x[:, n:]),
-                                             ca, cb)
+        h, js, ks = solver.stage_jacobians(model, args, mesh, x[:, :n], x[:, n:])
+        return linear_solver.factorise_stages(scheme, h, js, ks, ca, cb)
     return linear_solver.init(jacobian_operator(solver, model, args, mesh, x, n), {})
 
 

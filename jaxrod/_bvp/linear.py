@@ -21,8 +21,8 @@ Two backends compute the same factorisation-based solve:
   is solved by pivoted LU. Orthogonal eliminations keep it backward stable for coupled boundary
   rows too (separated boundary rows take the cheaper row-pivoted COLSYS/COLNEW elimination).
   One kernel launch factorises a whole batch; solves and transposed solves are one launch each.
-  For Lobatto IIIA collocation the kernel also forms the Jacobian blocks itself from the field's
-  Jacobians at the interval ends and midpoints (`BlockBanded.factorise_hermite_simpson`), and a
+  For Lobatto IIIA and MIRK6 the kernel also forms the Jacobian blocks itself from the field's
+  Jacobians at the scheme's stages (`BlockBanded.factorise_stages`), and a
   Newton correction with its scaled step sizes is one launch (`BlockBanded.newton_correction`).
   This is the default on CPU.
 - `"jax"`: the pure-JAX structured orthogonal cyclic reduction of [`jaxrod.factorise`][]
@@ -122,10 +122,17 @@ def native_factorise(
     return NativeFactorisation(*out)
 
 
-def _factorise_from_parts(target, h, js, ks, ca, cb) -> NativeFactorisation:
-    """The native factorisation of a scheme's Jacobian formed by the kernel `target` from the
-    interval lengths `h` `(N,)`, the field's Jacobians `js` `(N, n, n)` and `ks` `(N, n, p)` at
-    the scheme's stages, and the boundary blocks."""
+#: The schemes whose Jacobian blocks the native kernel forms itself, and its entry points.
+NATIVE_SCHEMES = {"hermite_simpson": "jaxrod_hs_factorise", "mirk6": "jaxrod_mirk6_factorise"}
+
+
+def native_factorise_stages(scheme: str, h, js, ks, ca, cb) -> NativeFactorisation:
+    """Factorise the Jacobian of a discretisation whose blocks the native kernel forms itself
+    (`scheme`, a key of `NATIVE_SCHEMES`: Hermite-Simpson for [`jaxrod.LobattoIIIA`][], the
+    sixth-order MIRK scheme for [`jaxrod.MIRK6`][]) from the interval lengths `h` `(N,)` and the
+    vector field's Jacobians at the scheme's stages, `js` `(N, n, n)` and `ks` `(N, n, p)` in the
+    order of the solver's `stage_jacobians` (the formulas of its `interval_jacobians`), with the
+    boundary blocks `ca`, `cb` `(n + p, n + p)`. One launch; batches under `vmap`."""
     _require_native()
     num, n, p = js[0].shape[0], js[0].shape[1], ks[0].shape[2]
     m = n + p
@@ -135,29 +142,10 @@ def _factorise_from_parts(target, h, js, ks, ca, cb) -> NativeFactorisation:
         jax.ShapeDtypeStruct((), jnp.float64),
         jax.ShapeDtypeStruct((), jnp.float64),
     )
-    out = jax.ffi.ffi_call(target, shapes, vmap_method="expand_dims")(
+    out = jax.ffi.ffi_call(NATIVE_SCHEMES[scheme], shapes, vmap_method="expand_dims")(
         *(jnp.asarray(v, jnp.float64) for v in (h, *js, *ks, ca, cb))
     )
     return NativeFactorisation(*out)
-
-
-def native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb) -> NativeFactorisation:
-    """Factorise the Jacobian of Hermite-Simpson (Lobatto IIIA) collocation with the native
-    kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the vector
-    field's Jacobians at the left ends, right ends and midpoints, `J = df/dz` `(N, n, n)` and
-    `K = df/dq` `(N, n, p)` (the formulas of `LobattoIIIA.interval_jacobians`), with the
-    boundary blocks `ca`, `cb` `(n + p, n + p)`. One launch; batches under `vmap`."""
-    return _factorise_from_parts("jaxrod_hs_factorise", h, (j0, j1, jm), (k0, k1, km), ca, cb)
-
-
-def native_factorise_mirk6(h, js, ks, ca, cb) -> NativeFactorisation:
-    """Factorise the Jacobian of the sixth-order MIRK scheme ([`jaxrod.MIRK6`][]) with the
-    native kernel, which forms the blocks itself from the interval lengths `h` `(N,)` and the
-    vector field's Jacobians at the five stages (left end, right end, `u0 + h/4`,
-    `u0 + 3h/4`, midpoint), `js` five `(N, n, n)` and `ks` five `(N, n, p)` (the formulas of
-    `MIRK6.interval_jacobians`), with the boundary blocks `ca`, `cb`. One launch; batches under
-    `vmap`."""
-    return _factorise_from_parts("jaxrod_mirk6_factorise", h, js, ks, ca, cb)
 
 
 def native_slogdet(a, b, ca, cb) -> tuple[Float[Array, ""], Float[Array, ""]]:
@@ -416,22 +404,14 @@ class BlockBanded(lx.AbstractLinearSolver):
         """The state for the operator with blocks `(a, b, ca, cb)` (shorthand for `init`)."""
         return self.init(BlockBandedOperator(a, b, ca, cb), {})
 
-    def factorise_hermite_simpson(self, h, j0, j1, jm, k0, k1, km, ca, cb) -> BlockBandedState:
-        """The state for the Jacobian of Hermite-Simpson collocation given by its parts (see
-        `native_factorise_hermite_simpson`; native backend only: otherwise form the blocks and
-        use `factorise`)."""
-        if resolve_backend(self.backend) != "native":
-            raise ValueError("factorise_hermite_simpson needs the native backend")
-        fact = native_factorise_hermite_simpson(h, j0, j1, jm, k0, k1, km, ca, cb)
-        return BlockBandedState(fact, False, "native")
-
-    def factorise_mirk6(self, h, js, ks, ca, cb) -> BlockBandedState:
-        """The state for the Jacobian of the sixth-order MIRK scheme given by its parts (see
-        `native_factorise_mirk6`; native backend only: otherwise form the blocks and use
+    def factorise_stages(self, scheme: str, h, js, ks, ca, cb) -> BlockBandedState:
+        """The state for the Jacobian of a discretisation given by its stage Jacobians (see
+        `native_factorise_stages`; native backend only: otherwise form the blocks and use
         `factorise`)."""
         if resolve_backend(self.backend) != "native":
-            raise ValueError("factorise_mirk6 needs the native backend")
-        return BlockBandedState(native_factorise_mirk6(h, js, ks, ca, cb), False, "native")
+            raise ValueError("factorise_stages needs the native backend")
+        return BlockBandedState(native_factorise_stages(scheme, h, js, ks, ca, cb), False,
+                                "native")
 
     def slogdet(self, operator: BlockBandedOperator):
         """`(sign, log|det|)` of the operator without storing its factorisation."""

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Args, ParameterVector, Scalar, StateVector
+from .solution import map_second, replace_nodes
 
 
 class AbstractBVP(eqx.Module):
@@ -165,13 +166,11 @@ class InteriorSplit(AbstractBVP):
         values = jnp.concatenate([sol.values[:, :n], sol.values[1:, n:]])
         derivs = jnp.concatenate([sol.derivatives[:, :n] / uc,
                                   sol.derivatives[1:, n:] / (1 - uc)])
-        out = eqx.tree_at(
-            lambda s: (s.mesh, s.values, s.derivatives, s.defect),
+        second = map_second(lambda d: jnp.concatenate([d[:, :n] / uc**2,
+                                                        d[1:, n:] / (1 - uc) ** 2]),
+                            sol.second_derivatives)
+        return replace_nodes(
             sol,
-            (mesh, values, derivs, jnp.concatenate([sol.defect, sol.defect])),
+            lambda s: (s.mesh, s.values, s.derivatives, s.defect, s.second_derivatives),
+            (mesh, values, derivs, jnp.concatenate([sol.defect, sol.defect]), second),
         )
-        if sol.second_derivatives is None:
-            return out
-        second = jnp.concatenate([sol.second_derivatives[:, :n] / uc**2,
-                                  sol.second_derivatives[1:, n:] / (1 - uc) ** 2])
-        return eqx.tree_at(lambda s: s.second_derivatives, out, second)

@@ -98,15 +98,13 @@ class Solution(eqx.Module):
     def components(self, columns: slice) -> "Solution":
         """The solution restricted to some state components (e.g. one block of a stacked
         problem), keeping mesh, result and statistics."""
-        out = eqx.tree_at(
-            lambda s: (s.values, s.derivatives, s.parameters),
+        return eqx.tree_at(
+            lambda s: (s.values, s.derivatives, s.parameters, s.second_derivatives),
             self,
-            (self.values[:, columns], self.derivatives[:, columns], self.parameters[:0]),
+            (self.values[:, columns], self.derivatives[:, columns], self.parameters[:0],
+             map_second(lambda d: d[:, columns], self.second_derivatives)),
+            is_leaf=_is_none,
         )
-        if self.second_derivatives is None:
-            return out
-        return eqx.tree_at(lambda s: s.second_derivatives, out,
-                           self.second_derivatives[:, columns])
 
     def evaluate(self, u):
         """The state at `u` (scalar or array) from the solution's interpolant: the cubic Hermite
@@ -115,6 +113,21 @@ class Solution(eqx.Module):
             return quintic_evaluate(self.mesh, self.values, self.derivatives,
                                     self.second_derivatives, u)
         return hermite_evaluate(self.mesh, self.values, self.derivatives, u)
+
+
+def _is_none(x) -> bool:
+    return x is None
+
+
+def map_second(fn, second):
+    """`fn(second)`, or `None` where there are no second derivatives (a cubic interpolant)."""
+    return None if second is None else fn(second)
+
+
+def replace_nodes(sol: Solution, where, values) -> Solution:
+    """`eqx.tree_at(where, sol, values)` where `where` may select `second_derivatives` even when
+    it is `None` (and set it to `None`)."""
+    return eqx.tree_at(where, sol, values, is_leaf=_is_none)
 
 
 def with_nodes(sol: Solution, values, derivatives, second_derivatives=None) -> Solution:

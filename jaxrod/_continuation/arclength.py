@@ -14,7 +14,7 @@ from .._bvp._solver.collocation import LobattoIIIA
 from .._bvp.block_banded import solve as _banded_solve
 from .._bvp.discretise import factorise_at
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import Guess, Solution, with_nodes
+from .._bvp.solution import Guess, Solution, map_second, with_nodes
 from .._bvp.solve import solve_bvp
 from .._cache import cached_jit
 from .._geometry import self_intersection
@@ -239,11 +239,11 @@ def _inner(mesh, az, al, bz, bl):
 
 
 def _point(sol, n):
-    second = None if sol.second_derivatives is None else sol.second_derivatives[:, :n]
     return Solution(
         mesh=sol.mesh, values=sol.values[:, :n], derivatives=sol.derivatives[:, :n],
         parameters=sol.parameters[1:], result=sol.result, num_steps=sol.num_steps,
-        residual_norm=sol.residual_norm, defect=sol.defect, second_derivatives=second,
+        residual_norm=sol.residual_norm, defect=sol.defect,
+        second_derivatives=map_second(lambda d: d[:, :n], sol.second_derivatives),
     )
 
 

@@ -28,7 +28,7 @@ from .._bvp.block_banded import solve
 from .._bvp.discretise import factorise_at, jacobian_operator, residual
 from .._bvp.linear import BlockBanded, BlockBandedState, solve_state
 from .._bvp.problem import AbstractBVP
-from .._bvp.solution import Guess, Solution
+from .._bvp.solution import Guess, Solution, map_second, replace_nodes
 from .._bvp.solve import solve_bvp, solve_bvp_factorised
 from .._cache import cached_jit
 from .._custom_types import Array, ArrayLike, Bool, Float, Int, PyTree, Scalar
@@ -313,10 +313,8 @@ def _safe_equilibrium(model, bvp_solver, t, state, guess, fallback):
     z, p = x[:, :n], x[0, n:]
     mech = model.mechanics(t, state)
     derivs, second = bvp_solver.node_derivatives(mech, None, sol.mesh, z, p)
-    out = eqx.tree_at(lambda s_: (s_.values, s_.derivatives, s_.parameters), sol,
-                      (z, derivs, p))
-    if second is not None:
-        out = eqx.tree_at(lambda s_: s_.second_derivatives, out, second)
+    out = replace_nodes(sol, lambda s_: (s_.values, s_.derivatives, s_.parameters,
+                                         s_.second_derivatives), (z, derivs, p, second))
     return out, state, ok, fact
 
 
@@ -598,13 +596,11 @@ def _evolve(
     sol0_ok = solved[0] & mech.successful[0]
     mech, solved = jax.tree_util.tree_map(lambda x: x[1:], (mech, solved))
     admissible = jax.vmap(model.admissible)(ts_safe, _select_finite(states, valid, state0), mech)
-    mech = eqx.tree_at(
-        lambda m: (m.values, m.derivatives, m.parameters), mech,
-        tuple(_nan_where(x, ~solved) for x in (mech.values, mech.derivatives, mech.parameters)),
+    mech = replace_nodes(
+        mech, lambda m: (m.values, m.derivatives, m.parameters, m.second_derivatives),
+        tuple(map_second(lambda x: _nan_where(x, ~solved), x)
+              for x in (mech.values, mech.derivatives, mech.parameters, mech.second_derivatives)),
     )
-    if mech.second_derivatives is not None:
-        mech = eqx.tree_at(lambda m: m.second_derivatives, mech,
-                           _nan_where(mech.second_derivatives, ~solved))
 
     def finite_where_valid(x):
         ok = jnp.isfinite(x).reshape(x.shape[0], -1).all(axis=1)

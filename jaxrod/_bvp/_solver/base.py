@@ -39,6 +39,12 @@ class AbstractBVPSolver(eqx.Module):
     #: tangents are then formed from a materialised Jacobian.
     residual_is_transposable = True
 
+    #: The scheme whose Jacobian blocks jaxrod's native kernel forms itself (a key of
+    #: `jaxrod._bvp.linear.NATIVE_SCHEMES`), from the field's Jacobians at its stages returned
+    #: by the solver's `stage_jacobians(model, args, mesh, z, q) -> (h, js, ks)`; `None`: the
+    #: blocks are formed in JAX (`interval_jacobians`) and then factorised.
+    native_scheme = None
+
     @abc.abstractmethod
     def interval_residual(
         self,

@@ -119,27 +119,29 @@ class LobattoIIIA(AbstractBVPSolver):
         fm = field(model, args, mesh[:-1] + 0.5 * h[:, 0], zm, q[:-1])
         return _simpson_residual(h, z[:-1], z[1:], f0, fm, f1)
 
-    def hermite_simpson_parts(self, model, args, mesh, z, q):
+    native_scheme = "hermite_simpson"
+
+    def stage_jacobians(self, model, args, mesh, z, q):
         """What the Jacobian blocks are formed from: the interval lengths `h` `(N,)` and the
         field's Jacobians `J = df/dz` `(N, n, n)` and `K = df/dq` `(N, n, p)` at the left ends,
         the right ends and the midpoints of the intervals (batched over all of them):
-        `(h, J0, J1, Jm, K0, K1, Km)`. The native kernel forms and factorises the blocks from
-        these in one launch (`BlockBanded.factorise_hermite_simpson`)."""
+        `(h, (J0, J1, Jm), (K0, K1, Km))`. The native kernel forms and factorises the blocks from
+        these in one launch (`BlockBanded.factorise_stages`)."""
         h1 = (mesh[1:] - mesh[:-1])[:, None]
         (f0, j0, k0), (f1, j1, k1) = end_fields_and_jacobians(model, args, mesh, z, q)
         zm = _midpoint(h1, z[:-1], z[1:], f0, f1)
         _, jm, km = field_and_jacobians(model, args, mesh[:-1] + 0.5 * h1[:, 0], zm, q[:-1])
-        return h1[:, 0], j0, j1, jm, k0, k1, km
+        return h1[:, 0], (j0, j1, jm), (k0, k1, km)
 
     def interval_jacobians(self, model, args, mesh, z, q):
         """The Jacobian blocks in closed form from the field's Jacobians at the nodes and the
-        midpoints (`hermite_simpson_parts`): with `J = df/dz`, `K = df/dq`,
+        midpoints (`stage_jacobians`): with `J = df/dz`, `K = df/dq`,
         `dzm/dz0 = I/2 + h J0/8`, `dzm/dz1 = I/2 - h J1/8`, `dzm/dq = h (K0 - K1)/8` and
         `dr/dz0 = -I - h (J0 + 4 Jm dzm/dz0)/6`, `dr/dz1 = I - h (J1 + 4 Jm dzm/dz1)/6`,
         `dr/dq = -h (K0 + 4 (Km + Jm dzm/dq) + K1)/6`. The small products are written
         elementwise (they stay vectorised under `vmap`)."""
         n = z.shape[1]
-        h, j0, j1, jm, k0, k1, km = self.hermite_simpson_parts(model, args, mesh, z, q)
+        h, (j0, j1, jm), (k0, k1, km) = self.stage_jacobians(model, args, mesh, z, q)
         h = h[:, None, None]
         eye = jnp.eye(n, dtype=z.dtype)
         dzm0 = 0.5 * eye + h * j0 / 8

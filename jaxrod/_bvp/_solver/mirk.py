@@ -42,22 +42,21 @@ def _interior(u0, h):
     return jnp.concatenate([u0 + _C3 * h, u0 + _C4 * h])
 
 
-def _stage_jacobians(model, args, mesh, z, q):
-    """`MIRK6.mirk6_parts`."""
+def _through_stages(evaluate, mesh, z, q, f0, f1):
+    """Stages 3, 4 (batched over all intervals) and 5 of every interval, given the field `f0`,
+    `f1` at the interval ends: `evaluate(u, y, q)` returns a tuple whose first entry is the
+    field at the points (the field alone, or with its Jacobians). Returns what it returns for
+    stages 3 and 4 (stacked, `2N` points) and for stage 5."""
     num = mesh.shape[0] - 1
     h1 = mesh[1:] - mesh[:-1]
     h = h1[:, None]
     z0, z1 = z[:-1], z[1:]
-    (f0, j0, q0), (f1, j1, q1) = end_fields_and_jacobians(model, args, mesh, z, q)
     y3, y4 = _stages34(h, z0, z1, f0, f1)
-    qi = jnp.concatenate([q[:-1], q[:-1]])
-    k34, j34, q34 = field_and_jacobians(
-        model, args, _interior(mesh[:-1], h1), jnp.concatenate([y3, y4]), qi)
+    at34 = evaluate(_interior(mesh[:-1], h1), jnp.concatenate([y3, y4]),
+                    jnp.concatenate([q[:-1], q[:-1]]))
+    k34 = at34[0]
     y5 = _stage5(h, z0, z1, f0, f1, k34[:num], k34[num:])
-    _, j5, q5 = field_and_jacobians(model, args, mesh[:-1] + _C5 * h1, y5, q[:-1])
-    js = (j0, j1, j34[:num], j34[num:], j5)
-    ks = (q0, q1, q34[:num], q34[num:], q5)
-    return h1, js, ks
+    return at34, evaluate(mesh[:-1] + _C5 * h1, y5, q[:-1])
 
 
 class MIRK6(AbstractBVPSolver):
@@ -81,7 +80,7 @@ class MIRK6(AbstractBVPSolver):
     6e-7 error in `y(u)`, solved in about 0.7x the time), and the gap grows as the tolerance
     tightens. Each interval costs four evaluations of the field (and of its Jacobian in a
     Newton step) instead of two, and the blocks take six small matrix products instead of two
-    (formed in the native kernel on CPU, `mirk6_parts`).
+    (formed in the native kernel on CPU, `stage_jacobians`).
 
     The error estimate `defect` is the relative residual `|S' - f| / (1 + |f|)` of the quintic
     interpolant at the two points `t = 1/2 +- 1/(2 sqrt 5)` of each interval (where the
@@ -113,24 +112,27 @@ class MIRK6(AbstractBVPSolver):
         node without parameters), over stages 3 and 4 of all intervals, and over stage 5: three
         copies of the vector field in the compiled program."""
         num = mesh.shape[0] - 1
-        h1 = mesh[1:] - mesh[:-1]
-        h = h1[:, None]
-        z0, z1 = z[:-1], z[1:]
+        h = (mesh[1:] - mesh[:-1])[:, None]
         f0, f1 = end_fields(model, args, mesh, z, q)
-        y3, y4 = _stages34(h, z0, z1, f0, f1)
-        qi = jnp.concatenate([q[:-1], q[:-1]])
-        k34 = field(model, args, _interior(mesh[:-1], h1), jnp.concatenate([y3, y4]), qi)
-        k3, k4 = k34[:num], k34[num:]
-        k5 = field(model, args, mesh[:-1] + _C5 * h1, _stage5(h, z0, z1, f0, f1, k3, k4), q[:-1])
-        return _mirk_residual(h, z0, z1, f0, f1, k3, k4, k5)
+        (k34,), (k5,) = _through_stages(lambda u, y, qq: (field(model, args, u, y, qq),),
+                                        mesh, z, q, f0, f1)
+        return _mirk_residual(h, z[:-1], z[1:], f0, f1, k34[:num], k34[num:], k5)
 
-    def mirk6_parts(self, model, args, mesh, z, q):
+    native_scheme = "mirk6"
+
+    def stage_jacobians(self, model, args, mesh, z, q):
         """What the Jacobian blocks are formed from: the interval lengths `h` `(N,)` and the
         field's Jacobians `J = df/dz` `(N, n, n)` and `K = df/dq` `(N, n, p)` at the five stages
         (left ends, right ends, `u0 + h/4`, `u0 + 3h/4`, midpoints): `(h, (J1..J5), (K1..K5))`.
         The native kernel forms and factorises the blocks from these in one launch
-        (`BlockBanded.factorise_mirk6`)."""
-        return _stage_jacobians(model, args, mesh, z, q)
+        (`BlockBanded.factorise_stages`)."""
+        num = mesh.shape[0] - 1
+        (f0, j0, q0), (f1, j1, q1) = end_fields_and_jacobians(model, args, mesh, z, q)
+        (_, j34, q34), (_, j5, q5) = _through_stages(
+            lambda u, y, qq: field_and_jacobians(model, args, u, y, qq), mesh, z, q, f0, f1)
+        js = (j0, j1, j34[:num], j34[num:], j5)
+        ks = (q0, q1, q34[:num], q34[num:], q5)
+        return mesh[1:] - mesh[:-1], js, ks
 
     def interval_jacobians(self, model, args, mesh, z, q):
         """The Jacobian blocks in closed form from the field's Jacobians `J = df/dz`,
@@ -138,7 +140,8 @@ class MIRK6(AbstractBVPSolver):
         (`dK_r = J_r dy_r (+ K_r for q)`); the small products are written elementwise (they
         stay vectorised under `vmap`)."""
         n = z.shape[1]
-        h1, (j0, j1, j3, j4, j5), (q0, q1, p3, p4, p5) = _stage_jacobians(model, args, mesh, z, q)
+        h1, js, ks = self.stage_jacobians(model, args, mesh, z, q)
+        (j0, j1, j3, j4, j5), (q0, q1, p3, p4, p5) = js, ks
         hh = h1[:, None, None]
         eye = jnp.eye(n, dtype=z.dtype)
 

@@ -121,7 +121,14 @@ class AbstractQuasiStaticModel(eqx.Module):
         """Like `switch` (default `None`: none), but the run stops cleanly there for good
         (`result` is `RESULTS.stopped`, `switched = False`, `located_stop = True`): a stop
         condition located as a value (e.g. a contact force turning tensile), where the
-        boolean `terminate` only stops at the end of a step. Needs `switch`."""
+        boolean `terminate` only stops at the end of a step. Needs `switch`.
+
+        In a step that crosses more than one of them, the switch wins over a located stop,
+        and either wins over `terminate` (the run ends at the located time, not past it at
+        the step's end). The precedence is by kind, not by time (diffrax locates one event
+        per step): a switch crossed in the same step as a located stop wins even if it comes
+        later in that step. A switch or located stop whose value is already positive at
+        `t0` is no crossing and never fires."""
         return None
 
 
@@ -536,18 +543,18 @@ def _evolve(
                 ok, y = finite_y(y)
                 return jnp.where(ok, _method(args, "switch", t, y[0], y[1][0], y[1][1]), -1.0)
 
-            def stop_unless_switching(t, y, args, **kw):
-                # A step that crosses the switch may also end past a stop condition (the
-                # formulation it leaves is no longer valid there): the located switch wins.
-                return stop_fn(t, y, args) & ~(switch_fn(t, y, args) > 0)
-
             def release_fn(t, y, args, **kw):
                 ok, y = finite_y(y)
                 return jnp.where(ok, _method(args, "located_stop", t, y[0], y[1][0], y[1][1]), -1.0)
 
-            event = diffrax.Event([stop_unless_switching, switch_fn, release_fn],
+            # A step that crosses a located event may also end past a stop condition (the
+            # formulation is no longer valid there): the located event wins, as diffrax gives
+            # a step's events precedence in list order. Listing them first, instead of
+            # masking the stop with a second evaluation of the switch, keeps one copy of the
+            # switch per place diffrax evaluates the events.
+            event = diffrax.Event([switch_fn, release_fn, stop_fn],
                                   optx.Newton(rtol=1e-10, atol=1e-10),
-                                  direction=[None, True, True])
+                                  direction=[True, True, None])
     with checks_as_nan():  # the host checked `saveat`: no callback for diffrax's own check
         out = diffrax.diffeqsolve(
             diffrax.ODETerm(vector_field),
@@ -572,8 +579,8 @@ def _evolve(
     switched = released = jnp.asarray(False)
     if event is not None and located:
         occurred = out.result == diffrax.RESULTS.event_occurred
-        switched = out.event_mask[1] & occurred
-        released = out.event_mask[2] & occurred & ~switched
+        switched = out.event_mask[0] & occurred
+        released = out.event_mask[1] & occurred
     ts, ys = out.ts[0], out.ys[0]
     valid = jnp.isfinite(ts) & (ts <= t_final)
     # Re-solve the equilibrium at the save times, outside the integrator's loop and one at a

@@ -358,20 +358,21 @@ def cached_jit(fn=None, *, store_if=None, hot=False):
             return jitted(*args, **kwargs)
         if store_if is not None and not store_if(*args, **kwargs):
             return jitted(*args, **kwargs)
-        flat, treedef = flattened or jax.tree_util.tree_flatten((args, kwargs))
-        spec, leaves = [], []
-        for x in flat:
-            if isinstance(x, jax.core.Tracer):
+        if flattened is None:
+            flat, treedef = jax.tree_util.tree_flatten((args, kwargs))
+            if any(isinstance(x, jax.core.Tracer) for x in flat):
                 return TRACED
-            if isinstance(x, (np.ndarray, np.generic)):
-                x = jnp.asarray(x)
-            if isinstance(x, jax.Array):
-                leaves.append(x)
-                spec.append((_Leaf, x.shape, x.dtype, x.weak_type))
-            else:
-                spec.append((type(x), x))
-        # This process's programs, by structure and static values (as `filter_jit` keys them).
-        fast = (treedef, tuple(spec))
+        else:
+            flat, treedef = flattened
+        if any(isinstance(x, (np.ndarray, np.generic)) for x in flat):
+            flat = [jnp.asarray(x) if isinstance(x, (np.ndarray, np.generic)) else x
+                    for x in flat]
+        # This process's programs, by structure, array types and static values (as
+        # `filter_jit` keys them). An array's `aval` (shape, dtype, weak type) is one
+        # attribute: this key is most of the Python time of a warm call.
+        fast = (treedef, tuple([x.aval if isinstance(x, jax.Array) else (type(x), x)
+                                for x in flat]))
+        leaves = [x for x in flat if isinstance(x, jax.Array)]
         try:
             program = seen.get(fast)
         except TypeError:  # an unhashable static value
